@@ -1,0 +1,186 @@
+"""Actuator parameters: a frozen dataclass in SI, TOML read/write, the embedded default.
+
+The TOML file uses the units in its key names (DESIGN §5): ``l0_mm``, ``e0_mm``, ``a_in_mm2``,
+``density_kg_m3``, optional ``ei_nm2``, ``ea_n``, ``p_max_kpa``, ``pressure_tau_s`` and an
+``[effects]`` table (DESIGN §4). Conversion to SI happens here and nowhere else.
+"""
+
+from __future__ import annotations
+
+import math
+import os
+import tempfile
+import tomllib
+from dataclasses import dataclass, field, replace
+from pathlib import Path
+from typing import Any
+
+from .effects import EFFECT_NAMES, from_public, get_effect, to_public
+
+DEFAULT_P_MAX = 30e3
+DEFAULT_PRESSURE_TAU = 0.5
+
+
+@dataclass(frozen=True)
+class Actuator:
+    """A soft bending actuator, all values SI.
+
+    Parameters
+    ----------
+    l0 : original length [m]
+    e0 : offset of the chamber's pressure centre from the neutral axis [m]
+    a_in : pressure-bearing end area of the chamber [m²]
+    density : silicone density [kg/m³]
+    ei : equivalent bending stiffness [N·m²]
+    ea : equivalent tensile stiffness [N]
+    p_max : highest pressure the actuator may take [Pa], or ``None``
+    pressure_tau : time constant of the pump/valve → chamber pressure loop [s], or ``None``
+    effects : active effects, name → {symbol: SI value} (DESIGN §4)
+    """
+
+    l0: float = 0.394
+    e0: float = 0.0143
+    a_in: float = 2668e-6
+    density: float = 1150.0
+    ei: float = 0.0806
+    ea: float = 308.6
+    p_max: float | None = None
+    pressure_tau: float | None = None
+    effects: dict[str, dict[str, float]] = field(default_factory=dict)
+
+    def __post_init__(self) -> None:
+        for name in ("l0", "e0", "a_in", "density", "ei", "ea"):
+            _check_positive(name, getattr(self, name))
+        for name in ("p_max", "pressure_tau"):
+            if getattr(self, name) is not None:
+                _check_positive(name, getattr(self, name))
+        for name in self.effects:
+            get_effect(name)
+
+    @property
+    def p_max_or_default(self) -> float:
+        """``p_max`` if set, else 30 kPa [Pa]."""
+        return DEFAULT_P_MAX if self.p_max is None else self.p_max
+
+    @property
+    def pressure_tau_or_default(self) -> float:
+        """``pressure_tau`` if set, else 0.5 s."""
+        return DEFAULT_PRESSURE_TAU if self.pressure_tau is None else self.pressure_tau
+
+    def with_effect(self, name: str, values: dict[str, float]) -> "Actuator":
+        """A copy with effect ``name`` switched on at ``values`` (SI, keyed by symbol)."""
+        get_effect(name)
+        return replace(self, effects={**self.effects, name: dict(values)})
+
+    def without_effects(self) -> "Actuator":
+        """A copy with every effect switched off."""
+        return replace(self, effects={})
+
+
+DEFAULT_ACTUATOR = Actuator()
+"""The paper's actuator (Table 1, §6.1)."""
+
+
+def _check_positive(name: str, value: Any) -> None:
+    if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value) or value <= 0:
+        raise ValueError(f"actuator {name} must be a positive finite number, got {value!r}")
+
+
+# public key → (attribute, factor to SI, required)
+_KEYS: dict[str, tuple[str, float, bool]] = {
+    "l0_mm": ("l0", 1e-3, True),
+    "e0_mm": ("e0", 1e-3, True),
+    "a_in_mm2": ("a_in", 1e-6, True),
+    "density_kg_m3": ("density", 1.0, True),
+    "ei_nm2": ("ei", 1.0, False),
+    "ea_n": ("ea", 1.0, False),
+    "p_max_kpa": ("p_max", 1e3, False),
+    "pressure_tau_s": ("pressure_tau", 1.0, False),
+}
+
+
+def actuator_from_dict(data: dict[str, Any], where: str = "actuator") -> Actuator:
+    """Build an :class:`Actuator` from public keys (as in the TOML file), validating them.
+
+    Missing ``ei_nm2``/``ea_n`` take the default actuator's values (they are to be identified).
+    """
+    values: dict[str, Any] = {}
+    effects: dict[str, dict[str, float]] = {}
+    for key, raw in data.items():
+        if key == "effects":
+            if not isinstance(raw, dict):
+                raise ValueError(f"{where}: [effects] must be a table")
+            for name, params in raw.items():
+                try:
+                    get_effect(name)
+                except ValueError as exc:
+                    raise ValueError(f"{where}: {exc}") from None
+                effects[name] = from_public(name, params, where)
+            continue
+        if key not in _KEYS:
+            raise ValueError(f"{where}: unknown key {key!r} (known: {', '.join(list(_KEYS) + ['effects'])})")
+        attr, factor, _ = _KEYS[key]
+        if isinstance(raw, bool) or not isinstance(raw, (int, float)) or not math.isfinite(raw) or raw <= 0:
+            raise ValueError(f"{where}: {key} must be a positive finite number, got {raw!r}")
+        values[attr] = float(raw) * factor
+    missing = [k for k, (_, _, req) in _KEYS.items() if req and _KEYS[k][0] not in values]
+    if missing:
+        raise ValueError(f"{where}: missing {', '.join(missing)}")
+    return Actuator(**values, effects=effects)
+
+
+def load_actuator(path: str | os.PathLike[str]) -> Actuator:
+    """Read and validate an actuator TOML file; errors are ``ValueError`` naming the file."""
+    path = Path(path)
+    try:
+        text = path.read_text(encoding="utf-8")
+    except FileNotFoundError:
+        raise ValueError(f"{path}: no such actuator file") from None
+    except (OSError, UnicodeDecodeError) as exc:
+        raise ValueError(f"{path}: cannot read actuator file ({exc.__class__.__name__})") from None
+    try:
+        data = tomllib.loads(text)
+    except tomllib.TOMLDecodeError as exc:
+        raise ValueError(f"{path}: not valid TOML ({exc})") from None
+    return actuator_from_dict(data, str(path))
+
+
+def actuator_to_toml(act: Actuator, comment: str | None = None) -> str:
+    """The TOML text of ``act`` in public units."""
+    lines = [f"# {line}" for line in (comment or "").splitlines()]
+    for key, (attr, factor, _) in _KEYS.items():
+        v = getattr(act, attr)
+        if v is not None:
+            lines.append(f"{key} = {v / factor!r}")
+    if act.effects:
+        lines += ["", "[effects]"]
+        for name in EFFECT_NAMES:
+            if name in act.effects:
+                pub = to_public(name, act.effects[name])
+                inner = ", ".join(f"{k} = {v!r}" for k, v in pub.items())
+                lines.append(f"{name} = {{ {inner} }}")
+    return "\n".join(lines) + "\n"
+
+
+def write_text_atomic(path: str | os.PathLike[str], text: str) -> None:
+    """Write ``text`` to ``path`` atomically: on failure an existing file is left untouched."""
+    path = Path(path)
+    directory = path.parent if str(path.parent) else Path(".")
+    if not directory.is_dir():
+        raise ValueError(f"{path}: directory {directory} does not exist")
+    fd, tmp = tempfile.mkstemp(dir=directory, prefix=f".{path.name}.", suffix=".tmp")
+    try:
+        with os.fdopen(fd, "w", encoding="utf-8") as fh:
+            fh.write(text)
+        os.replace(tmp, path)
+    except BaseException:
+        try:
+            os.unlink(tmp)
+        except OSError:
+            pass
+        raise
+
+
+def save_actuator(act: Actuator, path: str | os.PathLike[str], comment: str | None = None) -> None:
+    """Write ``act`` as TOML to ``path`` atomically."""
+    write_text_atomic(path, actuator_to_toml(act, comment))

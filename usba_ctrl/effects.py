@@ -1,0 +1,181 @@
+"""The effect registry: physics the paper's base model leaves out (DESIGN §4).
+
+Each effect declares its parameters (public key, unit, bounds, the factor to SI) and how it
+changes the rod equations. The rod model builds its equations as a :class:`RodTerms` and lets
+every effect rewrite it, so an effect is a local change: add an :class:`Effect` to
+:data:`REGISTRY` and the rod, identification and discovery pick it up.
+
+Every effect is always present in the compiled equations; an inactive effect simply gets its
+neutral parameter values, which leave the equations exactly as the base model's.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, replace
+from typing import Any, Callable
+
+import casadi as ca
+
+
+@dataclass(frozen=True)
+class EffectParam:
+    """One parameter of an effect.
+
+    ``symbol`` names it inside the code (values in SI); ``key`` is the public name used in TOML
+    and JSON, in the unit its name carries; ``to_si`` multiplies a public value into SI.
+    ``lower``, ``upper``, ``neutral`` (switches the effect off) and ``typical`` are SI.
+    """
+
+    symbol: str
+    key: str
+    unit: str
+    to_si: float
+    lower: float
+    upper: float
+    neutral: float
+    typical: float
+
+
+@dataclass(frozen=True)
+class RodTerms:
+    """Symbolic pieces of the rod equations that effects may rewrite.
+
+    ``pressure`` drives ``F_p = P·A_in`` and ``M_p = P·A_in·e0``; ``ei`` is the bending
+    stiffness; ``q`` the distributed dead load per reference length (x, y); ``base_angle`` maps
+    the base bending moment ``m(0)`` to ``θ(0)``.
+    """
+
+    pressure: Any
+    ei: Any
+    q: tuple[Any, Any]
+    base_angle: Callable[[Any], Any]
+    gauge_pressure: Any
+    gravity_dir: Any
+    gravity_on: Any
+
+
+@dataclass(frozen=True)
+class Effect:
+    """A named effect: its parameters and how it rewrites :class:`RodTerms`."""
+
+    name: str
+    description: str
+    params: tuple[EffectParam, ...]
+    apply: Callable[[RodTerms, tuple[Any, ...]], RodTerms]
+
+    def neutral(self) -> tuple[float, ...]:
+        """SI parameter values that leave the base model unchanged."""
+        return tuple(p.neutral for p in self.params)
+
+
+def _self_weight(t: RodTerms, v: tuple[Any, ...]) -> RodTerms:
+    (w,) = v
+    w_on = w * t.gravity_on
+    return replace(t, q=(t.q[0] + w_on * ca.cos(t.gravity_dir), t.q[1] + w_on * ca.sin(t.gravity_dir)))
+
+
+def _base_compliance(t: RodTerms, v: tuple[Any, ...]) -> RodTerms:
+    (k,) = v
+    previous = t.base_angle
+    return replace(t, base_angle=lambda m0: previous(m0) + m0 / k)
+
+
+def _pressure_stiffening(t: RodTerms, v: tuple[Any, ...]) -> RodTerms:
+    (beta,) = v  # 1/Pa
+    return replace(t, ei=t.ei * (1 + beta * t.gauge_pressure))
+
+
+def _pressure_threshold(t: RodTerms, v: tuple[Any, ...]) -> RodTerms:
+    (p0,) = v
+    return replace(t, pressure=ca.fmax(t.pressure - p0, 0))
+
+
+REGISTRY: dict[str, Effect] = {
+    e.name: e
+    for e in (
+        Effect(
+            "self_weight",
+            "buoyancy-corrected weight of the silicone, a distributed dead load along gravity",
+            (EffectParam("w", "w_n_per_m", "N/m", 1.0, 0.0, 50.0, 0.0, 1.5),),
+            _self_weight,
+        ),
+        Effect(
+            "base_compliance",
+            "the clamp rotates: θ(0) = m(0)/k_base",
+            (EffectParam("k_base", "k_nm_per_rad", "N·m/rad", 1.0, 1e-3, 1e4, math.inf, 3.0),),
+            _base_compliance,
+        ),
+        Effect(
+            "pressure_stiffening",
+            "bending stiffness grows with pressure: EI_eff = EI·(1 + β·P_kPa)",
+            (EffectParam("beta", "beta_per_kpa", "1/kPa", 1e-3, -5e-5, 1e-3, 0.0, 2e-5),),
+            _pressure_stiffening,
+        ),
+        Effect(
+            "pressure_threshold",
+            "no drive below a threshold: P_eff = max(P − P0, 0)",
+            (EffectParam("p0", "p0_kpa", "kPa", 1e3, 0.0, 20e3, 0.0, 1.2e3),),
+            _pressure_threshold,
+        ),
+    )
+}
+
+EFFECT_NAMES: tuple[str, ...] = tuple(REGISTRY)
+
+
+def get_effect(name: str) -> Effect:
+    """Return the registered effect ``name``; raise ``ValueError`` naming the known ones."""
+    try:
+        return REGISTRY[name]
+    except KeyError:
+        raise ValueError(f"unknown effect {name!r} (known: {', '.join(EFFECT_NAMES)})") from None
+
+
+def n_effect_params() -> int:
+    """Number of effect parameters in the compiled equations (all effects, in registry order)."""
+    return sum(len(e.params) for e in REGISTRY.values())
+
+
+def effect_vector(effects: dict[str, dict[str, float]]) -> list[float]:
+    """SI values of every effect parameter in registry order; inactive effects are neutral.
+
+    ``effects`` maps an effect name to its parameters in SI, keyed by symbol.
+    """
+    out: list[float] = []
+    for name, eff in REGISTRY.items():
+        given = effects.get(name)
+        for p in eff.params:
+            out.append(p.neutral if given is None else float(given[p.symbol]))
+    return out
+
+
+def to_public(name: str, values: dict[str, float]) -> dict[str, float]:
+    """SI values keyed by symbol → public values keyed as in TOML/JSON (DESIGN §4)."""
+    return {p.key: values[p.symbol] / p.to_si for p in get_effect(name).params}
+
+
+def from_public(name: str, values: dict[str, Any], where: str = "") -> dict[str, float]:
+    """Public values (TOML/JSON keys and units) → SI keyed by symbol, validated."""
+    eff = get_effect(name)
+    known = {p.key: p for p in eff.params}
+    prefix = f"{where}: " if where else ""
+    if not isinstance(values, dict):
+        raise ValueError(f"{prefix}effect {name!r} must be a table of parameters")
+    for key in values:
+        if key not in known:
+            raise ValueError(f"{prefix}effect {name!r} has no parameter {key!r} (known: {', '.join(known)})")
+    out: dict[str, float] = {}
+    for key, p in known.items():
+        if key not in values:
+            raise ValueError(f"{prefix}effect {name!r} needs {key!r} [{p.unit}]")
+        v = values[key]
+        if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v):
+            raise ValueError(f"{prefix}effect {name!r}: {key} must be a finite number, got {v!r}")
+        si = float(v) * p.to_si
+        if not p.lower <= si <= p.upper:
+            raise ValueError(
+                f"{prefix}effect {name!r}: {key} = {v} is outside [{p.lower / p.to_si:g}, {p.upper / p.to_si:g}] {p.unit}"
+            )
+        out[p.symbol] = si
+    return out
