@@ -77,14 +77,13 @@ class Actuator:
         return replace(self, effects={})
 
 
-DEFAULT_ACTUATOR = Actuator()
-"""The paper's actuator (Table 1, §6.1)."""
-
-
 def _check_positive(name: str, value: Any) -> None:
     if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value) or value <= 0:
         raise ValueError(f"actuator {name} must be a positive finite number, got {value!r}")
 
+
+DEFAULT_ACTUATOR = Actuator()
+"""The paper's actuator (Table 1, §6.1)."""
 
 # public key → (attribute, factor to SI, required)
 _KEYS: dict[str, tuple[str, float, bool]] = {

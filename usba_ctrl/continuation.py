@@ -1,0 +1,243 @@
+"""The loading path (DESIGN §4) on the rod formulation: Newton, continuation, contact events, folds.
+
+A state is followed quasi-statically: the dead loads are applied at zero pressure, then the
+pressure moves to its target in adaptive steps, each Newton solve starting from the previous
+state. Two events switch the unknowns: a free tip rising through the contact plane (contact
+starts with ``R = 0``) and a contact reaction falling through zero (lift-off). Where a fold ends
+the branch (Newton finds no nearby root, or the root found has lost stability, i.e. the sign of
+``∂μ(l0)/∂μ(0)``), the actuator snaps: the stable root reached by moving on in the direction the
+state was moving is returned.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, replace
+
+import numpy as np
+
+from .actuator import Actuator
+from .equilibrium import Condition
+from .errors import ConvergenceError, NoSolutionError, UsageError
+from .rod import moment_scale, param_vector, rod_function, rod_newton_function
+
+MAX_NEWTON = 25
+TOL_MU = 1e-13  # N·m
+TOL_Y = 1e-13  # m
+MIN_STEP = 1e-3  # Pa
+MAX_STEP = 1000.0  # Pa
+
+
+@dataclass(frozen=True)
+class PathState:
+    """A converged rod state on the loading path.
+
+    ``mode`` is ``"free"`` or ``"contact"``; ``u`` the unknowns (``[μ0]`` or ``[μ0, R]``);
+    ``out`` the rod outputs ``[μ_tip, x_tip, y_tip, θ_tip, length, θ_base]``.
+    """
+
+    mode: str
+    pressure: float
+    u: tuple[float, ...]
+    out: tuple[float, ...]
+    jac: float
+    iterations: int
+    residual: float
+    snapped: bool = False
+
+
+def _c(act: Actuator, cond: Condition, pressure: float, load_scale: float = 1.0) -> np.ndarray:
+    c = param_vector(act, cond, pressure, load_scale)
+    if cond.contact_dy is not None:
+        c = np.append(c, cond.contact_dy)
+    return c
+
+
+def newton(mode: str, u0, c: np.ndarray) -> PathState | None:
+    """Newton on the rod residual from ``u0``; ``None`` if it does not converge."""
+    fn = rod_newton_function(mode == "contact")
+    cc = c if mode == "contact" else c[: fn.size1_in(1)]
+    u = np.array(u0, dtype=float)
+    scale = np.array([TOL_MU, TOL_Y][: u.size])
+    for it in range(MAX_NEWTON):
+        r, J, out = fn(u, cc)
+        r = np.asarray(r).ravel()
+        J = np.asarray(J)
+        if not np.all(np.isfinite(r)) or not np.all(np.isfinite(J)):
+            return None
+        if np.all(np.abs(r) <= scale):
+            return _state(mode, c, u, J, out, it, r)
+        try:
+            du = np.linalg.solve(J, -r)
+        except np.linalg.LinAlgError:
+            return None
+        lim = 0.5 * (abs(u[0]) + 0.05)
+        if abs(du[0]) > lim:
+            du = du * (lim / abs(du[0]))
+        u = u + du
+        if it > 2 and np.all(np.abs(du) <= 1e-15 * (1 + np.abs(u))):
+            r, J, out = fn(u, cc)
+            r = np.asarray(r).ravel()
+            J = np.asarray(J)
+            if np.all(np.abs(r) <= 100 * scale):
+                return _state(mode, c, u, J, out, it, r)
+    return None
+
+
+def _state(mode, c, u, J, out, it, r) -> PathState:
+    out = tuple(float(v) for v in np.asarray(out).ravel())
+    jac = float(J[0, 0]) if mode == "free" else float(np.linalg.det(J))
+    return PathState(mode, float(c[5]), tuple(float(v) for v in u), out, jac, it, float(np.max(np.abs(r))))
+
+
+def apply_loads(act: Actuator, cond: Condition) -> PathState:
+    """The free state at zero pressure with the dead loads ramped on from the straight rod."""
+    alpha = (cond.load * act.l0**2 + _w(act, cond) * act.l0**3) / act.ei
+    n = max(1, int(math.ceil(alpha / 0.5)))
+    state = newton("free", [0.0], _c(act, cond, 0.0, 0.0))
+    for k in range(1, n + 1):
+        nxt = newton("free", state.u, _c(act, cond, 0.0, k / n))
+        if nxt is None:
+            raise ConvergenceError(f"could not apply the load at zero pressure (step {k}/{n})")
+        state = nxt
+    return state
+
+
+def _w(act: Actuator, cond: Condition) -> float:
+    return act.effects.get("self_weight", {}).get("w", 0.0) if cond.gravity_dir is not None else 0.0
+
+
+def follow(act: Actuator, cond: Condition, state: PathState, target: float) -> PathState:
+    """Move ``state`` quasi-statically to pressure ``target`` (up or down), handling events."""
+    p = state.pressure
+    step = min(MAX_STEP, max(abs(target - p), MIN_STEP))
+    prev: PathState | None = None
+    while p != target:
+        direction = 1.0 if target > p else -1.0
+        p_next = target if abs(target - p) <= step else p + direction * step
+        guess = _predict(prev, state, p_next)
+        nxt = newton(state.mode, guess, _c(act, cond, p_next))
+        if nxt is not None and state.mode == "free" and nxt.jac <= 0 < state.jac:
+            nxt = None  # crossed a fold onto the unstable branch
+        if nxt is not None and abs(nxt.out[3] - state.out[3]) > 0.6:
+            nxt = None  # too large a jump for one step: refine
+        if nxt is None:
+            if step > MIN_STEP:
+                step = max(step / 4, MIN_STEP)
+                continue
+            if state.mode != "free":
+                raise ConvergenceError(f"contact branch ends near {p / 1e3:.4g} kPa")
+            trend = state.u[0] - prev.u[0] if prev is not None else 0.0
+            nxt = snap(act, cond, state, p_next, trend)
+        event = _event(cond, state, nxt)
+        if event is not None:
+            nxt = _switch(act, cond, state, nxt, event)
+        prev, state, p = state, nxt, nxt.pressure
+        if nxt.iterations <= 4:
+            step = min(step * 2, MAX_STEP)
+    return state
+
+
+def _predict(prev: PathState | None, state: PathState, p_next: float):
+    if prev is None or prev.mode != state.mode or prev.pressure == state.pressure:
+        return state.u
+    t = (p_next - state.pressure) / (state.pressure - prev.pressure)
+    return tuple(a + t * (a - b) for a, b in zip(state.u, prev.u))
+
+
+def _event(cond: Condition, a: PathState, b: PathState) -> str | None:
+    if cond.contact_dy is None:
+        return None
+    if a.mode == "free" and a.out[2] < cond.contact_dy <= b.out[2]:
+        return "touch"
+    if a.mode == "contact" and b.u[1] < 0:
+        return "lift"
+    return None
+
+
+def _switch(act: Actuator, cond: Condition, a: PathState, b: PathState, event: str) -> PathState:
+    """Locate the event between ``a`` and ``b`` by secant/bisection and carry on in the new mode."""
+    def g(s: PathState) -> float:
+        return s.out[2] - cond.contact_dy if event == "touch" else s.u[1]
+
+    lo, hi = a, b
+    for _ in range(60):
+        ga, gb = g(lo), g(hi)
+        p = hi.pressure - gb * (hi.pressure - lo.pressure) / (gb - ga) if gb != ga else 0.5 * (lo.pressure + hi.pressure)
+        if not min(lo.pressure, hi.pressure) < p < max(lo.pressure, hi.pressure):
+            p = 0.5 * (lo.pressure + hi.pressure)
+        mid = newton(lo.mode, lo.u, _c(act, cond, p))
+        if mid is None:
+            break
+        if abs(g(mid)) < 1e-14 or abs(hi.pressure - lo.pressure) < 1e-9:
+            lo = mid
+            break
+        if (g(mid) < 0) == (ga < 0):
+            lo = mid
+        else:
+            hi = mid
+    onset = lo
+    if event == "touch":
+        start = (onset.u[0], 0.0)
+        new = newton("contact", start, _c(act, cond, onset.pressure))
+        mode = "contact"
+    else:
+        new = newton("free", (onset.u[0],), _c(act, cond, onset.pressure))
+        mode = "free"
+    if new is None:
+        raise ConvergenceError(f"could not switch to the {mode} state at {onset.pressure / 1e3:.4g} kPa")
+    return follow(act, cond, new, b.pressure)
+
+
+def snap(act: Actuator, cond: Condition, state: PathState, pressure: float, trend: float) -> PathState:
+    """The stable free state the actuator snaps to at ``pressure`` after the fold near ``state``.
+
+    ``trend`` is how the base moment was changing along the branch as it ended; the state moves
+    on that way to the nearest stable root.
+    """
+    roots = free_roots(act, cond, pressure)
+    stable = [s for s in roots if s.jac > 0]
+    if not stable:
+        raise ConvergenceError(f"no stable state after the fold near {pressure / 1e3:.4g} kPa")
+    ahead = [s for s in stable if (s.u[0] - state.u[0]) * trend > 0] or stable
+    best = min(ahead, key=lambda s: abs(s.u[0] - state.u[0]))
+    return replace(best, snapped=True)
+
+
+def free_roots(act: Actuator, cond: Condition, pressure: float, n_grid: int = 400) -> list[PathState]:
+    """Every free equilibrium at ``pressure`` found by scanning the base moment ``μ(0)``."""
+    bound = moment_scale(act, cond)
+    grid = np.linspace(-bound, bound, n_grid)
+    c = param_vector(act, cond, pressure)
+    fn = rod_function().map(n_grid)
+    z = np.vstack([grid, np.zeros(n_grid)])
+    mu_tip = np.asarray(fn(z, np.repeat(c[:, None], n_grid, axis=1)))[0]
+    roots: list[PathState] = []
+    for i in np.nonzero(np.sign(mu_tip[:-1]) != np.sign(mu_tip[1:]))[0]:
+        s = newton("free", [0.5 * (grid[i] + grid[i + 1])], c)
+        if s is not None and all(abs(s.u[0] - r.u[0]) > 1e-9 for r in roots):
+            roots.append(s)
+    return roots
+
+
+def check_plane(cond: Condition, state: PathState) -> None:
+    """The contact plane must lie above the loaded tip at zero pressure."""
+    if cond.contact_dy is not None and state.out[2] >= cond.contact_dy:
+        raise UsageError(
+            f"the contact plane y = {cond.contact_dy * 1e3:.4g} mm is not above the tip at zero pressure "
+            f"(y = {state.out[2] * 1e3:.4g} mm)"
+        )
+
+
+def loading_path(act: Actuator, cond: Condition, start: PathState | None = None) -> PathState:
+    """The state reached by the loading path for ``cond`` (from ``start`` along a sweep)."""
+    if start is None:
+        start = apply_loads(act, cond)
+        check_plane(cond, start)
+    state = follow(act, cond, start, cond.pressure)
+    if cond.contact_dy is not None and state.mode != "contact":
+        raise NoSolutionError(
+            f"the tip does not reach the plane y = {cond.contact_dy * 1e3:.4g} mm at "
+            f"{cond.pressure / 1e3:.4g} kPa (free tip y = {state.out[2] * 1e3:.4g} mm)"
+        )
+    return state

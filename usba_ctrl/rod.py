@@ -1,0 +1,152 @@
+"""The rod formulation (DESIGN §2): the planar extensible elastica over reference arc length.
+
+State along ``S ∈ [0, l0]``: ``(θ, x, y, μ)`` with ``μ`` the moment of the distal loads about the
+section. The distal resultant ``n(S) = F_tip + q·(l0 − S)`` is known in closed form (dead loads),
+so a free state has one unknown, the base value ``μ(0)``, and the residual ``μ(l0) = 0``; a
+contact state adds the plane's reaction ``R`` and the residual ``y(l0) = Δy``.
+
+Discretisation: classical fixed-step RK4 with :data:`N_STEPS` steps, unrolled in CasADi SX. The
+ODE is analytic in ``S``, so RK4 converges at fourth order. Measured against DOP853 shooting at
+rtol 1e-13 on heavy type-1/type-2 cases, the worst tip error is 1.0e-8 m at 60 steps,
+2.0e-9 m at 90, 6.3e-10 m at 120 and 4.0e-11 m at 240; 120 steps keep the rod within the 1e-8
+relative agreement with the elliptic form at half the cost of 240 (``tests/test_rod.py`` holds
+that measurement).
+
+Parameter vector ``c`` (all SI), in the order of :data:`PARAM_NAMES`, followed by every effect's
+parameters in registry order (inactive effects at their neutral values).
+"""
+
+from __future__ import annotations
+
+import functools
+
+import casadi as ca
+import numpy as np
+
+from .actuator import Actuator
+from .effects import REGISTRY, RodTerms, effect_vector, n_effect_params
+from .equilibrium import Condition
+
+N_STEPS = 120
+PARAM_NAMES = ("l0", "e0", "a_in", "ei", "ea", "pressure", "fx", "fy", "gravity_dir", "gravity_on")
+N_PARAMS = len(PARAM_NAMES) + n_effect_params()
+OUTPUT_NAMES = ("mu_tip", "x_tip", "y_tip", "theta_tip", "length", "theta_base")
+
+
+def rod_terms(c: ca.SX) -> tuple[RodTerms, dict[str, ca.SX]]:
+    """The base model's terms, rewritten by every registered effect (symbolic in ``c``)."""
+    named = {name: c[i] for i, name in enumerate(PARAM_NAMES)}
+    terms = RodTerms(
+        pressure=named["pressure"],
+        ei=named["ei"],
+        q=(ca.SX(0), ca.SX(0)),
+        base_angle=lambda m0: 0,
+        gauge_pressure=named["pressure"],
+        gravity_dir=named["gravity_dir"],
+        gravity_on=named["gravity_on"],
+    )
+    k = len(PARAM_NAMES)
+    for eff in REGISTRY.values():
+        vals = tuple(c[k + j] for j in range(len(eff.params)))
+        k += len(eff.params)
+        terms = eff.apply(terms, vals)
+    return terms, named
+
+
+def _integrate(z: ca.SX, c: ca.SX, n_steps: int, keep_curve: bool):
+    terms, p = rod_terms(c)
+    mu0, reaction = z[0], z[1]
+    fp = terms.pressure * p["a_in"]
+    mp = fp * p["e0"]
+    ei, ea, l0 = terms.ei, p["ea"], p["l0"]
+    qx, qy = terms.q
+    ftx, fty = p["fx"], p["fy"] - reaction
+    h = l0 / n_steps
+
+    def rhs(S, st):
+        th, _, _, mu = st[0], st[1], st[2], st[3]
+        cth, sth = ca.cos(th), ca.sin(th)
+        nx = ftx + qx * (l0 - S)
+        ny = fty + qy * (l0 - S)
+        stretch = 1 + (fp + nx * cth + ny * sth) / ea
+        return ca.vertcat(stretch * (mp + mu) / ei, stretch * cth, stretch * sth,
+                          -stretch * (cth * ny - sth * nx), stretch)
+
+    th0 = terms.base_angle(mp + mu0)
+    st = ca.vertcat(th0, 0, 0, mu0, 0)
+    curve = [st]
+    for i in range(n_steps):
+        S = i * h
+        k1 = rhs(S, st)
+        k2 = rhs(S + h / 2, st + h / 2 * k1)
+        k3 = rhs(S + h / 2, st + h / 2 * k2)
+        k4 = rhs(S + h, st + h * k3)
+        st = st + h / 6 * (k1 + 2 * k2 + 2 * k3 + k4)
+        if keep_curve:
+            curve.append(st)
+    out = ca.vertcat(st[3], st[1], st[2], st[0], st[4], th0)
+    return out, curve, (mp, ei)
+
+
+@functools.lru_cache(maxsize=None)
+def rod_function(n_steps: int = N_STEPS) -> ca.Function:
+    """``rod(z=[μ0, R], c) → [μ_tip, x_tip, y_tip, θ_tip, length, θ_base]`` (CasADi SX)."""
+    z = ca.SX.sym("z", 2)
+    c = ca.SX.sym("c", N_PARAMS)
+    out, _, _ = _integrate(z, c, n_steps, keep_curve=False)
+    return ca.Function("rod", [z, c], [out], ["z", "c"], ["out"])
+
+
+@functools.lru_cache(maxsize=None)
+def rod_curve_function(n_steps: int = N_STEPS) -> ca.Function:
+    """``rod_curve(z, c) → (n_steps+1) × 5`` nodes ``[θ, x, y, μ, s]`` from base to tip."""
+    z = ca.SX.sym("z", 2)
+    c = ca.SX.sym("c", N_PARAMS)
+    _, curve, (mp, ei) = _integrate(z, c, n_steps, keep_curve=True)
+    nodes = ca.horzcat(*curve).T
+    kappa = (mp + nodes[:, 3]) / ei
+    return ca.Function("rod_curve", [z, c], [ca.horzcat(nodes, kappa)], ["z", "c"], ["nodes"])
+
+
+@functools.lru_cache(maxsize=None)
+def rod_newton_function(contact: bool, n_steps: int = N_STEPS) -> ca.Function:
+    """Residual and Jacobian in the unknowns, in one call.
+
+    Free: unknowns ``[μ0]``, residual ``[μ_tip]``. Contact: unknowns ``[μ0, R]``, residual
+    ``[μ_tip, y_tip − Δy]`` with ``Δy`` appended to ``c``.
+    """
+    c = ca.SX.sym("c", N_PARAMS)
+    if contact:
+        u = ca.SX.sym("u", 2)
+        dy = ca.SX.sym("dy")
+        out, _, _ = _integrate(u, c, n_steps, keep_curve=False)
+        r = ca.vertcat(out[0], out[2] - dy)
+        cc = ca.vertcat(c, dy)
+    else:
+        u = ca.SX.sym("u", 1)
+        out, _, _ = _integrate(ca.vertcat(u, 0), c, n_steps, keep_curve=False)
+        r = out[0:1]
+        cc = c
+    return ca.Function("rod_newton", [u, cc], [r, ca.jacobian(r, u), out], ["u", "c"], ["r", "J", "out"])
+
+
+def param_vector(act: Actuator, cond: Condition, pressure: float | None = None, load_scale: float = 1.0) -> np.ndarray:
+    """The numeric ``c`` for ``act`` under ``cond``; ``load_scale`` scales tip and distributed loads."""
+    fx, fy = cond.tip_force
+    g = cond.gravity_dir
+    effects = dict(act.effects)
+    if load_scale != 1.0 and "self_weight" in effects:
+        effects["self_weight"] = {"w": effects["self_weight"]["w"] * load_scale}
+    base = [act.l0, act.e0, act.a_in, act.ei, act.ea,
+            cond.pressure if pressure is None else pressure,
+            fx * load_scale, fy * load_scale,
+            0.0 if g is None else g, 0.0 if g is None else 1.0]
+    return np.array(base + effect_vector(effects), dtype=float)
+
+
+def moment_scale(act: Actuator, cond: Condition) -> float:
+    """A bound on the base moment |μ(0)| from the dead loads alone [N·m]."""
+    w = act.effects.get("self_weight", {}).get("w", 0.0) if cond.gravity_dir is not None else 0.0
+    stretch = 1.6
+    return (cond.load + w * act.l0 / 2) * act.l0 * stretch + 1e-12
+

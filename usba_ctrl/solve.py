@@ -1,0 +1,175 @@
+"""Free and contact equilibria: the public ``solve`` and ``solve_sweep``.
+
+``method="rod"`` follows the loading path on the rod ODE (:mod:`usba_ctrl.continuation`).
+``method="elliptic"`` solves the paper's elliptic-integral equations (:mod:`usba_ctrl.elliptic`)
+for the same branch: the rod's loading path picks the branch and shape type, then Newton on the
+elliptic unknowns (tip angle, and contact force) converges to the elliptic form's own root. It
+applies to tip loads only (no ``self_weight`` in plane, no ``base_compliance``).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import replace
+from typing import Sequence
+
+import numpy as np
+
+from .actuator import DEFAULT_ACTUATOR, Actuator
+from .continuation import PathState, loading_path
+from .equilibrium import HANGING, Condition, Equilibrium
+from .errors import ConvergenceError, NoSolutionError, UsageError
+from .rod import param_vector, rod_curve_function
+
+METHODS = ("rod", "elliptic")
+
+
+def solve(
+    pressure: float,
+    load: float = 0.0,
+    load_dir: float = HANGING,
+    contact_dy: float | None = None,
+    gravity_dir: float | None = None,
+    *,
+    actuator: Actuator = DEFAULT_ACTUATOR,
+    method: str = "rod",
+) -> Equilibrium:
+    """Solve the static state of ``actuator`` (all SI).
+
+    Parameters
+    ----------
+    pressure : driving pressure [Pa]
+    load, load_dir : tip dead force [N] and its direction [rad] (−π/2 hangs)
+    contact_dy : a frictionless plane ``y = contact_dy`` [m] the tip presses on, or ``None``
+    gravity_dir : in-plane gravity direction [rad] for ``self_weight``, or ``None``
+    actuator : the actuator (default: the paper's)
+    method : ``"rod"`` or ``"elliptic"``
+
+    Returns
+    -------
+    Equilibrium
+        The converged state with its shape; raises :class:`NoSolutionError` if the state does not
+        exist and :class:`ConvergenceError` if a solver fails (never an unconverged answer).
+    """
+    cond = Condition(pressure, load, load_dir, contact_dy, gravity_dir)
+    return solve_condition(actuator, cond, method=method)
+
+
+def solve_condition(act: Actuator, cond: Condition, *, method: str = "rod", start: PathState | None = None) -> Equilibrium:
+    """:func:`solve` for a :class:`Condition`, optionally continuing from ``start``."""
+    check_method(act, cond, method)
+    state = loading_path(act, cond, start)
+    eq = equilibrium_from_state(act, cond, state)
+    if method == "elliptic":
+        from .elliptic import refine_elliptic
+
+        eq = refine_elliptic(act, cond, eq)
+    return eq
+
+
+def solve_sweep(act: Actuator, conds: Sequence[Condition], *, method: str = "rod") -> list[Equilibrium | Exception]:
+    """Follow a sweep row by row (DESIGN §4), each row starting from the previous row's state.
+
+    A row without a solution yields its exception (:class:`NoSolutionError`,
+    :class:`ConvergenceError`) in place of an :class:`Equilibrium`; the next row then continues
+    from the last state that existed.
+    """
+    results: list[Equilibrium | Exception] = []
+    state: PathState | None = None
+    for cond in conds:
+        check_method(act, cond, method)
+        try:
+            # a contact row whose tip is still free continues in free mode until it touches
+            new = loading_path(act, cond, state)
+            eq = equilibrium_from_state(act, cond, new)
+            if method == "elliptic":
+                from .elliptic import refine_elliptic
+
+                eq = refine_elliptic(act, cond, eq)
+            state = new
+            results.append(eq)
+        except NoSolutionError as exc:
+            results.append(exc)
+            state = _free_state_at(act, cond, state)
+        except ConvergenceError as exc:
+            results.append(exc)
+    return results
+
+
+def _free_state_at(act: Actuator, cond: Condition, state: PathState | None) -> PathState | None:
+    """The free state at ``cond.pressure`` (a contact row that did not touch): the next row starts here."""
+    free_cond = replace(cond, contact_dy=None)
+    try:
+        return loading_path(act, free_cond, state)
+    except (NoSolutionError, ConvergenceError):
+        return None
+
+
+def check_method(act: Actuator, cond: Condition, method: str) -> None:
+    """Raise :class:`UsageError` if ``method`` is unknown or cannot represent ``act``/``cond``."""
+    if method not in METHODS:
+        raise UsageError(f"unknown method {method!r} (choose from {', '.join(METHODS)})")
+    if method == "elliptic":
+        if "self_weight" in act.effects and cond.gravity_dir is not None and act.effects["self_weight"]["w"] != 0:
+            raise UsageError("the elliptic form covers tip loads only: self_weight needs --method rod")
+        if "base_compliance" in act.effects:
+            raise UsageError("the elliptic form assumes a rigid clamp: base_compliance needs --method rod")
+
+
+def equilibrium_from_state(act: Actuator, cond: Condition, state: PathState) -> Equilibrium:
+    """The :class:`Equilibrium` (with its shape) of a converged rod state."""
+    u = (state.u[0], state.u[1] if state.mode == "contact" else 0.0)
+    c = param_vector(act, cond, cond.pressure)
+    nodes = np.asarray(rod_curve_function()(np.array(u), c))
+    theta, x, y, mu, s_def, kappa = nodes.T
+    s_ref = np.linspace(0.0, act.l0, nodes.shape[0])
+    reaction = u[1]
+    fx, fy = cond.tip_force
+    w = act.effects.get("self_weight", {}).get("w", 0.0) if cond.gravity_dir is not None else 0.0
+    gx, gy = (math.cos(cond.gravity_dir), math.sin(cond.gravity_dir)) if cond.gravity_dir is not None else (0.0, 0.0)
+    total = (fx + w * gx * act.l0, fy - reaction + w * gy * act.l0)
+    loaded = cond.load != 0 or w != 0 or reaction != 0
+    notes = ("snapped through a fold on the loading path",) if state.snapped else ()
+    return Equilibrium(
+        condition=cond,
+        tip_x=float(x[-1]),
+        tip_y=float(y[-1]),
+        tip_angle=float(theta[-1]),
+        length=float(s_def[-1]),
+        shape_type=shape_type(kappa, loaded),
+        s_ref=s_ref,
+        x=x,
+        y=y,
+        theta=theta,
+        method="rod",
+        iterations=state.iterations,
+        residual=state.residual,
+        converged=True,
+        base_moment=-float(u[0]),
+        base_force=(-total[0], -total[1]),
+        unknowns=tuple(state.u),
+        force=float(reaction) if state.mode == "contact" else None,
+        contact_angle=float(theta[-1]) if state.mode == "contact" else None,
+        notes=notes,
+    )
+
+
+def shape_type(kappa: np.ndarray, loaded: bool) -> str:
+    """``arc`` without external load; ``type2`` if the curvature changes sign inside the beam."""
+    if not loaded:
+        return "arc"
+    inner = kappa[1:-1]
+    scale = max(float(np.max(np.abs(kappa))), 1e-300)
+    has_neg = np.any(inner < -1e-9 * scale)
+    has_pos = np.any(inner > 1e-9 * scale)
+    return "type2" if has_neg and has_pos else "type1"
+
+
+def require_solution(result: Equilibrium | Exception) -> Equilibrium:
+    """Return ``result`` or raise it."""
+    if isinstance(result, Exception):
+        raise result
+    return result
+
+
+__all__ = ["solve", "solve_condition", "solve_sweep", "Equilibrium", "Condition", "NoSolutionError", "ConvergenceError"]
