@@ -1,0 +1,241 @@
+"""The paper's elliptic-integral form (§3; DESIGN §2) in CasADi, for tip loads.
+
+With a resultant tip force ``F`` at direction ``ψ`` and ``κ_t = M_p/EI``, the first integral is
+``κ² = C + (4F/EI) sin²u`` with ``u = (ϑ − ψ)/2`` and ``C = κ_t² + (2F/EI)(cos(θ_t − ψ) − 1)``.
+
+* ``C > 0`` (non-inflectional, κ > 0 throughout), integrated in ``u`` over ``[u0, u_t]``:
+  ``s = (2/√C) F``, ``S = EA/(EA+F_p+F)·(2/√C) Π(n)``, ``∫cos(ϑ−ψ)ds = (2/√C)(F − 2D)`` with
+  ``m = −4F/(EI·C)``, ``n = 2F/(EA+F+F_p)`` and ``D = (F − E)/m`` taken directly, and
+  ``∫sin(ϑ−ψ)ds = 4(sin²u_t − sin²u0)/(κ_t + κ0)``. Nothing divides by ``F``, so the ``F → 0``
+  limit (the pure-pressure arc) is exact.
+* ``C < 0`` (inflectional), the substitution ``cos u = k sin φ``, ``k² = 1 + C·EI/(4F)``, gives
+  ``κ = 2k√(F/EI) cos φ``: the curvature changes sign where φ passes π/2, and the integrands in φ
+  are smooth through the inflection. ``φ`` at each end follows from ``sin φ = cos u/k`` and
+  ``cos φ = κ/(2k√(F/EI))``; the sign of the base curvature picks the branch (``base_sign``:
+  +1 is the paper's type 1 when κ_t > 0, −1 its type 2).
+
+The unknown tip angle solves ``S(θ_t) = l0``; contact adds the plane's reaction ``R`` and
+``y_t = Δy``. The elliptic integrals are Gauss–Legendre quadratures
+(:mod:`usba_ctrl.elliptic_integrals`).
+"""
+
+from __future__ import annotations
+
+import functools
+import math
+from dataclasses import dataclass, replace
+
+import casadi as ca
+import numpy as np
+
+from .actuator import Actuator
+from .effects import REGISTRY
+from .elliptic_integrals import integrals
+from .equilibrium import Condition, Equilibrium
+from .errors import ConvergenceError
+
+TINY = 1e-300
+N_CURVE = 101
+
+
+def _pieces(th_t, F, psi, fp, mp, ei, ea, base_sign: int, frac=1.0):
+    """Symbolic ``(S, s, x, y, θ, valid)`` of the section at fraction ``frac`` of the parameter range."""
+    kt = mp / ei
+    u0 = -psi / 2
+    ut = (th_t - psi) / 2
+    C = kt**2 + (2 * F / ei) * (ca.cos(th_t - psi) - 1)
+    ncar = 2 * F / (ea + F + fp)
+    fac = ea / (ea + fp + F)
+
+    # family C > 0, integrated in u
+    Ca = ca.fmax(C, TINY)
+    a = ca.sqrt(Ca)
+    m = -4 * F / (ei * Ca)
+    u_end = u0 + frac * (ut - u0)
+    Fa, _, Pa, Da = integrals(u0, u_end, m, ncar)
+    k0a = ca.sqrt(ca.fmax(Ca + (4 * F / ei) * ca.sin(u0) ** 2, 0))
+    k_end_a = ca.sqrt(ca.fmax(Ca + (4 * F / ei) * ca.sin(u_end) ** 2, 0))
+    sA = 2 / a * Fa
+    SA = fac * 2 / a * Pa
+    xsA = 2 / a * (Fa - 2 * Da)
+    ysA = 4 * (ca.sin(u_end) ** 2 - ca.sin(u0) ** 2) / (k_end_a + k0a)
+    thA = psi + 2 * u_end
+    validA = ca.logic_and(C > 0, ca.logic_and(ut > u0, base_sign > 0))
+
+    # family C < 0, integrated in φ
+    Fb = ca.fmax(F, TINY)
+    root = ca.sqrt(Fb / ei)
+    k2 = ca.fmin(ca.fmax(1 + C * ei / (4 * Fb), 1e-30), 1 - 1e-16)
+    k = ca.sqrt(k2)
+    sig = ca.sign(ca.sin(u0))
+    k0sq = ca.fmax(C + (4 * F / ei) * ca.sin(u0) ** 2, 0)
+    phi_t = ca.atan2(ca.cos(ut), kt / (2 * root))
+    phi_0 = ca.atan2(ca.cos(u0), base_sign * ca.sqrt(k0sq) / (2 * root))
+    if base_sign < 0:
+        phi_0 = ca.if_else(sig * phi_0 < 0, phi_0 + sig * 2 * math.pi, phi_0)
+    phi_end = phi_0 + frac * (phi_t - phi_0)
+    nprime = -ncar * k2 / (1 - ncar)
+    Fbi, _, Pbi, Dbi = integrals(phi_0, phi_end, k2, nprime)
+    r = 1 / root
+    sB = -sig * r * Fbi
+    SB = -sig * fac / (1 - ncar) * r * Pbi
+    xsB = -sig * r * (2 * k2 * Dbi - Fbi)
+    ysB = 2 * k * r * (ca.cos(phi_end) - ca.cos(phi_0))
+    thB = psi + 2 * sig * ca.acos(ca.fmin(ca.fmax(k * ca.sin(phi_end), -1), 1))
+    ordered = (phi_0 - phi_t) * sig > 0
+    validB = ca.logic_and(C < 0, ca.logic_and(sig * ca.sin(ut) > 0, ordered))
+
+    fam_a = C > 0
+    S = ca.if_else(fam_a, SA, SB)
+    s = ca.if_else(fam_a, sA, sB)
+    xs = ca.if_else(fam_a, xsA, xsB)
+    ys = ca.if_else(fam_a, ysA, ysB)
+    th = ca.if_else(fam_a, thA, thB)
+    valid = ca.if_else(fam_a, validA, validB)
+    x = ca.cos(psi) * xs - ca.sin(psi) * ys
+    y = ca.sin(psi) * xs + ca.cos(psi) * ys
+    return S, s, x, y, th, valid, C
+
+
+def _load(u, p, contact: bool):
+    """Resultant tip force magnitude and direction from the dead load and, in contact, ``R``."""
+    fx, fy = p[6], p[7]
+    if not contact:
+        return ca.sqrt(fx**2 + fy**2), ca.atan2(fy, fx)
+    R = u[1]
+    return ca.sqrt(fx**2 + (fy - R) ** 2), ca.atan2(fy - R, fx)
+
+
+# p = [l0, fp, mp, ei, ea, |F_dead| (unused), fx, fy, dy]
+@functools.lru_cache(maxsize=None)
+def elliptic_function(contact: bool, base_sign: int, pure_contact: bool = False) -> ca.Function:
+    """``(u, p) → (r, J, out)``: residual, its Jacobian and ``[S, s, x, y, θ_t, valid, C]``.
+
+    Free: ``u = [θ_t]``, ``r = [S − l0]``. Contact: ``u = [θ_t, R]``, ``r = [S − l0, y − Δy]``.
+    ``pure_contact`` (no dead load) uses ``F = R``, ``ψ = −π/2`` exactly, smooth at ``R = 0``.
+    """
+    u = ca.SX.sym("u", 2 if contact else 1)
+    p = ca.SX.sym("p", 9)
+    l0, fp, mp, ei, ea = p[0], p[1], p[2], p[3], p[4]
+    if pure_contact:
+        F, psi = u[1], -math.pi / 2 + 0 * u[1]
+    else:
+        F, psi = _load(u, p, contact)
+    S, s, x, y, th, valid, C = _pieces(u[0], F, psi, fp, mp, ei, ea, base_sign)
+    r = ca.vertcat(S - l0, y - p[8]) if contact else S - l0
+    out = ca.vertcat(S, s, x, y, th, valid, C)
+    return ca.Function("elliptic", [u, p], [r, ca.jacobian(r, u), out], ["u", "p"], ["r", "J", "out"])
+
+
+@functools.lru_cache(maxsize=None)
+def elliptic_curve_function(contact: bool, base_sign: int, pure_contact: bool = False, n: int = N_CURVE) -> ca.Function:
+    """``(u, p) → n × 5`` nodes ``[S, s, x, y, θ]`` from base to tip."""
+    u = ca.SX.sym("u", 2 if contact else 1)
+    p = ca.SX.sym("p", 9)
+    frac = ca.SX.sym("frac")
+    fp, mp, ei, ea = p[1], p[2], p[3], p[4]
+    if pure_contact:
+        F, psi = u[1], -math.pi / 2 + 0 * u[1]
+    else:
+        F, psi = _load(u, p, contact)
+    S, s, x, y, th, _, _ = _pieces(u[0], F, psi, fp, mp, ei, ea, base_sign, frac)
+    one = ca.Function("node", [u, p, frac], [ca.horzcat(S, s, x, y, th)])
+    fr = np.linspace(0.0, 1.0, n)
+    rows = [one(u, p, f) for f in fr]
+    return ca.Function("elliptic_curve", [u, p], [ca.vertcat(*rows)])
+
+
+def elliptic_params(act: Actuator, cond: Condition, pressure: float | None = None) -> np.ndarray:
+    """The numeric ``p`` of the elliptic functions (pressure effects applied)."""
+    P = cond.pressure if pressure is None else pressure
+    p_eff, ei = effective_pressure_and_ei(act, P)
+    fx, fy = cond.tip_force
+    dy = 0.0 if cond.contact_dy is None else cond.contact_dy
+    return np.array([act.l0, p_eff * act.a_in, p_eff * act.a_in * act.e0, ei, act.ea, cond.load, fx, fy, dy])
+
+
+def effective_pressure_and_ei(act: Actuator, P: float) -> tuple[float, float]:
+    """Driving pressure and bending stiffness after the pressure effects (threshold, stiffening)."""
+    p_eff, ei = P, act.ei
+    if "pressure_threshold" in act.effects:
+        p_eff = max(P - act.effects["pressure_threshold"]["p0"], 0.0)
+    if "pressure_stiffening" in act.effects:
+        ei = act.ei * (1 + act.effects["pressure_stiffening"]["beta"] * P)
+    return p_eff, ei
+
+
+@dataclass(frozen=True)
+class EllipticSolution:
+    """A root of the elliptic equations."""
+
+    u: tuple[float, ...]
+    out: tuple[float, ...]
+    iterations: int
+    residual: float
+
+
+def newton_elliptic(act: Actuator, cond: Condition, u0, base_sign: int, max_iter: int = 40) -> EllipticSolution:
+    """Newton on the elliptic residual from ``u0``; raises :class:`ConvergenceError` on failure."""
+    contact = cond.contact_dy is not None
+    pure = contact and cond.load == 0
+    fn = elliptic_function(contact, base_sign, pure)
+    p = elliptic_params(act, cond)
+    u = np.array(u0, dtype=float)
+    tol = np.array([1e-14, 1e-14][: u.size])
+    for it in range(max_iter):
+        r, J, out = fn(u, p)
+        r = np.asarray(r).ravel()
+        J = np.asarray(J)
+        if np.all(np.abs(r) <= tol) or (it > 3 and np.all(np.abs(r) <= 1e3 * tol) and np.max(np.abs(du)) < 1e-13):
+            out = np.asarray(out).ravel()
+            if out[5] < 0.5:
+                raise ConvergenceError("the elliptic root lies outside its shape family")
+            return EllipticSolution(tuple(u), tuple(out), it, float(np.max(np.abs(r))))
+        if not (np.all(np.isfinite(r)) and np.all(np.isfinite(J))):
+            raise ConvergenceError("elliptic residual is not finite")
+        try:
+            du = np.linalg.solve(J, -r)
+        except np.linalg.LinAlgError:
+            raise ConvergenceError("singular elliptic Jacobian") from None
+        if abs(du[0]) > 0.3:
+            du = du * (0.3 / abs(du[0]))
+        u = u + du
+    raise ConvergenceError(f"elliptic Newton did not converge in {max_iter} iterations")
+
+
+def refine_elliptic(act: Actuator, cond: Condition, eq: Equilibrium) -> Equilibrium:
+    """Solve the elliptic equations on the branch of the rod state ``eq`` and return their state."""
+    for name in act.effects:
+        if name not in ("pressure_threshold", "pressure_stiffening", "self_weight"):
+            raise ConvergenceError(f"the elliptic form does not model {name}")
+    kappa0 = eq.theta[1] - eq.theta[0]
+    base_sign = 1 if kappa0 >= 0 else -1
+    contact = cond.contact_dy is not None
+    u0 = (eq.tip_angle, eq.force) if contact else (eq.tip_angle,)
+    sol = newton_elliptic(act, cond, u0, base_sign)
+    return equilibrium_from_elliptic(act, cond, sol, base_sign, eq.shape_type, eq.notes)
+
+
+def equilibrium_from_elliptic(act: Actuator, cond: Condition, sol: EllipticSolution, base_sign: int,
+                              shape_type: str, notes: tuple[str, ...] = ()) -> Equilibrium:
+    """The :class:`Equilibrium` of an elliptic root, with its neutral-axis curve."""
+    contact = cond.contact_dy is not None
+    pure = contact and cond.load == 0
+    p = elliptic_params(act, cond)
+    nodes = np.asarray(elliptic_curve_function(contact, base_sign, pure)(np.array(sol.u), p))
+    S, s, x, y, th = nodes.T
+    _, s_t, x_t, y_t, th_t, _, _ = sol.out
+    fx, fy = cond.tip_force
+    R = sol.u[1] if contact else 0.0
+    total = (fx, fy - R)
+    mu0 = x_t * total[1] - y_t * total[0]
+    return Equilibrium(
+        condition=cond, tip_x=x_t, tip_y=y_t, tip_angle=th_t, length=s_t, shape_type=shape_type,
+        s_ref=S, x=x, y=y, theta=th, method="elliptic", iterations=sol.iterations, residual=sol.residual,
+        converged=True, base_moment=-mu0, base_force=(-total[0], -total[1]), unknowns=sol.u,
+        force=R if contact else None, contact_angle=th_t if contact else None, notes=notes,
+    )
+
+
+__all__ = ["elliptic_function", "newton_elliptic", "refine_elliptic", "effective_pressure_and_ei"]
+_ = (REGISTRY, replace)
