@@ -7,6 +7,7 @@ tight tolerance) and its own root finder. Used only by the tests.
 from __future__ import annotations
 
 import math
+import warnings
 
 import numpy as np
 from scipy.integrate import solve_ivp
@@ -39,7 +40,9 @@ def free_state(mu_guess, **kw):
     def res(v):
         return [shoot(v[0], 0.0, **kw).y[3, -1]]
 
-    mu0 = fsolve(res, [mu_guess], xtol=1e-14, full_output=False)[0]
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", RuntimeWarning)  # "not making progress" = at round-off
+        mu0 = fsolve(res, [mu_guess], xtol=1e-14)[0]
     st = shoot(mu0, 0.0, **kw).y[:, -1]
     return {"theta": st[0], "x": st[1], "y": st[2], "length": st[4]}, mu0
 
@@ -50,6 +53,8 @@ def contact_state(mu_guess, r_guess, dy, **kw):
         st = shoot(v[0], v[1], **kw).y[:, -1]
         return [st[3], st[2] - dy]
 
-    mu0, r = fsolve(res, [mu_guess, r_guess], xtol=1e-14)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", RuntimeWarning)
+        mu0, r = fsolve(res, [mu_guess, r_guess], xtol=1e-14)
     st = shoot(mu0, r, **kw).y[:, -1]
     return {"theta": st[0], "x": st[1], "y": st[2], "length": st[4], "force": r}, (mu0, r)

@@ -378,7 +378,11 @@ def parse_log(text: str, name: str = "<log>") -> ExperimentLog:
         except StopIteration:
             break
         except csv.Error as exc:
-            raise LogError(name, f"not valid CSV ({exc})", reader.line_num or start, 1, None) from None
+            line = reader.line_num or start
+            field = _quoted_field(text, line)
+            raise LogError(
+                name, f"not valid CSV ({exc})", line, field, HEADER[field - 1] if field <= len(HEADER) else None
+            ) from None
         last = reader.line_num
         if not record:  # a blank line
             continue
@@ -393,6 +397,13 @@ def parse_log(text: str, name: str = "<log>") -> ExperimentLog:
     if not rows:
         raise LogError(name, "no data rows after the header", last + 1, 1, HEADER[0])
     return ExperimentLog(name, tuple(rows))
+
+
+def _quoted_field(text: str, line: int) -> int:
+    """The 1-based field of ``line`` that holds the first quote (where CSV parsing fails)."""
+    lines = text.splitlines()
+    cells = lines[line - 1].split(",") if 0 < line <= len(lines) else []
+    return next((k + 1 for k, c in enumerate(cells) if '"' in c), 1)
 
 
 def _check_header(cells: list[str], name: str, line: int) -> None:

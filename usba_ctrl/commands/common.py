@@ -53,18 +53,18 @@ def add_actuator_options(p: argparse.ArgumentParser) -> None:
 def add_log_option(p: argparse.ArgumentParser, command: str) -> None:
     """``--log [RUN.rrd]``: a rerun recording (default ``logs/<command>-<timestamp>.rrd``)."""
     p.add_argument(
-        "--log", nargs="?", const="", default=None, metavar="RUN.rrd",
+        "--log", dest="record", nargs="?", const="", default=None, metavar="RUN.rrd",
         help=f"write a rerun recording (default path: logs/{command}-<timestamp>.rrd)",
     )
 
 
 def log_path(args: argparse.Namespace, command: str) -> Path | None:
     """The recording path asked for by ``--log``, or ``None``."""
-    if args.log is None:
+    if args.record is None:
         return None
-    if args.log == "":
+    if args.record == "":
         return Path("logs") / f"{command}-{time.strftime('%Y%m%d-%H%M%S')}.rrd"
-    return Path(args.log)
+    return Path(args.record)
 
 
 def actuator_from_args(args: argparse.Namespace) -> Actuator:

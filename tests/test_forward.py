@@ -1,0 +1,196 @@
+"""The forward model against references it was not derived from (issue: forward static model)."""
+
+from __future__ import annotations
+
+import math
+from dataclasses import replace
+
+import numpy as np
+import pytest
+from hypothesis import given, settings, strategies as st
+from scipy.integrate import simpson
+from scipy.optimize import brentq
+
+from reference import contact_state, free_state
+from usba_ctrl import rod
+from usba_ctrl.actuator import DEFAULT_ACTUATOR as ACT
+from usba_ctrl.equilibrium import Condition
+from usba_ctrl.errors import NoSolutionError
+from usba_ctrl.solve import solve
+
+INEXTENSIBLE = replace(ACT, ea=1e13)
+GEOM = dict(l0=ACT.l0, e0=ACT.e0, a_in=ACT.a_in, ei=ACT.ei, ea=ACT.ea)
+
+# Mattiasson (1981), Table: inextensible cantilever, vertical tip load, alpha = F L^2 / EI
+MATTIASSON = [(1, 0.30172, 0.05643), (2, 0.49346, 0.16064), (5, 0.71379, 0.38763), (10, 0.81061, 0.55500)]
+
+
+@pytest.mark.parametrize("method", ["rod", "elliptic"])
+@pytest.mark.parametrize("alpha,v,h", MATTIASSON)
+def test_mattiasson_table(method, alpha, v, h):
+    act = INEXTENSIBLE
+    eq = solve(0.0, alpha * act.ei / act.l0**2, -math.pi / 2, actuator=act, method=method)
+    # the table has five decimals: agreement to within its rounding (plus 1e-6 model error)
+    assert abs(-eq.tip_y / act.l0 - v) < 6e-6
+    assert abs((act.l0 - eq.tip_x) / act.l0 - h) < 6e-6
+
+
+@pytest.mark.parametrize("method", ["rod", "elliptic"])
+@pytest.mark.parametrize("p_kpa", [0.5, 4.0, 10.0, 16.0])
+def test_pure_pressure_is_circular_arc(method, p_kpa):
+    P = p_kpa * 1e3
+    eq = solve(P, method=method)
+    kappa = P * ACT.a_in * ACT.e0 / ACT.ei
+    ld = ACT.l0 * (1 + P * ACT.a_in / ACT.ea)
+    assert eq.length == pytest.approx(ld, abs=1e-10)
+    assert eq.tip_angle == pytest.approx(kappa * ld, abs=1e-10)
+    assert eq.tip_x == pytest.approx(math.sin(kappa * ld) / kappa, abs=1e-10)
+    assert eq.tip_y == pytest.approx((1 - math.cos(kappa * ld)) / kappa, abs=1e-10)
+    # every shape point lies on the circle of radius 1/kappa centred at (0, 1/kappa)
+    r = np.hypot(eq.x, eq.y - 1 / kappa)
+    assert np.max(np.abs(r - 1 / kappa)) < 1e-10
+    assert eq.shape_type == "arc"
+
+
+def _random_cases(seed, n):
+    rng = np.random.default_rng(seed)
+    cases = []
+    for _ in range(n):
+        cases.append((rng.uniform(0.5e3, 14e3), rng.uniform(0.05, 2.0), rng.uniform(-math.pi, math.pi)))
+    return cases
+
+
+def test_formulations_agree_on_random_tip_loads():
+    seen = set()
+    for P, F, psi in _random_cases(7, 14) + [(3e3, 0.49, -math.pi / 2), (12e3, 3.0, -2.5)]:
+        try:
+            r = solve(P, F, psi)
+        except NoSolutionError:
+            continue
+        e = solve(P, F, psi, method="elliptic")
+        seen.add(r.shape_type)
+        scale = math.hypot(r.tip_x, r.tip_y)
+        assert math.hypot(e.tip_x - r.tip_x, e.tip_y - r.tip_y) < 1e-8 * scale
+        assert abs(e.tip_angle - r.tip_angle) < 1e-8 * max(1, abs(r.tip_angle))
+        assert abs(e.length - r.length) < 1e-8 * r.length
+    assert {"type1", "type2"} <= seen
+
+
+@pytest.mark.parametrize("P,F,dy", [(6e3, 0.0, 0.04), (10e3, 0.0, 0.08), (12e3, 0.3, 0.08), (15e3, 0.2, 0.04)])
+def test_formulations_agree_in_contact(P, F, dy):
+    r = solve(P, F, contact_dy=dy)
+    e = solve(P, F, contact_dy=dy, method="elliptic")
+    assert abs(e.force - r.force) < 1e-8 * r.force
+    assert abs(e.tip_x - r.tip_x) < 1e-8 * r.tip_x
+    assert abs(e.contact_angle - r.contact_angle) < 1e-8
+    assert abs(r.tip_y - dy) < 1e-12
+
+
+CASES_WITH_EFFECTS = [
+    ({}, Condition(9e3, 0.49, -math.pi / 2, None, -math.pi / 2), {}),
+    ({"self_weight": {"w": 1.5}}, Condition(9e3, 0.49, -math.pi / 2, None, -math.pi / 2), {"qy": -1.5}),
+    ({"self_weight": {"w": 2.0}}, Condition(5e3, 0.3, 0.4, None, -2.0), {"qx": 2.0 * math.cos(-2.0), "qy": 2.0 * math.sin(-2.0)}),
+    ({"base_compliance": {"k_base": 2.0}}, Condition(8e3, 0.98, -math.pi / 2), {"k_base": 2.0}),
+    ({"pressure_stiffening": {"beta": 3e-5}}, Condition(12e3, 0.49, -math.pi / 2), {"beta": 3e-5}),
+    ({"pressure_threshold": {"p0": 1.5e3}}, Condition(7e3, 0.49, -math.pi / 2), {"p0": 1.5e3}),
+]
+
+
+@pytest.mark.parametrize("effects,cond,ref_kw", CASES_WITH_EFFECTS)
+def test_rod_matches_independent_shooting_with_effects(effects, cond, ref_kw):
+    act = replace(ACT, effects=effects)
+    eq = solve(cond.pressure, cond.load, cond.load_dir, gravity_dir=cond.gravity_dir, actuator=act)
+    fx, fy = cond.tip_force
+    ref, _ = free_state(eq.unknowns[0], p=cond.pressure, fx=fx, fy=fy, **GEOM, **ref_kw)
+    assert math.hypot(eq.tip_x - ref["x"], eq.tip_y - ref["y"]) < 1e-8
+    assert abs(eq.tip_angle - ref["theta"]) < 1e-8
+    assert abs(eq.length - ref["length"]) < 1e-8
+
+
+def test_contact_matches_independent_shooting():
+    eq = solve(11e3, 0.2, contact_dy=0.08)
+    ref, _ = contact_state(eq.unknowns[0], eq.force, 0.08, p=11e3, fy=-0.2, **GEOM)
+    assert abs(eq.force - ref["force"]) < 1e-8
+    assert abs(eq.tip_x - ref["x"]) < 1e-8
+    assert abs(eq.contact_angle - ref["theta"]) < 1e-8
+
+
+def test_rk4_discretisation_accuracy_measured():
+    """Record the measurement that chose N_STEPS: fourth-order convergence, < 2e-9 m at 120."""
+    cond = Condition(12e3, 3.0, -2.5)
+    eq = solve(cond.pressure, cond.load, cond.load_dir)
+    fx, fy = cond.tip_force
+    ref, _ = free_state(eq.unknowns[0], p=cond.pressure, fx=fx, fy=fy, **GEOM)
+    errs = {}
+    for n in (60, 120):
+        fn = rod.rod_newton_function(False, n)
+        c = rod.param_vector(ACT, cond)
+        u = np.array(eq.unknowns[:1])
+        for _ in range(8):
+            r, J, out = fn(u, c)
+            u = u - float(r) / float(J)
+        out = np.asarray(out).ravel()
+        errs[n] = math.hypot(out[1] - ref["x"], out[2] - ref["y"])
+    assert errs[120] < 2e-9
+    assert 8 < errs[60] / errs[120] < 32  # halving h divides the error by ~2^4
+
+
+@pytest.mark.parametrize("effects,gdir", [({}, None), ({"self_weight": {"w": 1.8}}, -math.pi / 2)])
+@pytest.mark.parametrize("P,F,psi,dy", [(8e3, 0.49, -math.pi / 2, None), (10e3, 1.0, 0.7, None), (12e3, 0.1, -math.pi / 2, 0.06)])
+def test_statics_base_reactions_balance_loads(effects, gdir, P, F, psi, dy):
+    act = replace(ACT, effects=effects)
+    eq = solve(P, F, psi, dy, gdir, actuator=act)
+    fx, fy = eq.condition.tip_force
+    R = eq.force or 0.0
+    w = effects.get("self_weight", {}).get("w", 0.0)
+    qx, qy = (w * math.cos(gdir), w * math.sin(gdir)) if gdir is not None else (0.0, 0.0)
+    # forces: clamp + tip load + contact reaction + distributed load = 0
+    assert eq.base_force[0] + fx + qx * act.l0 == pytest.approx(0, abs=1e-12)
+    assert eq.base_force[1] + fy - R + qy * act.l0 == pytest.approx(0, abs=1e-12)
+    # moments about the base, from the computed shape (Simpson over reference arc length)
+    m_loads = eq.tip_x * (fy - R) - eq.tip_y * fx + simpson(eq.x * qy - eq.y * qx, x=eq.s_ref)
+    assert eq.base_moment + m_loads == pytest.approx(0, abs=1e-9)
+
+
+@pytest.mark.parametrize("dy,F", [(0.04, 0.0), (0.08, 0.2)])
+def test_contact_onset_force_vanishes(dy, F):
+    p_on = brentq(lambda P: solve(P, F).tip_y - dy, 0.5e3, 12e3, xtol=1e-9)
+    with pytest.raises(NoSolutionError):
+        solve(p_on - 1.0, F, contact_dy=dy)
+    r1 = solve(p_on + 1.0, F, contact_dy=dy).force
+    r2 = solve(p_on + 2.0, F, contact_dy=dy).force
+    assert 0 < r1 < 1e-3
+    assert r2 / r1 == pytest.approx(2.0, rel=1e-2)  # R rises linearly from zero at the onset
+
+
+@pytest.mark.parametrize("F", [1e-300, 1e-12, 1e-9])
+def test_elliptic_small_load_limit_is_exact(F):
+    P = 8e3
+    eq = solve(P, F, -math.pi / 2, method="elliptic")
+    kappa = P * ACT.a_in * ACT.e0 / ACT.ei
+    ld = ACT.l0 * (1 + P * ACT.a_in / ACT.ea)
+    # the load moves the tip by O(F L^3 / EI): nothing else may differ from the arc
+    bound = 1e-13 + 2 * F * ACT.l0**3 / ACT.ei
+    assert abs(eq.tip_y - (1 - math.cos(kappa * ld)) / kappa) < bound
+    assert abs(eq.tip_x - math.sin(kappa * ld) / kappa) < bound
+
+
+@settings(max_examples=15, deadline=None)
+@given(F=st.floats(0.05, 2.0), psi=st.floats(-3.0, 3.0))
+def test_mirrored_load_gives_mirrored_shape(F, psi):
+    a = solve(0.0, F, psi)
+    b = solve(0.0, F, -psi)
+    assert b.tip_x == pytest.approx(a.tip_x, abs=1e-12)
+    assert b.tip_y == pytest.approx(-a.tip_y, abs=1e-12)
+    assert b.tip_angle == pytest.approx(-a.tip_angle, abs=1e-12)
+
+
+@settings(max_examples=15, deadline=None)
+@given(P=st.floats(0.0, 14e3), F=st.floats(0.0, 1.0))
+def test_continuity_in_pressure_and_load(P, F):
+    a = solve(P, F)
+    b = solve(P + 1.0, F)
+    c = solve(P, F + 1e-4)
+    # d(tip)/dP is at most ~ l0^2 A e0 / EI per Pa, d(tip)/dF at most ~ l0^3 / EI per N
+    assert math.hypot(b.tip_x - a.tip_x, b.tip_y - a.tip_y) < 5 * ACT.l0**2 * ACT.a_in * ACT.e0 / ACT.ei
+    assert math.hypot(c.tip_x - a.tip_x, c.tip_y - a.tip_y) < 5e-4 * ACT.l0**3 / ACT.ei

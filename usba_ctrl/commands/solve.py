@@ -1,0 +1,83 @@
+"""``usba-ctrl solve``: one static state (free or in contact with a plane)."""
+
+from __future__ import annotations
+
+import argparse
+import math
+
+from ..actuator import Actuator
+from ..equilibrium import Condition, Equilibrium
+from ..solve import METHODS, solve_condition
+from .common import actuator_from_args, add_actuator_options, add_log_option, emit_json, finite_float, log_path, nonnegative_float
+
+HELP = "solve the shape, tip pose and contact force at one pressure"
+
+
+def add_condition_options(p: argparse.ArgumentParser, pressure_required: bool = True) -> None:
+    """Pressure, tip load, contact plane, gravity and method options (CLI units)."""
+    if pressure_required:
+        p.add_argument("--pressure-kpa", type=nonnegative_float, required=True, metavar="P", help="driving pressure [kPa]")
+    p.add_argument("--load-n", type=nonnegative_float, default=0.0, metavar="F", help="tip dead load [N] (default 0)")
+    p.add_argument("--load-dir-deg", type=finite_float, default=-90.0, metavar="PSI",
+                   help="load direction, counter-clockwise from +x [deg] (default -90: hanging)")
+    p.add_argument("--gravity-dir-deg", type=finite_float, default=-90.0, metavar="G",
+                   help="in-plane gravity direction for self_weight [deg] (default -90)")
+    p.add_argument("--method", choices=METHODS, default="rod", help="formulation (default rod)")
+
+
+def condition_from_args(args: argparse.Namespace, pressure_pa: float, contact_dy_mm: float | None) -> Condition:
+    """The SI :class:`Condition` of the CLI options."""
+    return Condition(
+        pressure=pressure_pa,
+        load=args.load_n,
+        load_dir=math.radians(args.load_dir_deg),
+        contact_dy=None if contact_dy_mm is None else contact_dy_mm * 1e-3,
+        gravity_dir=math.radians(args.gravity_dir_deg),
+    )
+
+
+def add_arguments(p: argparse.ArgumentParser) -> None:
+    add_condition_options(p)
+    p.add_argument("--contact-dy-mm", type=finite_float, metavar="D", help="frictionless plane y = D [mm] the tip presses on")
+    p.add_argument("--shape", action="store_true", help="include the neutral-axis curve (x_mm, y_mm) in the output")
+    add_actuator_options(p)
+    add_log_option(p, "solve")
+
+
+def result_dict(eq: Equilibrium, shape: bool) -> dict[str, object]:
+    """The JSON object of one solve."""
+    out: dict[str, object] = dict(eq.summary())
+    out.update(method=eq.method, iterations=eq.iterations, residual=eq.residual, converged=eq.converged)
+    if eq.notes:
+        out["notes"] = list(eq.notes)
+    if shape:
+        out["shape"] = {"x_mm": (eq.x * 1e3).tolist(), "y_mm": (eq.y * 1e3).tolist()}
+    return out
+
+
+def print_result(eq: Equilibrium, act: Actuator) -> None:
+    """A short human-readable report."""
+    c = eq.condition
+    print(f"pressure {c.pressure / 1e3:g} kPa, load {c.load:g} N at {math.degrees(c.load_dir):g} deg"
+          + (f", plane y = {c.contact_dy * 1e3:g} mm" if c.contact_dy is not None else "")
+          + f"  (EI {act.ei:g} N·m², EA {act.ea:g} N, method {eq.method})")
+    for k, v in eq.summary().items():
+        print(f"  {k:18s} {v:.6g}" if isinstance(v, float) else f"  {k:18s} {v}")
+    for n in eq.notes:
+        print(f"  note: {n}")
+
+
+def run(args: argparse.Namespace) -> int:
+    act = actuator_from_args(args)
+    cond = condition_from_args(args, args.pressure_kpa * 1e3, args.contact_dy_mm)
+    eq = solve_condition(act, cond, method=args.method)
+    path = log_path(args, "solve")
+    if path is not None:
+        from ..recording import log_equilibria
+
+        log_equilibria(path, "solve", {"model": [eq]})
+    if args.json:
+        emit_json(result_dict(eq, args.shape))
+    else:
+        print_result(eq, act)
+    return 0
