@@ -90,6 +90,7 @@ _PALETTE = {
 }
 _EXTRA_COLOURS = ((227, 119, 194), (188, 189, 34), (23, 190, 207), (140, 86, 75), (127, 127, 127))
 _PLANE_COLOUR = (150, 150, 150)
+_SERIES_FIRST = ("tip_error_mm", "force_n", "force_error_n", "tip_y_mm", "tip_x_mm", "tip_angle_deg", "contact_angle_deg")
 _LINE_RADIUS_UI = 1.5
 _TIP_RADIUS_UI = 4.0
 
@@ -609,7 +610,10 @@ def _blueprint(run_p: str, sets: Sequence[tuple[str, str, Any]], bounds: tuple[f
         origin="/",
         contents=[f"+ /{run_p}/**"] + [f"- /{run_p}/{m}/scalars/**" for m in _unique([m for m, _, _ in sets])],
         visual_bounds=rrb.VisualBounds2D(x_range=[x_lo - pad, x_hi + pad], y_range=[-(y_hi + pad), -(y_lo - pad)]),
-        time_ranges=rrb.VisibleTimeRange(timeline, start=rrb.TimeRangeBoundary.infinite(), end=rrb.TimeRangeBoundary.cursor_relative()),
+        time_ranges=[
+            rrb.VisibleTimeRange(t, start=rrb.TimeRangeBoundary.infinite(), end=rrb.TimeRangeBoundary.cursor_relative())
+            for t in TIMELINES
+        ],
     )
     by_name: dict[str, list[str]] = {}
     for model_p, sweep_p, s in sets:
@@ -617,7 +621,8 @@ def _blueprint(run_p: str, sets: Sequence[tuple[str, str, Any]], bounds: tuple[f
             continue
         for name in list(s.scalars) + ([] if "pressure_kpa" in s.scalars else ["pressure_kpa"]):
             by_name.setdefault(name, []).append(f"/{run_p}/{model_p}/scalars/{sweep_p}/{name}")
-    order = sorted(by_name, key=lambda n: (n == "pressure_kpa", n))
+    first = {n: i for i, n in enumerate(_SERIES_FIRST)}
+    order = sorted(by_name, key=lambda n: (n == "pressure_kpa", first.get(n, len(first)), n))
     series = [rrb.TimeSeriesView(name=n, origin="/", contents=by_name[n]) for n in order]
     parts: list[Any] = [spatial]
     if series:
@@ -876,7 +881,7 @@ def _rows_of(col: Any) -> list[list[np.ndarray]]:
 def _first_value(col: Any) -> Any:
     try:
         v = col.to_pylist()[-1]
-    except (IndexError, AttributeError):
+    except Exception:  # noqa: BLE001 - an empty column or one pyarrow cannot turn into Python
         return None
     while isinstance(v, list):
         if not v:

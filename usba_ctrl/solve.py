@@ -96,6 +96,32 @@ def solve_sweep(act: Actuator, conds: Sequence[Condition], *, method: str = "rod
     return results
 
 
+def resolve(act: Actuator, cond: Condition, previous: Equilibrium) -> Equilibrium:
+    """Re-solve a rod state for slightly changed parameters or condition, by Newton from ``previous``.
+
+    Used inside fits, where each row is re-solved many times: the branch is kept by starting from
+    the previous solution. Falls back to the full loading path if Newton fails, the state changes
+    mode (contact made or lost) or the root lost stability.
+    """
+    from .continuation import newton
+    from .rod import param_vector
+
+    mode = "contact" if previous.in_contact else "free"
+    c = param_vector(act, cond)
+    if mode == "contact":
+        c = np.append(c, cond.contact_dy)
+    u = previous.unknowns[:2] if mode == "contact" else previous.unknowns[:1]
+    state = newton(mode, u, c)
+    ok = state is not None and (state.jac > 0 if mode == "free" else state.u[1] >= 0)
+    if ok and mode == "free" and cond.contact_dy is not None and state.out[2] >= cond.contact_dy:
+        ok = False
+    if ok and abs(state.out[3] - previous.tip_angle) > 0.5:
+        ok = False
+    if not ok:
+        return solve_condition(act, cond)
+    return equilibrium_from_state(act, cond, state)
+
+
 def _free_state_at(act: Actuator, cond: Condition, state: PathState | None) -> PathState | None:
     """The free state at ``cond.pressure`` (a contact row that did not touch): the next row starts here."""
     free_cond = replace(cond, contact_dy=None)
