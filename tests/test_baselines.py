@@ -166,8 +166,8 @@ def test_cbt_is_the_first_order_of_the_elastica(direction_deg: float) -> None:
         linear = m_p * ACT.l0**2 / (2 * ACT.ei) + fy * ACT.l0**3 / (3 * ACT.ei)
         assert res.tip_y == pytest.approx(linear, rel=1e-3)
         errors.append(abs(res.tip_y - y_ref) / abs(y_ref))
-        assert res.tip_angle == pytest.approx(th_ref, rel=2e-2)
-    assert errors[0] < 2e-2
+        assert res.tip_angle == pytest.approx(th_ref, rel=5e-3)
+    assert errors[0] < 5e-3
     assert errors[1] < 0.6 * errors[0]
 
 

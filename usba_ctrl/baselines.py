@@ -13,8 +13,8 @@ tip with ``(0, −R)``, ``R ≥ 0``.
 - :func:`pcc` — a single constant-curvature arc whose curvature is set by the moment balance of
   the loads on the arc itself, evaluated at one section (the mid-point by default).
 
-Neither model is "wrong" in its own terms; they are the references that the paper's elliptic
-model is measured against, so their definitions are written down exactly in each docstring.
+The paper's elliptic model is measured against these two, so each docstring states the exact
+definition implemented.
 
 References
 ----------

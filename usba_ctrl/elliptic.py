@@ -34,7 +34,6 @@ from .elliptic_integrals import integrals
 from .equilibrium import Condition, Equilibrium
 from .errors import ConvergenceError
 
-TINY = 1e-300
 N_CURVE = 101
 
 
@@ -47,8 +46,9 @@ def _pieces(th_t, F, psi, fp, mp, ei, ea, base_sign: int, frac=1.0):
     ncar = 2 * F / (ea + F + fp)
     fac = ea / (ea + fp + F)
 
-    # family C > 0, integrated in u
-    Ca = ca.fmax(C, TINY)
+    # family C > 0, integrated in u. Each family gets benign inputs where it is not selected:
+    # a NaN there would leak into the derivative of if_else (0·NaN).
+    Ca = ca.if_else(C > 0, C, 1.0)
     a = ca.sqrt(Ca)
     m = -4 * F / (ei * Ca)
     u_end = u0 + frac * (ut - u0)
@@ -63,12 +63,14 @@ def _pieces(th_t, F, psi, fp, mp, ei, ea, base_sign: int, frac=1.0):
     validA = ca.logic_and(C > 0, ca.logic_and(ut > u0, base_sign > 0))
 
     # family C < 0, integrated in φ
-    Fb = ca.fmax(F, TINY)
+    Cb = ca.if_else(C < 0, C, -1.0)
+    Fb = ca.if_else(C < 0, F, 1.0)
     root = ca.sqrt(Fb / ei)
-    k2 = ca.fmin(ca.fmax(1 + C * ei / (4 * Fb), 1e-30), 1 - 1e-16)
+    k2 = ca.fmin(ca.fmax(1 + Cb * ei / (4 * Fb), 1e-30), 1 - 1e-16)
     k = ca.sqrt(k2)
     sig = ca.sign(ca.sin(u0))
-    k0sq = ca.fmax(C + (4 * F / ei) * ca.sin(u0) ** 2, 0)
+    k0sq_raw = Cb + (4 * Fb / ei) * ca.sin(u0) ** 2
+    k0sq = ca.fmax(k0sq_raw, 0)
     phi_t = ca.atan2(ca.cos(ut), kt / (2 * root))
     phi_0 = ca.atan2(ca.cos(u0), base_sign * ca.sqrt(k0sq) / (2 * root))
     if base_sign < 0:
@@ -83,7 +85,7 @@ def _pieces(th_t, F, psi, fp, mp, ei, ea, base_sign: int, frac=1.0):
     ysB = 2 * k * r * (ca.cos(phi_end) - ca.cos(phi_0))
     thB = psi + 2 * sig * ca.acos(ca.fmin(ca.fmax(k * ca.sin(phi_end), -1), 1))
     ordered = (phi_0 - phi_t) * sig > 0
-    validB = ca.logic_and(C < 0, ca.logic_and(sig * ca.sin(ut) > 0, ordered))
+    validB = ca.logic_and(ca.logic_and(C < 0, k0sq_raw >= 0), ca.logic_and(sig * ca.sin(ut) > 0, ordered))
 
     fam_a = C > 0
     S = ca.if_else(fam_a, SA, SB)

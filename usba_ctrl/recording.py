@@ -40,6 +40,12 @@ recording over an existing one. :func:`read_recording` reads a file back with
 ``rerun.chunk.RrdReader`` (rerun-sdk 0.41 has no ``rerun.dataframe``) and returns what it
 holds, including the arrays in SI; :func:`export_csv` writes tips, forces and scalars as CSV
 with the experiment-log columns of DESIGN §5.
+
+The commands build recordings with :func:`log_predictions` (a log's measurements and each
+model's predictions, sweep by sweep) and :func:`log_equilibria` (solved states, e.g. one
+``solve``); both end in :func:`write_recording` of :class:`CurveSet` s and
+:class:`MeasuredSet` s, which :func:`curves_from_equilibria` and :func:`measured_from_rows`
+build.
 """
 
 from __future__ import annotations
@@ -78,7 +84,6 @@ EXPORT_HEADER: tuple[str, ...] = ("model", "sweep", "row", *LOG_HEADER)
 SWEEP_KEYS: tuple[str, ...] = ("test", "load_n", "load_dir_deg", "gravity_dir_deg", "contact_dy_mm")
 """Keys of a sweep's conditions (the log's columns that are constant along a sweep)."""
 
-_PART = re.compile(r"[A-Za-z0-9_.\-]+")
 _SCALAR_NAME = re.compile(r"[A-Za-z][A-Za-z0-9_.\-]*")
 _PALETTE = {
     "base": (31, 119, 180),
@@ -415,6 +420,104 @@ def measured_from_rows(sweep: str, rows: Sequence[Any]) -> MeasuredSet:
     )
 
 
+# ---------------------------------------------------------------- the commands' recordings
+
+
+def actuator_properties(act: Any) -> dict[str, float]:
+    """An actuator's parameters as run properties, in the actuator file's units."""
+    out: dict[str, float] = {}
+    for attr, key, scale in (("l0", "l0_mm", 1e3), ("e0", "e0_mm", 1e3), ("a_in", "a_in_mm2", 1e6),
+                             ("density", "density_kg_m3", 1.0), ("ei", "ei_nm2", 1.0), ("ea", "ea_n", 1.0)):
+        v = getattr(act, attr, None)
+        if isinstance(v, (int, float)) and math.isfinite(v):
+            out[key] = float(v) * scale
+    return out
+
+
+def log_equilibria(
+    path: str | os.PathLike[str],
+    run: str,
+    states: Mapping[str, Sequence[Equilibrium | BaseException | None]],
+    *,
+    sweep: str = "steps",
+    act: Any = None,
+    properties: Mapping[str, str | float | int | bool] | None = None,
+) -> Path:
+    """Record solved states, model → states in order (row = step index), e.g. one ``solve``.
+
+    Every model's states form one sweep named ``sweep``; a state that is ``None`` or an
+    exception (no solution) is left out, its row stays empty. A contact plane of the states'
+    conditions is logged as ``contact_plane/dy<Δy>mm``. Returns the path written.
+    """
+    curves, planes = [], {}
+    first = None
+    for model, seq in states.items():
+        rows = [i for i, e in enumerate(seq) if e is not None and not isinstance(e, BaseException)]
+        ok = [seq[i] for i in rows]
+        curves.append(curves_from_equilibria(model, sweep, ok, rows=rows))
+        for e in ok:
+            first = first or e.condition
+            if e.condition.contact_dy is not None:
+                planes[f"dy{e.condition.contact_dy * 1e3:g}mm"] = e.condition.contact_dy
+    props = {"command": run, **(actuator_properties(act) if act is not None else {}), **dict(properties or {})}
+    sweeps = {sweep: sweep_conditions(first)} if first is not None else {}
+    return write_recording(path, run, curves, (), planes, sweeps=sweeps, properties=props, timeline="row")
+
+
+def log_predictions(
+    path: str | os.PathLike[str],
+    run: str,
+    log: Any,
+    predictions: Mapping[str, Sequence[Any]],
+    act: Any = None,
+    *,
+    properties: Mapping[str, str | float | int | bool] | None = None,
+) -> Path:
+    """Record a log's measurements and each model's predictions, sweep by sweep.
+
+    Parameters
+    ----------
+    log : an ``ExperimentLog`` (its ``sweeps()``; rows with the fields of ``LogRow``)
+    predictions : model → one prediction per log row (objects with ``row`` and ``result``, an
+        ``Equilibrium`` or ``None``, as ``predict.RowPrediction``), any order
+    act : the actuator, recorded as run properties
+
+    Per row the models also get ``tip_error_mm`` (distance to the measured tip, free rows)
+    and ``force_error_n`` (|model − measured| force, contact rows; a tip off the plane counts
+    as 0 N). Contact sweeps log their plane. Returns the path written.
+    """
+    curves: list[CurveSet] = []
+    measured: list[MeasuredSet] = []
+    planes: dict[str, float] = {}
+    sweeps: dict[str, dict[str, Any]] = {}
+    by_model = {m: {p.row.index: p for p in preds} for m, preds in predictions.items()}
+    for sw in log.sweeps():
+        rows = list(sw.rows)
+        name = getattr(sw, "label", None) or f"sweep{len(sweeps)}"
+        sweeps[name] = sweep_conditions(rows[0].condition(), test=rows[0].test)
+        if rows[0].contact_dy is not None:
+            planes[name] = rows[0].contact_dy
+        m = measured_from_rows(name, rows)
+        if np.any(np.isfinite(m.tips)) or m.scalars:
+            measured.append(m)
+        for model, preds in by_model.items():
+            results = [getattr(preds.get(r.index), "result", None) for r in rows]
+            tip_err, force_err = [], []
+            for r, e in zip(rows, results):
+                ok = e is not None
+                tip_err.append(math.hypot(e.tip_x - r.tip_x, e.tip_y - r.tip_y) * 1e3
+                               if ok and r.test == "free" and r.tip_x is not None and r.tip_y is not None else math.nan)
+                force_err.append(abs((e.force if ok and e.force is not None else 0.0) - r.force)
+                                 if r.test == "contact" and r.force is not None else math.nan)
+            extra = {n: np.array(v) for n, v in (("tip_error_mm", tip_err), ("force_error_n", force_err))
+                     if np.any(np.isfinite(v))}
+            curves.append(curves_from_equilibria(model, name, results, rows=[r.index for r in rows],
+                                                 pressure_pa=[r.pressure for r in rows], scalars=extra))
+    props = {"command": run, "log": str(getattr(log, "path", "")),
+             **(actuator_properties(act) if act is not None else {}), **dict(properties or {})}
+    return write_recording(path, run, curves, measured, planes, sweeps=sweeps, properties=props)
+
+
 # ---------------------------------------------------------------- writing
 
 
@@ -472,7 +575,7 @@ def write_recording(
         model_p = entity_part(s.model)
         if isinstance(s, CurveSet) and model_p in RESERVED:
             raise ValueError(f"{s.model!r} is reserved and cannot be a model name")
-        key = (model_p, names.sweep(s.sweep))
+        key = (model_p, names.part(s.sweep))
         if key in seen:
             raise ValueError(f"two sets for model {s.model!r} on sweep {s.sweep!r}")
         seen.add(key)
@@ -481,12 +584,12 @@ def write_recording(
         unknown = set(info) - set(SWEEP_KEYS)
         if unknown:
             raise ValueError(f"unknown sweep condition {sorted(unknown)[0]!r}; expected {', '.join(SWEEP_KEYS)}")
-        names.sweep(name)
+        names.part(name)
     plane_parts = _NameMap()
     for name, dy in planes.items():
         if not isinstance(dy, (int, float)) or not math.isfinite(dy):
             raise ValueError(f"contact plane {name!r} must have a finite Δy, got {dy!r}")
-        plane_parts.sweep(name)
+        plane_parts.part(name)
     bounds = _bounds_mm(sets, planes)
     if plane_x is not None:
         x0, x1 = (plane_x[0] * 1e3, plane_x[1] * 1e3)
@@ -506,10 +609,10 @@ def write_recording(
             for name, info in sweeps.items():
                 values = {k: v for k, v in info.items() if v is not None}
                 if values:
-                    rec.log(f"/{run_p}/sweep/{names.sweep(name)}", rr.AnyValues(**values), static=True)
+                    rec.log(f"/{run_p}/sweep/{names.part(name)}", rr.AnyValues(**values), static=True)
             for name, dy in planes.items():
                 rec.log(
-                    f"/{run_p}/contact_plane/{plane_parts.sweep(name)}",
+                    f"/{run_p}/contact_plane/{plane_parts.part(name)}",
                     rr.LineStrips2D([[[x0, dy * 1e3], [x1, dy * 1e3]]], colors=[_PLANE_COLOUR], radii=[-_LINE_RADIUS_UI]),
                     static=True,
                 )
@@ -560,7 +663,7 @@ class _NameMap:
     def __init__(self) -> None:
         self._map: dict[str, str] = {}
 
-    def sweep(self, raw: str) -> str:
+    def part(self, raw: str) -> str:
         raw = str(raw)
         if raw not in self._map:
             part, n = entity_part(raw), 1
@@ -636,8 +739,12 @@ def _check_readable(tmp: Path) -> None:
         warnings.simplefilter("ignore")
         from rerun.chunk import RrdReader
 
-        if not RrdReader(tmp).recordings():
-            raise OSError(f"the recording written to {tmp} does not read back")
+        try:
+            ok = bool(RrdReader(tmp).recordings())
+        except (RuntimeError, ValueError) as exc:
+            raise OSError(f"the recording written to {tmp} does not read back ({exc})") from None
+        if not ok:
+            raise OSError(f"the recording written to {tmp} holds no recording")
 
 
 def _write_atomically(path: Path, write: Callable[[Path], None], check: Callable[[Path], None] | None = None) -> Path:

@@ -39,6 +39,9 @@ def condition_from_args(args: argparse.Namespace, pressure_pa: float, contact_dy
 def add_arguments(p: argparse.ArgumentParser) -> None:
     add_condition_options(p)
     p.add_argument("--contact-dy-mm", type=finite_float, metavar="D", help="frictionless plane y = D [mm] the tip presses on")
+    p.add_argument("--cold", action="store_true",
+                   help="solve the elliptic form cold, with the paper's PSO start then IPOPT, instead of following "
+                        "the loading path (tip loads only; where several equilibria exist it may find another one)")
     p.add_argument("--shape", action="store_true", help="include the neutral-axis curve (x_mm, y_mm) in the output")
     add_actuator_options(p)
     add_log_option(p, "solve")
@@ -70,7 +73,14 @@ def print_result(eq: Equilibrium, act: Actuator) -> None:
 def run(args: argparse.Namespace) -> int:
     act = actuator_from_args(args)
     cond = condition_from_args(args, args.pressure_kpa * 1e3, args.contact_dy_mm)
-    eq = solve_condition(act, cond, method=args.method)
+    if args.cold:
+        from ..paper_solver import solve_pso_ipopt
+        from ..solve import check_method
+
+        check_method(act, cond, "elliptic")
+        eq = solve_pso_ipopt(act, cond)
+    else:
+        eq = solve_condition(act, cond, method=args.method)
     path = log_path(args, "solve")
     if path is not None:
         from ..recording import log_equilibria

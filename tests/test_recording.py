@@ -1,0 +1,388 @@
+"""Rerun recordings: write synthetic curves (circular arcs, closed form), read them back.
+
+No solver is involved: the pure-pressure state of the base model is a circular arc of
+curvature κ = P·A_in·e0/EI over the reference length, which is all these tests need.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from usba_ctrl import recording as rec
+from usba_ctrl.cli import main
+from usba_ctrl.equilibrium import Condition, Equilibrium
+
+LOG_HEADER_5 = (
+    "test,pressure_kpa,load_n,load_dir_deg,gravity_dir_deg,tip_x_mm,tip_y_mm,length_mm,"
+    "bend_angle_deg,contact_dy_mm,force_n,contact_angle_deg"
+)  # DESIGN §5, verbatim
+L0, E0, A_IN, EI = 0.394, 14.3e-3, 2668e-6, 0.0806
+RERUN = Path(sys.executable).with_name("rerun")
+
+
+@pytest.fixture(autouse=True)
+def _private_dirs(tmp_path_factory: pytest.TempPathFactory, monkeypatch: pytest.MonkeyPatch) -> None:
+    """Keep rerun's config, analytics and caches out of the home directory."""
+    home = tmp_path_factory.mktemp("home")
+    for var in ("XDG_CACHE_HOME", "XDG_DATA_HOME", "XDG_CONFIG_HOME", "XDG_STATE_HOME"):
+        monkeypatch.setenv(var, str(home / var.lower()))
+    monkeypatch.setenv("HOME", str(home))
+
+
+def arc(pressure: float, n: int = 41, length: float = L0) -> np.ndarray:
+    """The neutral axis of a pure-pressure state: a circular arc (metres), base to tip."""
+    kappa = pressure * A_IN * E0 / EI
+    s = np.linspace(0.0, length, n)
+    if kappa == 0:
+        return np.column_stack([s, np.zeros_like(s)])
+    return np.column_stack([np.sin(kappa * s) / kappa, (1 - np.cos(kappa * s)) / kappa])
+
+
+def sweep_sets(k: int = 12, p_max: float = 12e3, first_row: int = 0):
+    """A base and a PCC-like model on one sweep, plus noisy measurements with gaps."""
+    rng = np.random.default_rng(7)
+    p = np.linspace(0.0, p_max, k)
+    rows = np.arange(first_row, first_row + k)
+    base_shapes = [arc(pi, n=21 + i) for i, pi in enumerate(p)]  # strips of different lengths
+    base_shapes[3] = np.zeros((0, 2))  # a row without a solution
+    base_tips = np.array([s[-1] if len(s) else (math.nan, math.nan) for s in base_shapes])
+    force = np.where(np.arange(k) % 4 == 1, math.nan, np.linspace(0.0, 1.5, k))
+    base = rec.CurveSet("base", "free load=0N", rows, p, base_shapes, base_tips,
+                        {"force_n": force, "tip_error_mm": rng.uniform(0, 5, k)})
+    pcc_shapes = [arc(pi, length=1.01 * L0) for pi in p]
+    pcc = rec.CurveSet("pcc", "free load=0N", rows, p, pcc_shapes, np.array([s[-1] for s in pcc_shapes]), {})
+    meas_tips = base_tips + rng.normal(0, 1e-3, base_tips.shape)
+    meas_tips[::5] = math.nan  # not measured
+    meas = rec.MeasuredSet("free load=0N", rows, p + 300.0, meas_tips, {"length_mm": np.full(k, 400.25)})
+    return base, pcc, meas
+
+
+def f32_mm(a: np.ndarray) -> np.ndarray:
+    """What a position in metres is stored as: float32 millimetres."""
+    return np.float32(np.asarray(a) * 1e3)
+
+
+def write_sample(tmp_path: Path, name: str = "run.rrd") -> tuple[Path, tuple]:
+    sets = sweep_sets()
+    path = rec.write_recording(
+        tmp_path / name, "compare", sets[:2], [sets[2]], {"wall": 0.05},
+        sweeps={"free load=0N": {"test": "free", "load_n": 0.0, "load_dir_deg": -90.0, "gravity_dir_deg": None}},
+        properties={"command": "compare", "ei_nm2": EI},
+    )
+    return path, sets
+
+
+# ---------------------------------------------------------------- round trip
+
+
+def test_round_trip_arrays(tmp_path: Path) -> None:
+    path, (base, pcc, meas) = write_sample(tmp_path)
+    got = rec.read_recording(path)
+    assert got.run == "compare" and got.application_id == rec.APPLICATION_ID and got.has_blueprint
+    assert {(c.model, c.sweep) for c in got.curves} == {("base", "free_load0N"), ("pcc", "free_load0N")}
+    for want in (base, pcc):
+        c = got.curve(want.model, want.sweep)
+        np.testing.assert_array_equal(c.rows, want.rows)
+        np.testing.assert_array_equal(c.pressure_pa, want.pressure_pa)  # through the pressure_kpa scalar: exact
+        assert len(c.shapes) == len(want.shapes)
+        for a, b in zip(c.shapes, want.shapes):
+            assert a.shape == b.shape
+            np.testing.assert_array_equal(f32_mm(a), f32_mm(b))
+        np.testing.assert_array_equal(f32_mm(c.tips), f32_mm(want.tips))  # NaN where no tip
+        for name, values in want.scalars.items():
+            np.testing.assert_array_equal(c.scalars[name], values)  # Scalars are float64: exact, NaN kept
+        np.testing.assert_allclose(c.scalars["pressure_kpa"], want.pressure_pa / 1e3, rtol=1e-15)
+    m = got.measurement(meas.sweep)
+    np.testing.assert_array_equal(f32_mm(m.tips), f32_mm(meas.tips))
+    np.testing.assert_array_equal(m.scalars["length_mm"], meas.scalars["length_mm"])
+    np.testing.assert_array_equal(m.pressure_pa, meas.pressure_pa)
+    assert got.planes == {"wall": pytest.approx(0.05, rel=1e-7)}
+    assert got.sweeps["free_load0N"] == {"test": "free", "load_n": 0.0, "load_dir_deg": -90.0}
+    assert got.properties["command"] == "compare" and got.properties["ei_nm2"] == EI
+
+
+def test_entity_layout_and_timelines(tmp_path: Path) -> None:
+    path, (base, _, _) = write_sample(tmp_path)
+    got = rec.read_recording(path)
+    ents = {e.path: e for e in got.entities}
+    shape = ents["/compare/base/shape/free_load0N"]
+    assert shape.archetypes[0] == "LineStrips2D" and shape.rows == len(base.rows)
+    assert shape.timelines == {"pressure_pa": (0, 12000), "row": (0, 11)}
+    assert ents["/compare/base/tip/free_load0N"].archetypes == ("Points2D",)
+    assert ents["/compare/measured/tip/free_load0N"].archetypes == ("Points2D",)
+    for name in ("force_n", "tip_error_mm", "pressure_kpa"):
+        e = ents[f"/compare/base/scalars/free_load0N/{name}"]
+        assert e.archetypes[0] == "Scalars" and e.rows == len(base.rows)
+    assert "SeriesPoints" in ents["/compare/measured/scalars/free_load0N/length_mm"].archetypes
+    plane = ents["/compare/contact_plane/wall"]
+    assert plane.archetypes == ("LineStrips2D",) and plane.static_rows == 1 and plane.rows == 0
+    assert ents["/compare"].archetypes == ("Transform3D",)  # the y flip for the 2-D view
+    assert got.timelines == {"pressure_pa": (0, 12300), "row": (0, 11)}  # measured pressures are 0.3 kPa higher
+    assert not any(p.startswith("/compare/contact_plane/") and p != "/compare/contact_plane/wall" for p in ents)
+
+
+def test_default_blueprint_has_spatial_and_time_series_views(tmp_path: Path) -> None:
+    from rerun.chunk import RrdReader
+
+    path, _ = write_sample(tmp_path)
+    reader = RrdReader(path)
+    kinds, queries = [], []
+    for chunk in reader.stream(store=reader.blueprints()[0]):
+        batch = chunk.to_record_batch()
+        if "ViewBlueprint:class_identifier" in batch.schema.names:
+            kinds += [v[0] for v in batch.column("ViewBlueprint:class_identifier").to_pylist()]
+        if "ViewContents:query" in batch.schema.names:
+            queries += [q for v in batch.column("ViewContents:query").to_pylist() for q in v]
+    assert "2D" in kinds and kinds.count("TimeSeries") >= 3
+    assert "+ /compare/**" in queries and "/compare/base/scalars/free_load0N/force_n" in queries
+
+
+def test_many_rows_in_bulk(tmp_path: Path) -> None:
+    k = 400
+    p = np.linspace(0, 15e3, k)
+    shapes = [arc(pi, n=64) for pi in p]
+    c = rec.CurveSet("proposed", "s", np.arange(k), p, shapes, np.array([s[-1] for s in shapes]),
+                     {"force_n": np.linspace(0, 2, k)})
+    got = rec.read_recording(rec.write_recording(tmp_path / "bulk.rrd", "predict", [c], timeline="row"))
+    back = got.curve("proposed", "s")
+    assert len(back.rows) == k
+    np.testing.assert_array_equal(f32_mm(np.concatenate(back.shapes)), f32_mm(np.concatenate(shapes)))
+    np.testing.assert_array_equal(back.scalars["force_n"], c.scalars["force_n"])
+    shape = next(e for e in got.entities if e.path == "/predict/proposed/shape/s")
+    assert shape.rows == k
+
+
+def test_rerun_rrd_verify_accepts_the_file(tmp_path: Path) -> None:
+    if not RERUN.exists():
+        pytest.skip(f"no rerun executable at {RERUN}")
+    path, _ = write_sample(tmp_path)
+    res = subprocess.run([str(RERUN), "rrd", "verify", str(path)], capture_output=True, text=True, timeout=120, env=os.environ)
+    assert res.returncode == 0, res.stderr
+
+
+# ---------------------------------------------------------------- writing
+
+
+def test_failed_write_leaves_existing_file(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    path, _ = write_sample(tmp_path)
+    before = path.read_bytes()
+
+    def boom(*args, **kwargs):
+        raise RuntimeError("simulated failure while logging")
+
+    monkeypatch.setattr(rec, "_log_set", boom)
+    with pytest.raises(RuntimeError, match="simulated"):
+        rec.write_recording(path, "other", sweep_sets()[:1])
+    assert path.read_bytes() == before
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["run.rrd"]  # no temporary left behind
+
+
+def test_write_creates_directory_with_ordinary_permissions(tmp_path: Path) -> None:
+    path = rec.write_recording(tmp_path / "logs" / "deep" / "x.rrd", "solve", sweep_sets()[:1])
+    assert path.is_file()
+    mask = os.umask(0)
+    os.umask(mask)
+    assert path.stat().st_mode & 0o777 == 0o666 & ~mask
+
+
+def test_names_become_entity_parts() -> None:
+    assert rec.entity_part("free load=0.4905N dir=-90° g=-90°") == "free_load0.4905N_dir-90deg_g-90deg"
+    assert rec.entity_part("a/b") == "a_b"
+    assert rec.entity_part("..") == "_.."
+    assert rec.entity_part("") == "_"
+
+
+def test_clashing_sweep_names_stay_distinct(tmp_path: Path) -> None:
+    base, _, _ = sweep_sets()
+    other = rec.CurveSet("base", "free  load0N", base.rows, base.pressure_pa, base.shapes, base.tips, {})
+    got = rec.read_recording(rec.write_recording(tmp_path / "c.rrd", "r", [base, other]))
+    assert sorted(c.sweep for c in got.curves) == ["free_load0N", "free_load0N_2"]
+
+
+@pytest.mark.parametrize(
+    "make, match",
+    [
+        (lambda b: rec.CurveSet("measured", "s", b.rows, b.pressure_pa, b.shapes, b.tips), "reserved"),
+        (lambda b: rec.CurveSet("base", "s", b.rows, b.pressure_pa[:-1], b.shapes, b.tips), "pressure_pa"),
+        (lambda b: rec.CurveSet("base", "s", b.rows, b.pressure_pa, b.shapes[:-1], b.tips), "shapes"),
+        (lambda b: rec.CurveSet("base", "s", b.rows, b.pressure_pa, b.shapes, b.tips, {"bad name": b.pressure_pa}), "scalar name"),
+        (lambda b: rec.CurveSet("base", "s", np.zeros(len(b.rows)), b.pressure_pa, b.shapes, b.tips), "unique"),
+    ],
+)
+def test_bad_input_is_a_value_error(tmp_path: Path, make, match: str) -> None:
+    base = sweep_sets()[0]
+    with pytest.raises(ValueError, match=match):
+        rec.write_recording(tmp_path / "bad.rrd", "r", [make(base)])
+    assert not (tmp_path / "bad.rrd").exists()
+
+
+def test_curves_from_equilibria() -> None:
+    def eq(p: float, force: float | None = None) -> Equilibrium:
+        xy = arc(p)
+        return Equilibrium(
+            condition=Condition(pressure=p, contact_dy=0.05 if force is not None else None),
+            tip_x=xy[-1, 0], tip_y=xy[-1, 1], tip_angle=p * A_IN * E0 / EI * L0, length=L0,
+            shape_type="arc", s_ref=np.linspace(0, L0, len(xy)), x=xy[:, 0], y=xy[:, 1],
+            theta=np.zeros(len(xy)), method="test", iterations=0, residual=0.0, converged=True,
+            base_moment=0.0, base_force=(0.0, 0.0), unknowns=(), force=force,
+            contact_angle=None if force is None else 0.5,
+        )
+
+    c = rec.curves_from_equilibria("proposed", "contact dy=50mm", [eq(5e3, 0.2), None, eq(9e3, 0.7)],
+                                   rows=[4, 5, 6], pressure_pa=[5e3, 7e3, 9e3], scalars={"tip_error_mm": [1, 2, 3]})
+    np.testing.assert_array_equal(c.rows, [4, 5, 6])
+    assert len(c.shapes[1]) == 0 and np.all(np.isnan(c.tips[1]))
+    np.testing.assert_allclose(c.scalars["force_n"], [0.2, math.nan, 0.7])
+    np.testing.assert_allclose(c.scalars["contact_angle_deg"][0], math.degrees(0.5))
+    np.testing.assert_allclose(c.scalars["tip_y_mm"][2], arc(9e3)[-1, 1] * 1e3)
+    assert c.scalars["tip_error_mm"].tolist() == [1, 2, 3]
+    with pytest.raises(ValueError, match="pressure_pa"):
+        rec.curves_from_equilibria("proposed", "s", [eq(5e3), None])
+    assert rec.sweep_conditions(Condition(pressure=1e3, load=0.5, contact_dy=0.05)) == {
+        "test": "contact", "load_n": 0.5, "load_dir_deg": -90.0, "gravity_dir_deg": None, "contact_dy_mm": 50.0,
+    }
+
+
+# ---------------------------------------------------------------- export
+
+
+def test_export_csv_has_the_log_header(tmp_path: Path) -> None:
+    path, (base, pcc, meas) = write_sample(tmp_path)
+    out = rec.export_csv(rec.read_recording(path), tmp_path / "out.csv")
+    lines = out.read_text(encoding="utf-8").splitlines()
+    assert lines[0] == "model,sweep,row," + LOG_HEADER_5
+    assert ",".join(rec.EXPORT_HEADER[3:]) == LOG_HEADER_5
+    import csv
+
+    rows = list(csv.DictReader(lines))
+    assert len(rows) == 3 * len(base.rows)  # one per (model, sweep, row)
+    assert [r["model"] for r in rows[:3]] == ["measured", "base", "pcc"]  # by row, measured first
+    b = [r for r in rows if r["model"] == "base"]
+    assert float(b[2]["tip_x_mm"]) == pytest.approx(base.tips[2, 0] * 1e3, rel=1e-6)
+    assert b[3]["tip_x_mm"] == "" and b[1]["force_n"] == ""  # no solution / NaN force → empty cells
+    assert float(b[2]["force_n"]) == base.scalars["force_n"][2]
+    assert float(b[5]["pressure_kpa"]) == base.pressure_pa[5] / 1e3
+    assert {r["test"] for r in rows} == {"free"} and {r["load_dir_deg"] for r in rows} == {"-90.0"}
+    m = [r for r in rows if r["model"] == "measured"]
+    assert m[0]["tip_x_mm"] == "" and float(m[1]["length_mm"]) == 400.25
+
+
+# ---------------------------------------------------------------- the inspect command
+
+
+def test_inspect_reports_entities(tmp_path: Path, capfd: pytest.CaptureFixture[str]) -> None:
+    path, _ = write_sample(tmp_path)
+    assert main(["inspect", str(path)]) == 0
+    out, err = capfd.readouterr()
+    for entity in ("/compare/base/shape/free_load0N", "/compare/measured/tip/free_load0N", "/compare/contact_plane/wall"):
+        assert entity in out
+    assert "LineStrips2D" in out and "Points2D" in out and "Scalars" in out
+    assert "row 0..11" in out and err == ""
+
+
+def test_inspect_json_is_one_object(tmp_path: Path, capfd: pytest.CaptureFixture[str]) -> None:
+    path, _ = write_sample(tmp_path)
+    assert main(["inspect", str(path), "--json", "--export", str(tmp_path / "e.csv")]) == 0
+    out, _ = capfd.readouterr()
+    doc = json.loads(out)
+    assert isinstance(doc, dict) and doc["run"] == "compare" and doc["models"] == ["base", "pcc"]
+    paths = {e["path"]: e for e in doc["entities"]}
+    assert paths["/compare/base/shape/free_load0N"]["timelines"]["row"] == [0, 11]
+    assert doc["contact_planes_dy_mm"]["wall"] == pytest.approx(50.0)
+    assert doc["export_csv"] == str(tmp_path / "e.csv") and (tmp_path / "e.csv").is_file()
+
+
+@pytest.mark.parametrize("content", [b"", b"test,pressure_kpa\nfree,1\n", b"RRF2" + bytes(64)])
+def test_inspect_rejects_a_non_recording(tmp_path: Path, capfd: pytest.CaptureFixture[str], content: bytes) -> None:
+    bad = tmp_path / "bad.rrd"
+    bad.write_bytes(content)
+    assert main(["inspect", str(bad)]) == 2
+    out, err = capfd.readouterr()
+    assert out == "" and len(err.strip().splitlines()) == 1 and "error" in err and "Traceback" not in err
+
+
+def test_inspect_missing_file_and_directory(tmp_path: Path, capfd: pytest.CaptureFixture[str]) -> None:
+    assert main(["inspect", str(tmp_path / "nope.rrd")]) == 2
+    assert main(["inspect", str(tmp_path)]) == 2
+    _, err = capfd.readouterr()
+    assert len(err.strip().splitlines()) == 2 and "no such file" in err
+
+
+def test_inspect_export_failure_leaves_no_file(tmp_path: Path, capfd: pytest.CaptureFixture[str]) -> None:
+    path, _ = write_sample(tmp_path)
+    target = tmp_path / "exists.csv"
+    target.write_text("keep me\n")
+    (tmp_path / "blocker").write_text("")
+    assert main(["inspect", str(path), "--export", str(tmp_path / "blocker" / "x.csv")]) == 2
+    assert target.read_text() == "keep me\n"
+    _, err = capfd.readouterr()
+    assert len(err.strip().splitlines()) == 1
+
+
+def test_inspect_subprocess_exit_code(tmp_path: Path) -> None:
+    bad = tmp_path / "bad.rrd"
+    bad.write_text("not a recording\n")
+    res = subprocess.run([sys.executable, "-m", "usba_ctrl.cli", "inspect", str(bad)], capture_output=True, text=True,
+                         timeout=120, cwd=Path(__file__).resolve().parents[1], env=os.environ)
+    assert res.returncode == 2 and res.stdout == ""
+    assert len(res.stderr.strip().splitlines()) == 1 and "Traceback" not in res.stderr
+
+
+# ---------------------------------------------------------------- the commands' recordings
+
+
+def _equilibrium(p: float, contact_dy: float | None = None, force: float | None = None) -> Equilibrium:
+    xy = arc(p)
+    kappa = p * A_IN * E0 / EI
+    return Equilibrium(
+        condition=Condition(pressure=p, contact_dy=contact_dy), tip_x=xy[-1, 0], tip_y=xy[-1, 1],
+        tip_angle=kappa * L0, length=L0, shape_type="arc", s_ref=np.linspace(0, L0, len(xy)), x=xy[:, 0], y=xy[:, 1],
+        theta=np.linspace(0, kappa * L0, len(xy)), method="test", iterations=0, residual=0.0, converged=True,
+        base_moment=0.0, base_force=(0.0, 0.0), unknowns=(), force=force,
+        contact_angle=None if force is None else kappa * L0,
+    )
+
+
+def test_log_predictions_records_measurements_and_models(tmp_path: Path) -> None:
+    from types import SimpleNamespace
+
+    from usba_ctrl.logs import ExperimentLog, LogRow, parse_log
+
+    rows = [LogRow(i, i + 2, "free", p, tip_x=arc(p)[-1, 0] + 1e-3, tip_y=arc(p)[-1, 1], bend_angle=0.1 * i)
+            for i, p in enumerate((2e3, 4e3, 6e3))]
+    rows += [LogRow(3 + i, 5 + i, "contact", p, contact_dy=0.05, force=0.1 * (i + 1)) for i, p in enumerate((8e3, 10e3))]
+    log = ExperimentLog("synthetic.csv", tuple(rows))
+    preds = [SimpleNamespace(row=r, result=_equilibrium(r.pressure) if r.test == "free" else None) for r in rows]
+    preds[4] = SimpleNamespace(row=rows[4], result=_equilibrium(10e3, 0.05, 0.25))
+    path = rec.log_predictions(tmp_path / "p.rrd", "predict", log, {"proposed": preds})
+    got = rec.read_recording(path)
+    free = got.curve("proposed", "free load=0N")
+    np.testing.assert_allclose(free.scalars["tip_error_mm"], [1.0, 1.0, 1.0], rtol=1e-9)
+    contact = got.curve("proposed", "contact dy=50mm")
+    np.testing.assert_allclose(contact.scalars["force_error_n"], [0.1, 0.05], rtol=1e-12)  # no contact counts as 0 N
+    assert len(contact.shapes[0]) == 0 and len(contact.shapes[1]) == len(arc(10e3))
+    assert got.planes == {"contact_dy50mm": pytest.approx(0.05, rel=1e-7)}
+    assert got.sweeps["contact_dy50mm"]["test"] == "contact" and got.sweeps["contact_dy50mm"]["contact_dy_mm"] == 50.0
+    np.testing.assert_array_equal(got.measurement("contact dy=50mm").scalars["force_n"], [0.1, 0.2])
+    out = rec.export_csv(got, tmp_path / "p.csv")
+    lines = out.read_text(encoding="utf-8").splitlines()
+    for model in ("measured", "proposed"):  # one model's rows, less model,sweep,row, are a §5 log
+        text = "\n".join([lines[0].split(",", 3)[3]] + [ln.split(",", 3)[3] for ln in lines[1:] if ln.startswith(model + ",")])
+        assert len(parse_log(text + "\n", model).rows) == len(rows)
+
+
+def test_log_equilibria_one_solve(tmp_path: Path) -> None:
+    path = rec.log_equilibria(tmp_path / "s.rrd", "solve", {"elliptic": [_equilibrium(7e3)], "rod": [None, _equilibrium(8e3)]})
+    got = rec.read_recording(path)
+    np.testing.assert_array_equal(got.curve("elliptic", "steps").rows, [0])
+    np.testing.assert_array_equal(got.curve("rod", "steps").rows, [1])  # the missing state is left out
+    assert got.curve("rod", "steps").pressure_pa.tolist() == [8e3]
+    assert got.properties["command"] == "solve" and got.sweeps["steps"]["test"] == "free"
