@@ -176,12 +176,45 @@ class EllipticSolution:
     residual: float
 
 
+@functools.lru_cache(maxsize=None)
+def warm_function(contact: bool, base_sign: int, pure: bool = False) -> ca.Function:
+    """``(u0, p) → (u, out)``: a whole Newton solve in one compiled CasADi call (``fast_newton``).
+
+    For warm starts along sweeps; the caller checks the residual and validity of the answer.
+    """
+    fn = elliptic_function(contact, base_sign, pure)
+    u = ca.SX.sym("u", fn.size1_in(0))
+    p = ca.SX.sym("p", 9)
+    r, _, _ = fn(u, p)
+    rf = ca.rootfinder("elliptic_rf", "fast_newton", ca.Function("g", [u, p], [r]), {"abstolStep": 1e-16, "max_iter": 30})
+    u0 = ca.MX.sym("u0", u.size1())
+    pp = ca.MX.sym("p", 9)
+    us = rf(u0, pp)
+    return ca.Function("elliptic_warm", [u0, pp], [us, fn(us, pp)[2]])
+
+
+def warm_solve(act: Actuator, cond: Condition, u0, base_sign: int, p: np.ndarray | None = None) -> EllipticSolution | None:
+    """One-call warm Newton solve; ``None`` if its answer is not a valid root."""
+    contact = cond.contact_dy is not None
+    p = elliptic_params(act, cond) if p is None else p
+    u, out = warm_function(contact, base_sign, contact and cond.load == 0)(np.asarray(u0, float), p)
+    u = np.asarray(u).ravel()
+    out = np.asarray(out).ravel()
+    res = abs(out[0] - act.l0) + (abs(out[3] - cond.contact_dy) if contact else 0.0)
+    if not (np.isfinite(res) and res < 1e-13 and out[5] > 0.5):
+        return None
+    return EllipticSolution(tuple(u), tuple(out), 0, float(res))
+
+
 def newton_elliptic(act: Actuator, cond: Condition, u0, base_sign: int, max_iter: int = 40) -> EllipticSolution:
     """Newton on the elliptic residual from ``u0``; raises :class:`ConvergenceError` on failure."""
     contact = cond.contact_dy is not None
     pure = contact and cond.load == 0
-    fn = elliptic_function(contact, base_sign, pure)
     p = elliptic_params(act, cond)
+    fast = warm_solve(act, cond, u0, base_sign, p)
+    if fast is not None:
+        return fast
+    fn = elliptic_function(contact, base_sign, pure)
     u = np.array(u0, dtype=float)
     tol = np.array([1e-14, 1e-14][: u.size])
     for it in range(max_iter):
