@@ -30,14 +30,14 @@ import numpy as np
 
 from .actuator import Actuator
 from .effects import REGISTRY
-from .elliptic_integrals import integrals
+from .elliptic_integrals import NODES, integrals
 from .equilibrium import Condition, Equilibrium
 from .errors import ConvergenceError
 
 N_CURVE = 101
 
 
-def _pieces(th_t, F, psi, fp, mp, ei, ea, base_sign: int, frac=1.0):
+def _pieces(th_t, F, psi, fp, mp, ei, ea, base_sign: int, frac=1.0, nodes: int = NODES):
     """Symbolic ``(S, s, x, y, θ, valid)`` of the section at fraction ``frac`` of the parameter range."""
     kt = mp / ei
     u0 = -psi / 2
@@ -52,7 +52,7 @@ def _pieces(th_t, F, psi, fp, mp, ei, ea, base_sign: int, frac=1.0):
     a = ca.sqrt(Ca)
     m = -4 * F / (ei * Ca)
     u_end = u0 + frac * (ut - u0)
-    Fa, _, Pa, Da = integrals(u0, u_end, m, ncar)
+    Fa, _, Pa, Da = integrals(u0, u_end, m, ncar, nodes=nodes)
     k0a = ca.sqrt(ca.fmax(Ca + (4 * F / ei) * ca.sin(u0) ** 2, 0))
     k_end_a = ca.sqrt(ca.fmax(Ca + (4 * F / ei) * ca.sin(u_end) ** 2, 0))
     sA = 2 / a * Fa
@@ -77,7 +77,7 @@ def _pieces(th_t, F, psi, fp, mp, ei, ea, base_sign: int, frac=1.0):
         phi_0 = ca.if_else(sig * phi_0 < 0, phi_0 + sig * 2 * math.pi, phi_0)
     phi_end = phi_0 + frac * (phi_t - phi_0)
     nprime = -ncar * k2 / (1 - ncar)
-    Fbi, _, Pbi, Dbi = integrals(phi_0, phi_end, k2, nprime)
+    Fbi, _, Pbi, Dbi = integrals(phi_0, phi_end, k2, nprime, nodes=nodes)
     r = 1 / root
     sB = -sig * r * Fbi
     SB = -sig * fac / (1 - ncar) * r * Pbi
@@ -110,11 +110,12 @@ def _load(u, p, contact: bool):
 
 # p = [l0, fp, mp, ei, ea, |F_dead| (unused), fx, fy, dy]
 @functools.lru_cache(maxsize=None)
-def elliptic_function(contact: bool, base_sign: int, pure_contact: bool = False) -> ca.Function:
+def elliptic_function(contact: bool, base_sign: int, pure_contact: bool = False, nodes: int = NODES) -> ca.Function:
     """``(u, p) → (r, J, out)``: residual, its Jacobian and ``[S, s, x, y, θ_t, valid, C]``.
 
     Free: ``u = [θ_t]``, ``r = [S − l0]``. Contact: ``u = [θ_t, R]``, ``r = [S − l0, y − Δy]``.
     ``pure_contact`` (no dead load) uses ``F = R``, ``ψ = −π/2`` exactly, smooth at ``R = 0``.
+    ``nodes`` sets the quadrature (fewer give a cheap, rougher residual for the particle swarm).
     """
     u = ca.SX.sym("u", 2 if contact else 1)
     p = ca.SX.sym("p", 9)
@@ -123,7 +124,7 @@ def elliptic_function(contact: bool, base_sign: int, pure_contact: bool = False)
         F, psi = u[1], -math.pi / 2 + 0 * u[1]
     else:
         F, psi = _load(u, p, contact)
-    S, s, x, y, th, valid, C = _pieces(u[0], F, psi, fp, mp, ei, ea, base_sign)
+    S, s, x, y, th, valid, C = _pieces(u[0], F, psi, fp, mp, ei, ea, base_sign, nodes=nodes)
     r = ca.vertcat(S - l0, y - p[8]) if contact else S - l0
     out = ca.vertcat(S, s, x, y, th, valid, C)
     return ca.Function("elliptic", [u, p], [r, ca.jacobian(r, u), out], ["u", "p"], ["r", "J", "out"])
@@ -186,7 +187,7 @@ def warm_function(contact: bool, base_sign: int, pure: bool = False) -> ca.Funct
     u = ca.SX.sym("u", fn.size1_in(0))
     p = ca.SX.sym("p", 9)
     r, _, _ = fn(u, p)
-    rf = ca.rootfinder("elliptic_rf", "fast_newton", ca.Function("g", [u, p], [r]), {"abstolStep": 1e-16, "max_iter": 30})
+    rf = ca.rootfinder("elliptic_rf", "fast_newton", ca.Function("g", [u, p], [r]), {"abstolStep": 1e-16, "max_iter": 30, "error_on_fail": False})
     u0 = ca.MX.sym("u0", u.size1())
     pp = ca.MX.sym("p", 9)
     us = rf(u0, pp)
@@ -201,7 +202,7 @@ def warm_solve(act: Actuator, cond: Condition, u0, base_sign: int, p: np.ndarray
     u = np.asarray(u).ravel()
     out = np.asarray(out).ravel()
     res = abs(out[0] - act.l0) + (abs(out[3] - cond.contact_dy) if contact else 0.0)
-    if not (np.isfinite(res) and res < 1e-13 and out[5] > 0.5):
+    if not (np.isfinite(res) and res < 1e-12 and out[5] > 0.5):
         return None
     return EllipticSolution(tuple(u), tuple(out), 0, float(res))
 

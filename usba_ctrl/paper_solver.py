@@ -21,6 +21,7 @@ import casadi as ca
 import numpy as np
 
 from .actuator import Actuator
+from .elliptic_integrals import NODES
 from .elliptic import (
     EllipticSolution,
     elliptic_function,
@@ -39,20 +40,20 @@ IPOPT_OPTIONS = {"ipopt.print_level": 0, "print_time": False, "ipopt.sb": "yes",
 
 
 @functools.lru_cache(maxsize=None)
-def _batched(contact: bool, base_sign: int, pure: bool, n: int) -> ca.Function:
-    fn = elliptic_function(contact, base_sign, pure)
+def _batched(contact: bool, base_sign: int, pure: bool, n: int, nodes: int) -> ca.Function:
+    fn = elliptic_function(contact, base_sign, pure, nodes)
     u = ca.SX.sym("u", fn.size1_in(0))
     p = ca.SX.sym("p", 9)
     _, _, out = fn(u, p)
     return ca.Function("elliptic_eval", [u, p], [out]).map(n)
 
 
-def swarm_fitness(act: Actuator, cond: Condition, n: int):
+def swarm_fitness(act: Actuator, cond: Condition, n: int, nodes: int = NODES):
     """Vectorised fitness of ``n`` particles (rows ``[θ_t]`` or ``[θ_t, R]``) and the branch each took."""
     contact = cond.contact_dy is not None
     pure = contact and cond.load == 0
     p = elliptic_params(act, cond)
-    fns = {b: _batched(contact, b, pure, n) for b in (1, -1)}
+    fns = {b: _batched(contact, b, pure, n, nodes) for b in (1, -1)}
 
     def evaluate(X: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         best = np.full(X.shape[0], np.inf)
@@ -72,16 +73,18 @@ def swarm_fitness(act: Actuator, cond: Condition, n: int):
 
 
 def pso_start(act: Actuator, cond: Condition, *, seed: int = 0, tol: float | None = None,
-              max_iter: int | None = None, n_particles: int = 30, spread: bool = False) -> tuple[PSOResult, int]:
+              max_iter: int | None = None, n_particles: int = 30, spread: bool = False,
+              nodes: int = NODES) -> tuple[PSOResult, int]:
     """The paper's PSO on the elliptic equations: the swarm's best and its branch (±1).
 
     ``spread`` starts the swarm on an even grid over the bounds instead of at random, so that
-    narrow admissible intervals of the tip angle are not missed.
+    narrow admissible intervals of the tip angle are not missed; ``nodes`` sets the quadrature
+    of the fitness.
     """
     contact = cond.contact_dy is not None
     tol = tol if tol is not None else (CONTACT_TOL if contact else FREE_TOL)
     max_iter = max_iter if max_iter is not None else (CONTACT_MAX_ITER if contact else FREE_MAX_ITER)
-    evaluate = swarm_fitness(act, cond, n_particles)
+    evaluate = swarm_fitness(act, cond, n_particles, nodes)
     lower, upper = [-math.pi], [2 * math.pi]
     if contact:
         lower, upper = [-math.pi / 2], [math.pi]
@@ -127,13 +130,13 @@ def ipopt_refine(act: Actuator, cond: Condition, u0, base_sign: int) -> Elliptic
     return newton_elliptic(act, cond, np.asarray(sol["x"]).ravel(), base_sign)
 
 
-START_TOL, START_MAX_ITER, START_PARTICLES = 2e-3, 300, 64
+START_TOL, START_MAX_ITER, START_PARTICLES, START_NODES = 1e-2, 300, 32, 12
 
 
 def solve_pso_ipopt(act: Actuator, cond: Condition, *, seed: int = 0) -> Equilibrium:
     """Cold solve of the elliptic form: a PSO start (space-filling swarm, loose tolerance), then IPOPT."""
     res, branch = pso_start(act, cond, seed=seed, tol=START_TOL, max_iter=START_MAX_ITER,
-                            n_particles=START_PARTICLES, spread=True)
+                            n_particles=START_PARTICLES, spread=True, nodes=START_NODES)
     sol = ipopt_refine(act, cond, tuple(res.x), branch)
     from .solve import shape_type
 

@@ -1,0 +1,232 @@
+"""Benchmark: usba-ctrl's solvers against the paper's PSO and scipy shooting, in one run.
+
+Usage: ``python examples/benchmark.py [--json] [--repeats N] [--quick]``
+
+Problems (the paper's): end-free states with 50 g and 100 g hanging, and contact states at
+Δy = 40 and 80 mm, at several pressures. Every time is a median over repeats; speed-ups are
+ratios of times measured in this same run, so a noisy machine affects both sides alike.
+
+* ``forward_warm_us``: one warm-started elliptic solve (one compiled CasADi call from Python,
+  started from the state 0.1 kPa below).
+* ``forward_cold_ms``: a cold solve, the PSO start (space-filling swarm, loose tolerance) + IPOPT.
+* ``forward_error_mm``: worst tip error of those answers against a high-accuracy solution
+  (scipy DOP853 shooting at rtol 1e-13).
+* ``pso_only_ms``, ``pso_only_error_mm``: the paper's PSO alone with its stopping rule (fitness
+  < 1e-4 free / 1e-3 contact, at most 10 000 / 1 000 iterations), vectorised (one CasADi map
+  call per swarm update), 30 particles.
+* ``shooting_ms``: scipy ``solve_ivp`` (DOP853, rtol 1e-10) inside ``scipy.optimize.fsolve``
+  from the straight rod, the way a Python user would write it.
+* ``inverse_force_ms``: the pressure for a grip force (``usba_ctrl.inverse.inverse_force``).
+* ``batch_solves_per_s``: a grid of ≥ 10 000 conditions solved by one mapped CasADi call.
+* ``discover_s``: the discrepancy workflow on a 70-row synthetic paper-like log.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import os
+import platform
+import statistics
+import sys
+import time
+import warnings
+
+import numpy as np
+from scipy.integrate import solve_ivp
+from scipy.optimize import fsolve
+
+from usba_ctrl.actuator import DEFAULT_ACTUATOR as ACT
+from usba_ctrl.elliptic import elliptic_params, warm_function, warm_solve
+from usba_ctrl.equilibrium import Condition
+from usba_ctrl.paper_solver import pso_start, solve_pso_ipopt
+from usba_ctrl.solve import solve_condition
+
+W50, W100 = 0.05 * 9.81, 0.1 * 9.81
+PROBLEMS = [Condition(p * 1e3, W50) for p in (4, 8, 12)] + [Condition(p * 1e3, W100) for p in (4, 8, 12)] + [
+    Condition(p * 1e3, 0.0, contact_dy=dy) for p, dy in ((8, 0.04), (12, 0.04), (10, 0.08), (14, 0.08))
+]
+
+
+def _timed(fn, repeats: int) -> tuple[float, object]:
+    times, out = [], None
+    for _ in range(repeats):
+        t = time.perf_counter()
+        out = fn()
+        times.append(time.perf_counter() - t)
+    return statistics.median(times), out
+
+
+def shooting(cond: Condition, rtol: float, guess=None) -> dict[str, float]:
+    """scipy shooting: DOP853 inside fsolve on the base moment (and the contact force)."""
+    fx, fy = cond.tip_force
+    fp = cond.pressure * ACT.a_in
+    mp = fp * ACT.e0
+
+    def tip(v):
+        mu0, R = v[0], (v[1] if len(v) > 1 else 0.0)
+
+        def rhs(S, st):
+            th, x, y, mu, s = st
+            c, sn = math.cos(th), math.sin(th)
+            stretch = 1 + (fp + fx * c + (fy - R) * sn) / ACT.ea
+            return [stretch * (mp + mu) / ACT.ei, stretch * c, stretch * sn, -stretch * (c * (fy - R) - sn * fx), stretch]
+
+        return solve_ivp(rhs, (0, ACT.l0), [0, 0, 0, mu0, 0], method="DOP853", rtol=rtol, atol=rtol * 1e-3).y[:, -1]
+
+    if cond.contact_dy is None:
+        v0 = [0.0] if guess is None else guess
+        v = fsolve(lambda v: [tip(v)[3]], v0, xtol=1e-12)
+    else:
+        v0 = [0.0, mp / ACT.l0] if guess is None else guess
+        v = fsolve(lambda v: [tip(v)[3], tip(v)[2] - cond.contact_dy], v0, xtol=1e-12)
+    st = tip(v)
+    return {"x": st[1], "y": st[2], "theta": st[0], "mu0": v[0], "R": v[1] if len(v) > 1 else None}
+
+
+def reference(cond: Condition) -> dict[str, float]:
+    """High-accuracy tip: shooting at rtol 1e-13 started from the loading-path solution."""
+    eq = solve_condition(ACT, cond)
+    guess = [eq.unknowns[0]] + ([eq.force] if eq.in_contact else [])
+    return shooting(cond, 1e-13, guess)
+
+
+def _tip_error_mm(x: float, y: float, ref: dict[str, float]) -> float:
+    return math.hypot(x - ref["x"], y - ref["y"]) * 1e3
+
+
+def bench_forward(repeats: int) -> dict[str, float]:
+    warm_t, cold_t, pso_t, shoot_t = [], [], [], []
+    err, pso_err, shoot_fail = 0.0, 0.0, 0
+    for cond in PROBLEMS:
+        ref = reference(cond)
+        before = solve_condition(ACT, Condition(cond.pressure - 100.0, cond.load, cond.load_dir, cond.contact_dy), method="elliptic")
+        branch = 1 if before.theta[1] - before.theta[0] >= 0 else -1
+        p = elliptic_params(ACT, cond)
+        fn = warm_function(cond.contact_dy is not None, branch, cond.contact_dy is not None and cond.load == 0)
+        u0 = np.array(before.unknowns, float)
+        fn(u0, p)
+        t, (u, out) = _timed(lambda: fn(u0, p), max(200, 20 * repeats))
+        warm_t.append(t)
+        sol = warm_solve(ACT, cond, u0, branch)
+        if sol is None:
+            raise RuntimeError(f"warm solve failed on {cond}")
+        err = max(err, _tip_error_mm(sol.out[2], sol.out[3], ref))
+
+        t, eq = _timed(lambda: solve_pso_ipopt(ACT, cond), repeats)
+        cold_t.append(t)
+        err = max(err, _tip_error_mm(eq.tip_x, eq.tip_y, ref))
+
+        t, (res, br) = _timed(lambda: pso_start(ACT, cond), repeats)
+        pso_t.append(t)
+        from usba_ctrl.elliptic import elliptic_function
+
+        out = np.asarray(elliptic_function(cond.contact_dy is not None, br, cond.contact_dy is not None and cond.load == 0)(res.x, p)[2]).ravel()
+        pso_err = max(pso_err, _tip_error_mm(out[2], out[3], ref))
+
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore")
+            t, sh = _timed(lambda: shooting(cond, 1e-10), max(1, repeats // 2))
+        shoot_t.append(t)
+        if _tip_error_mm(sh["x"], sh["y"], ref) > 1.0:
+            shoot_fail += 1
+    cold = statistics.median(cold_t)
+    pso = statistics.median(pso_t)
+    shoot = statistics.median(shoot_t)
+    return {
+        "forward_warm_us": statistics.median(warm_t) * 1e6,
+        "forward_cold_ms": cold * 1e3,
+        "forward_error_mm": err,
+        "pso_only_ms": pso * 1e3,
+        "pso_only_error_mm": pso_err,
+        "speedup_vs_pso": pso / cold,
+        "shooting_ms": shoot * 1e3,
+        "speedup_vs_shooting": shoot / cold,
+        "_shooting_wrong_root": shoot_fail,
+    }
+
+
+def bench_inverse(repeats: int) -> float:
+    from usba_ctrl.inverse import inverse_force
+
+    inverse_force(ACT, 0.8, 0.04)
+    times = []
+    for force, dy in ((0.5, 0.04), (1.0, 0.04), (0.7, 0.08), (1.2, 0.08)):
+        t, _ = _timed(lambda: inverse_force(ACT, force, dy), repeats)
+        times.append(t)
+    return statistics.median(times) * 1e3
+
+
+def bench_batch(n_p: int = 100, n_f: int = 101) -> tuple[float, int, int]:
+    """A (pressure × load) grid of free 100 g-class states, warm-started from a coarse table."""
+    pressures = np.linspace(8e3, 14e3, n_p)
+    loads = np.linspace(0.3, 1.0, n_f)
+    coarse_p = np.linspace(8e3, 14e3, 7)
+    coarse_f = np.linspace(0.3, 1.0, 8)
+    table = np.array([[solve_condition(ACT, Condition(p, f)).tip_angle for f in coarse_f] for p in coarse_p])
+    from scipy.interpolate import RegularGridInterpolator
+
+    guess = RegularGridInterpolator((coarse_p, coarse_f), table)
+    P, F = np.meshgrid(pressures, loads, indexing="ij")
+    u0 = guess(np.column_stack([P.ravel(), F.ravel()]))[None, :]
+    params = np.column_stack([elliptic_params(ACT, Condition(p, f)) for p, f in zip(P.ravel(), F.ravel())])
+    n = P.size
+    batched = warm_function(False, 1).map(n, "thread", os.cpu_count() or 1)
+    batched(u0, params)
+    t, (u, out) = _timed(lambda: batched(u0, params), 3)
+    out = np.asarray(out)
+    ok = int(np.sum((np.abs(out[0] - ACT.l0) < 1e-12) & (out[5] > 0.5)))
+    return ok / t, n, ok
+
+
+def bench_discover() -> float | None:
+    try:
+        from usba_ctrl.discover import discover
+        from usba_ctrl.synthetic import make_log
+    except ImportError:
+        return None
+    syn = make_log(ACT.with_effect("self_weight", {"w": 1.5}), seed=3)
+    log = syn.experiment_log() if hasattr(syn, "experiment_log") else syn.log
+    t = time.perf_counter()
+    discover(ACT, log)
+    return time.perf_counter() - t
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--json", action="store_true", help="print one JSON object with the results")
+    ap.add_argument("--repeats", type=int, default=5, help="repeats per timing (median)")
+    args = ap.parse_args(argv)
+    say = (lambda m: print(m, file=sys.stderr, flush=True))
+    say("forward solves ...")
+    res = bench_forward(args.repeats)
+    say("inverse ...")
+    try:
+        res["inverse_force_ms"] = bench_inverse(args.repeats)
+    except ImportError:
+        res["inverse_force_ms"] = None
+    say("batch ...")
+    rate, n, ok = bench_batch()
+    res["batch_solves_per_s"] = rate
+    res["_batch_conditions"], res["_batch_converged"] = n, ok
+    say("discover ...")
+    res["discover_s"] = bench_discover()
+    res["_machine"] = f"{platform.machine()}, {os.cpu_count()} cores, Python {platform.python_version()}"
+    keys = ["forward_warm_us", "forward_cold_ms", "forward_error_mm", "pso_only_ms", "pso_only_error_mm",
+            "speedup_vs_pso", "shooting_ms", "speedup_vs_shooting", "inverse_force_ms", "batch_solves_per_s", "discover_s"]
+    if args.json:
+        print(json.dumps({k: res[k] for k in keys}))
+        say(json.dumps({k: v for k, v in res.items() if k.startswith("_")}))
+    else:
+        for k in keys:
+            v = res[k]
+            print(f"{k:22s} {v:.4g}" if isinstance(v, float) else f"{k:22s} {v}")
+        for k, v in res.items():
+            if k.startswith("_"):
+                print(f"{k:22s} {v}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
