@@ -9,12 +9,12 @@ from __future__ import annotations
 
 import math
 import os
-import tempfile
 import tomllib
 from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any
 
+from .atomic import write_text_atomic
 from .effects import EFFECT_NAMES, from_public, get_effect, to_public
 
 DEFAULT_P_MAX = 30e3
@@ -159,25 +159,6 @@ def actuator_to_toml(act: Actuator, comment: str | None = None) -> str:
                 inner = ", ".join(f"{k} = {v!r}" for k, v in pub.items())
                 lines.append(f"{name} = {{ {inner} }}")
     return "\n".join(lines) + "\n"
-
-
-def write_text_atomic(path: str | os.PathLike[str], text: str) -> None:
-    """Write ``text`` to ``path`` atomically: on failure an existing file is left untouched."""
-    path = Path(path)
-    directory = path.parent if str(path.parent) else Path(".")
-    if not directory.is_dir():
-        raise ValueError(f"{path}: directory {directory} does not exist")
-    fd, tmp = tempfile.mkstemp(dir=directory, prefix=f".{path.name}.", suffix=".tmp")
-    try:
-        with os.fdopen(fd, "w", encoding="utf-8") as fh:
-            fh.write(text)
-        os.replace(tmp, path)
-    except BaseException:
-        try:
-            os.unlink(tmp)
-        except OSError:
-            pass
-        raise
 
 
 def save_actuator(act: Actuator, path: str | os.PathLike[str], comment: str | None = None) -> None:

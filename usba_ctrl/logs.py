@@ -20,12 +20,12 @@ import math
 import numbers
 import os
 import re
-import tempfile
 from collections.abc import Iterable, Mapping
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
+from .atomic import write_text_atomic
 from .equilibrium import HANGING, Condition
 from .errors import UsageError
 
@@ -582,26 +582,10 @@ def write_log(path: str | os.PathLike[str], rows: Iterable[LogRow | Mapping[str,
         For a row that cannot be written (nothing is written then).
     """
     name = str(path)
-    _write_text_atomic(Path(path), format_log(rows, name), name)
-
-
-def _write_text_atomic(path: Path, text: str, name: str) -> None:
-    directory = path.parent if str(path.parent) else Path(".")
-    if not directory.is_dir():
-        raise LogError(name, f"directory {directory} does not exist")
+    text = format_log(rows, name)
     try:
-        fd, tmp = tempfile.mkstemp(dir=directory, prefix=f".{path.name}.", suffix=".tmp")
-    except OSError as exc:
-        raise LogError(name, f"cannot write the log file ({exc.__class__.__name__}: {exc.strerror})") from None
-    try:
-        with os.fdopen(fd, "w", encoding="utf-8", newline="") as fh:
-            fh.write(text)
-        os.replace(tmp, path)
-    except BaseException as exc:
-        try:
-            os.unlink(tmp)
-        except OSError:
-            pass
-        if isinstance(exc, OSError):
-            raise LogError(name, f"cannot write the log file ({exc.__class__.__name__}: {exc.strerror})") from None
+        write_text_atomic(path, text)
+    except LogError:
         raise
+    except UsageError as exc:
+        raise LogError(name, str(exc).removeprefix(f"{name}: ")) from None

@@ -65,6 +65,7 @@ from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
+from .atomic import write_atomically
 from .logs import HEADER as LOG_HEADER
 
 if TYPE_CHECKING:
@@ -622,7 +623,7 @@ def write_recording(
         finally:
             rec.disconnect()
 
-    return _write_atomically(Path(path), write, check=_check_readable)
+    return write_atomically(Path(path), write, check=_check_readable, make_dirs=True)
 
 
 def _log_set(rec: Any, rr: Any, base: str, sweep_p: str, s: CurveSet | MeasuredSet, colour: tuple[int, int, int]) -> None:
@@ -745,38 +746,6 @@ def _check_readable(tmp: Path) -> None:
             raise OSError(f"the recording written to {tmp} does not read back ({exc})") from None
         if not ok:
             raise OSError(f"the recording written to {tmp} holds no recording")
-
-
-def _write_atomically(path: Path, write: Callable[[Path], None], check: Callable[[Path], None] | None = None) -> Path:
-    """Run ``write(tmp)`` on a temporary file beside ``path``, then ``os.replace`` it onto ``path``."""
-    directory = path.parent if str(path.parent) else Path(".")
-    directory.mkdir(parents=True, exist_ok=True)
-    fd, name = tempfile.mkstemp(dir=directory, prefix=f".{path.name}.", suffix=".tmp")
-    os.close(fd)
-    tmp = Path(name)
-    try:
-        write(tmp)
-        if check is not None:
-            check(tmp)
-        os.chmod(tmp, _file_mode(path))
-        os.replace(tmp, path)
-    except BaseException:
-        try:
-            tmp.unlink()
-        except OSError:
-            pass
-        raise
-    return path
-
-
-def _file_mode(path: Path) -> int:
-    """The mode a new file gets (0o666 less the umask), or that of the file it replaces."""
-    try:
-        return path.stat().st_mode & 0o7777
-    except OSError:
-        mask = os.umask(0)
-        os.umask(mask)
-        return 0o666 & ~mask
 
 
 # ---------------------------------------------------------------- reading
@@ -1077,7 +1046,7 @@ def export_csv(contents: RecordingContents, path: str | os.PathLike[str]) -> Pat
     def write(tmp: Path) -> None:
         tmp.write_text(text, encoding="utf-8")
 
-    return _write_atomically(Path(path), write)
+    return write_atomically(Path(path), write, make_dirs=True)
 
 
 def _f32(v: float) -> float:
