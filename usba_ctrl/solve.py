@@ -106,6 +106,8 @@ def resolve(act: Actuator, cond: Condition, previous: Equilibrium) -> Equilibriu
     from .continuation import newton
     from .rod import param_vector
 
+    if previous.in_contact and cond.contact_dy is None:
+        return solve_condition(act, cond)
     mode = "contact" if previous.in_contact else "free"
     c = param_vector(act, cond)
     if mode == "contact":

@@ -1,0 +1,53 @@
+"""``usba-ctrl compare``: the proposed model against CBT and PCC on a log (paper Figs. 13 and 18)."""
+
+from __future__ import annotations
+
+import argparse
+from pathlib import Path
+
+from ..compare import compare_models, format_table, write_comparison_recording, write_report
+from ..errors import UsageError
+from ..logs import read_log
+from .common import actuator_from_args, add_actuator_options, add_log_option, emit_json, log_path, progress
+
+HELP = "compare the proposed model with classical beam theory (CBT) and constant curvature (PCC) on a log"
+
+
+def add_arguments(p: argparse.ArgumentParser) -> None:
+    p.add_argument("log", metavar="LOG.csv", help="experiment log (DESIGN §5 format) with a zero-load horizontal sweep")
+    p.add_argument("--report", metavar="DIR",
+                   help="write fig13_endpoints.png, fig18_forces.png and compare.md into DIR (created if needed)")
+    add_actuator_options(p)
+    p.epilog = ("Each model identifies its own EI and EA from the log's zero-load sweep in a horizontal plane; "
+                "--ei-nm2 / --ea-n hold that stiffness fixed for all three models instead. "
+                "Geometry comes from --actuator (default: the paper's actuator).")
+    add_log_option(p, "compare")
+
+
+def run(args: argparse.Namespace) -> int:
+    act = actuator_from_args(args)
+    report_dir = Path(args.report) if args.report else None
+    if report_dir is not None and report_dir.exists() and not report_dir.is_dir():
+        raise UsageError(f"--report {report_dir}: exists and is not a directory")
+    log = read_log(args.log)
+    progress(f"comparing proposed, pcc, cbt on {len(log)} rows in {len(log.sweeps())} sweeps", args.json)
+    result = compare_models(act, log, fix_ei=args.ei_nm2, fix_ea=args.ea_n,
+                            progress=lambda msg: progress(msg, args.json))
+    if report_dir is not None:
+        try:
+            written = write_report(result, report_dir)
+        except OSError as exc:
+            raise UsageError(f"cannot write the report into {report_dir}: {exc.strerror or exc}") from None
+        progress(f"wrote {', '.join(str(p) for p in written)}", args.json)
+    path = log_path(args, "compare")
+    if path is not None:
+        try:
+            written_rrd = write_comparison_recording(result, path)
+        except OSError as exc:
+            raise UsageError(f"cannot write the recording {path}: {exc.strerror or exc}") from None
+        progress(f"wrote {written_rrd}", args.json)
+    if args.json:
+        emit_json(result.public())
+        return 0
+    print(format_table(result))
+    return 0

@@ -1,0 +1,855 @@
+"""The proposed model against the paper's baselines, CBT and PCC (paper §6.2–6.3, Figs. 13 and 18).
+
+Three models are compared on one experiment log (DESIGN §6 ``compare``):
+
+- ``proposed``: the rod model of :mod:`usba_ctrl.solve` (the paper's model; the actuator's
+  effects, if it has any, are part of it), each sweep followed row by row (DESIGN §4);
+- ``pcc`` and ``cbt``: :func:`usba_ctrl.baselines.pcc` and :func:`usba_ctrl.baselines.cbt`, one
+  call per row (each follows its own loading path from the unloaded state).
+
+Fairness: every model identifies its own ``EI`` and ``EA`` from the log's zero-load sweep
+(:meth:`usba_ctrl.logs.ExperimentLog.identification_rows`) by the same procedure,
+:func:`fit_model_stiffness`: weighted nonlinear least squares (``scipy.optimize.least_squares``,
+trust-region reflective, in ``log EI``, ``log EA`` from ``EI = 0.08 N·m²``, ``EA = 300 N``) of the
+model's tip x, tip y, deformed length and tip angle against the measured tip x, y, length and
+bend angle, with ``σ = 1 mm, 1 mm, 1 mm, 0.5°``. The model runs at the logged pressures. With no
+load the proposed model and PCC are the same exact arc, so they identify the same stiffness.
+
+Error measures (those of :mod:`usba_ctrl.predict`, DESIGN §6), per sweep and over the log:
+
+- tip error: mean distance between measured and model tip over the ``free`` rows with a measured
+  tip;
+- force error: mean ``|model − measured|`` contact force over the ``contact`` rows with a measured
+  force; a model whose tip does not reach the plane at such a row (or has no solution there)
+  counts a force of 0 (the counts are reported: ``no_contact_rows``, ``failed_rows``);
+- angle error: mean ``|model − measured|`` contact angle over the contact rows where the model is
+  in contact and the angle was measured.
+
+The figures (like the paper's Figs. 13 and 18) and the markdown report are here for now; they
+are plain functions of a :class:`ComparisonResult`.
+"""
+
+from __future__ import annotations
+
+import math
+import os
+import tempfile
+from dataclasses import dataclass, replace
+from pathlib import Path
+from types import MappingProxyType
+from typing import Any, Callable, Mapping, Sequence
+
+import numpy as np
+from scipy.optimize import least_squares
+
+from .actuator import Actuator, write_text_atomic
+from .baselines import BaselineResult, cbt, pcc
+from .equilibrium import Condition, Equilibrium
+from .errors import ConvergenceError, NoSolutionError, UsageError
+from .logs import ExperimentLog, LogRow, Sweep, sweep_key
+from .predict import RowPrediction, angle_error, force_error, tip_distances, tip_error
+from .solve import solve_sweep
+
+__all__ = [
+    "MODELS",
+    "StiffnessFit",
+    "SweepErrors",
+    "ModelComparison",
+    "ComparisonResult",
+    "model_states",
+    "fit_model_stiffness",
+    "identify_model_stiffness",
+    "compare_models",
+    "lowest",
+    "sweep_labels",
+    "format_table",
+    "report_markdown",
+    "figure_endpoints",
+    "figure_forces",
+    "write_report",
+    "write_comparison_recording",
+]
+
+MODELS: tuple[str, ...] = ("proposed", "pcc", "cbt")
+"""The compared models, in the order they are reported."""
+
+START_EI = 0.08  # N·m², the fit's starting point
+START_EA = 300.0  # N
+EI_BOUNDS = (1e-5, 10.0)  # N·m², bounds of the fit (a fit that ends on one says so)
+EA_BOUNDS = (1.0, 1e6)  # N
+SIGMA_POSITION = 1e-3  # m: tip x and y
+SIGMA_LENGTH = 1e-3  # m
+SIGMA_ANGLE = math.radians(0.5)  # rad
+FAIL_RESIDUAL = 1e3  # normalised residual of each measurement of a row without a solution
+_BOUND_RTOL = 1e-6  # relative distance to a bound that counts as "on the bound"
+
+# measured attribute of LogRow → (model attribute, σ)
+_FIT_COLUMNS: tuple[tuple[str, str, float], ...] = (
+    ("tip_x", "tip_x", SIGMA_POSITION),
+    ("tip_y", "tip_y", SIGMA_POSITION),
+    ("length", "length", SIGMA_LENGTH),
+    ("bend_angle", "tip_angle", SIGMA_ANGLE),
+)
+
+State = Equilibrium | BaselineResult
+
+
+# --------------------------------------------------------------------------------------------
+# running a model
+# --------------------------------------------------------------------------------------------
+
+
+def _check_model(model: str) -> None:
+    if model not in MODELS:
+        raise UsageError(f"unknown model {model!r} (choose from {', '.join(MODELS)})")
+
+
+def model_states(model: str, act: Actuator, conds: Sequence[Condition]) -> list[State | Exception]:
+    """Run ``model`` along one sweep: one state per condition, or the exception of a row without one.
+
+    ``proposed`` follows the sweep row by row (:func:`usba_ctrl.solve.solve_sweep`); its
+    :class:`NoSolutionError` on a contact row means the tip does not reach the plane. The
+    baselines are called per row (each follows its own loading path) and return the free state,
+    with ``force = None``, where the tip does not reach the plane; an exception from them is a
+    failure.
+    """
+    _check_model(model)
+    if model == "proposed":
+        return solve_sweep(act, list(conds), method="rod")
+    fn = pcc if model == "pcc" else cbt
+    out: list[State | Exception] = []
+    for cond in conds:
+        try:
+            out.append(fn(act, cond))
+        except (NoSolutionError, ConvergenceError, ValueError) as exc:  # ValueError: a load that
+            out.append(exc)  # compresses the bar to zero length (the conditions come from a valid log)
+    return out
+
+
+def _not_reached(model: str, row: LogRow, res: State | Exception) -> bool:
+    """Whether ``res`` at a contact row means "the tip does not reach the plane" (not a failure)."""
+    if row.test != "contact":
+        return False
+    if isinstance(res, Exception):
+        return model == "proposed" and isinstance(res, NoSolutionError)
+    return res.force is None
+
+
+def _group(rows: Sequence[LogRow]) -> list[list[LogRow]]:
+    """Rows grouped into sweeps (DESIGN §4), each in the given order."""
+    groups: dict[tuple, list[LogRow]] = {}
+    for r in rows:
+        groups.setdefault(sweep_key(r), []).append(r)
+    return list(groups.values())
+
+
+# --------------------------------------------------------------------------------------------
+# identification
+# --------------------------------------------------------------------------------------------
+
+
+@dataclass(frozen=True)
+class StiffnessFit:
+    """One model's stiffness identified from zero-load rows (SI).
+
+    Attributes
+    ----------
+    model : the model's name
+    ei, ea : the stiffness [N·m²], [N]
+    identified : which of ``"ei"``, ``"ea"`` were fitted (the others were given)
+    rows : rows used; residuals : measurements used (normalised residuals)
+    chi2 : sum of squared normalised residuals at the solution
+    rms_tip : root-mean-square tip distance on the rows with a measured tip [m]
+    failed_rows : rows without a solution at the solution
+    at_bound : parameters that ended on a bound of the search (``"ei"``, ``"ea"``): the model
+        cannot fit these rows with a finite value there
+    success, message, nfev : from ``scipy.optimize.least_squares``
+    """
+
+    model: str
+    ei: float
+    ea: float
+    identified: tuple[str, ...]
+    rows: int
+    residuals: int
+    chi2: float
+    rms_tip: float
+    failed_rows: int
+    at_bound: tuple[str, ...]
+    success: bool
+    message: str
+    nfev: int
+
+    def public(self) -> dict[str, Any]:
+        """JSON-ready, in the CLI's units."""
+        return {
+            "identified": [f"{p}_{'nm2' if p == 'ei' else 'n'}" for p in self.identified],
+            "rows": self.rows,
+            "residuals": self.residuals,
+            "chi2": self.chi2,
+            "rms_tip_mm": self.rms_tip * 1e3,
+            "failed_rows": self.failed_rows,
+            "at_bound": [f"{p}_{'nm2' if p == 'ei' else 'n'}" for p in self.at_bound],
+            "success": self.success,
+        }
+
+
+def _residual_vector(model: str, act: Actuator, groups: list[list[LogRow]]) -> tuple[np.ndarray, int, float]:
+    """Normalised residuals, number of rows without a solution, rms tip distance [m]."""
+    res: list[float] = []
+    failed = 0
+    tips: list[float] = []
+    for rows in groups:
+        states = model_states(model, act, [r.condition() for r in rows])
+        for row, st in zip(rows, states):
+            present = [(m, getattr(row, a), s) for a, m, s in _FIT_COLUMNS if getattr(row, a) is not None]
+            if isinstance(st, Exception):
+                failed += 1
+                res.extend([FAIL_RESIDUAL] * len(present))
+                continue
+            res.extend((getattr(st, m) - v) / s for m, v, s in present)
+            if row.has_tip:
+                tips.append(math.hypot(st.tip_x - row.tip_x, st.tip_y - row.tip_y))
+    rms = math.sqrt(float(np.mean(np.square(tips)))) if tips else math.nan
+    return np.asarray(res, dtype=float), failed, rms
+
+
+def fit_model_stiffness(
+    model: str,
+    act: Actuator,
+    rows: Sequence[LogRow],
+    *,
+    fix_ei: float | None = None,
+    fix_ea: float | None = None,
+) -> StiffnessFit:
+    """Identify ``model``'s ``EI`` and ``EA`` from ``rows`` (the procedure of the module docstring).
+
+    Parameters
+    ----------
+    model : ``"proposed"``, ``"pcc"`` or ``"cbt"``
+    act : the actuator (geometry; its own ``ei``/``ea`` are not used unless fixed)
+    rows : log rows, normally the zero-load horizontal sweep (``identification_rows()``); each
+        contributes its measured tip x, tip y, length and bend angle (empty cells are skipped);
+        rows are run sweep by sweep in the given order
+    fix_ei, fix_ea : a value to hold fixed instead of identifying it [N·m²], [N]
+
+    Raises
+    ------
+    UsageError
+        If something is to be identified and the rows hold no measurement.
+    """
+    _check_model(model)
+    groups = _group(rows)
+    n_meas = sum(getattr(r, a) is not None for r in rows for a, _, _ in _FIT_COLUMNS)
+    free = tuple(p for p, fixed in (("ei", fix_ei), ("ea", fix_ea)) if fixed is None)
+    if free and n_meas == 0:
+        raise UsageError(
+            "the log has no zero-load sweep in a horizontal plane with measured tips, lengths or "
+            "bend angles to identify EI and EA from (give --ei-nm2 and --ea-n to compare at a fixed stiffness)"
+        )
+    if free and n_meas < len(free):
+        raise UsageError(f"{n_meas} measurement(s) cannot identify {len(free)} parameters")
+    start = {"ei": START_EI, "ea": START_EA}
+    bounds = {"ei": EI_BOUNDS, "ea": EA_BOUNDS}
+
+    def actuator_at(z: np.ndarray) -> Actuator:
+        values = {"ei": fix_ei, "ea": fix_ea}
+        for p, zi in zip(free, z):
+            values[p] = math.exp(float(zi))
+        return replace(act, ei=values["ei"], ea=values["ea"])
+
+    def fun(z: np.ndarray) -> np.ndarray:
+        return _residual_vector(model, actuator_at(z), groups)[0]
+
+    at_bound: tuple[str, ...] = ()
+    if free:
+        z0 = np.log([start[p] for p in free])
+        lo = np.log([bounds[p][0] for p in free])
+        hi = np.log([bounds[p][1] for p in free])
+        sol = least_squares(fun, z0, bounds=(lo, hi), method="trf", x_scale=1.0, diff_step=1e-7,
+                            xtol=1e-12, ftol=1e-12, gtol=1e-12, max_nfev=400)
+        z, success, message, nfev = sol.x, bool(sol.success), str(sol.message), int(sol.nfev)
+        at_bound = tuple(p for p, zi, a, b in zip(free, z, lo, hi) if min(zi - a, b - zi) < _BOUND_RTOL * max(1.0, abs(zi)))
+    else:
+        z, success, message, nfev = np.zeros(0), True, "nothing to identify: EI and EA given", 0
+    fitted = actuator_at(z)
+    r, failed, rms = _residual_vector(model, fitted, groups)
+    return StiffnessFit(model, fitted.ei, fitted.ea, free, len(rows), int(r.size), float(r @ r), rms,
+                        failed, at_bound, success, message, nfev)
+
+
+def identify_model_stiffness(model: str, act: Actuator, rows: Sequence[LogRow]) -> tuple[float, float]:
+    """``(EI, EA)`` [N·m², N] that ``model`` identifies from ``rows`` (see :func:`fit_model_stiffness`)."""
+    fit = fit_model_stiffness(model, act, rows)
+    return fit.ei, fit.ea
+
+
+# --------------------------------------------------------------------------------------------
+# comparison
+# --------------------------------------------------------------------------------------------
+
+
+@dataclass(frozen=True)
+class SweepErrors:
+    """One model's errors on one sweep (SI; NaN where the sweep has nothing to measure it on).
+
+    ``tip_rows``: free rows with a measured tip; ``force_rows``: contact rows with a measured
+    force; ``angle_rows``: contact rows with a measured angle where the model is in contact;
+    ``no_contact_rows``: force rows where the model's tip does not reach the plane (force 0);
+    ``failed_rows``: rows where the model has no solution for another reason (a force row among
+    them also counts force 0).
+    """
+
+    label: str
+    test: str
+    rows: int
+    tip_rows: int
+    tip_error: float
+    force_rows: int
+    force_error: float
+    angle_rows: int
+    angle_error: float
+    no_contact_rows: int
+    failed_rows: int
+
+    def public(self) -> dict[str, Any]:
+        """JSON-ready, in the CLI's units."""
+        out: dict[str, Any] = {"test": self.test, "rows": self.rows}
+        if self.test == "free":
+            out.update(tip_rows=self.tip_rows, tip_error_mm=self.tip_error * 1e3)
+        else:
+            out.update(force_rows=self.force_rows, force_error_n=self.force_error,
+                       angle_rows=self.angle_rows, angle_error_deg=math.degrees(self.angle_error),
+                       no_contact_rows=self.no_contact_rows)
+        out["failed_rows"] = self.failed_rows
+        return out
+
+
+def _errors(label: str, test: str, preds: Sequence[RowPrediction], no_contact: set[int], failed: set[int]) -> SweepErrors:
+    idx = {p.row.index for p in preds}
+    tip_rows = sum(1 for p in preds if p.row.test == "free" and p.row.has_tip)
+    force_preds = [p for p in preds if p.row.test == "contact" and p.row.force is not None]
+    angle_rows = sum(1 for p in preds if p.row.test == "contact" and p.row.contact_angle is not None and p.ok
+                     and p.result.contact_angle is not None)
+    return SweepErrors(
+        label=label,
+        test=test,
+        rows=len(preds),
+        tip_rows=tip_rows,
+        tip_error=tip_error(preds),
+        force_rows=len(force_preds),
+        force_error=force_error(preds),
+        angle_rows=angle_rows,
+        angle_error=angle_error(preds),
+        no_contact_rows=sum(1 for p in force_preds if p.row.index in no_contact),
+        failed_rows=len(idx & failed),
+    )
+
+
+@dataclass(frozen=True)
+class ModelComparison:
+    """One model on the log: its identified stiffness, its predictions and its errors.
+
+    ``predictions`` are in file order (:class:`usba_ctrl.predict.RowPrediction`, ``result`` an
+    ``Equilibrium`` for ``proposed``, a ``BaselineResult`` for the baselines, ``None`` without a
+    solution). ``overall`` is :class:`SweepErrors` over the whole log; ``sweeps`` maps each
+    sweep's label (:attr:`ComparisonResult.sweep_labels`) to its errors.
+    """
+
+    name: str
+    fit: StiffnessFit
+    predictions: tuple[RowPrediction, ...]
+    overall: SweepErrors
+    sweeps: Mapping[str, SweepErrors]
+    no_contact: frozenset[int]
+    failed: frozenset[int]
+
+    @property
+    def ei(self) -> float:
+        """Identified bending stiffness [N·m²]."""
+        return self.fit.ei
+
+    @property
+    def ea(self) -> float:
+        """Identified tensile stiffness [N]."""
+        return self.fit.ea
+
+    @property
+    def tip_error(self) -> float:
+        """DESIGN §6 tip error over the log [m]."""
+        return self.overall.tip_error
+
+    @property
+    def force_error(self) -> float:
+        """Mean contact-force error over the log [N] (force 0 where the plane is not reached)."""
+        return self.overall.force_error
+
+    @property
+    def angle_error(self) -> float:
+        """Mean contact-angle error over the log [rad]."""
+        return self.overall.angle_error
+
+    def public(self) -> dict[str, Any]:
+        """As ``compare --json`` prints it, in the CLI's units."""
+        o = self.overall
+        return {
+            "ei_nm2": self.ei,
+            "ea_n": self.ea,
+            "tip_error_mm": o.tip_error * 1e3,
+            "force_error_n": o.force_error,
+            "angle_error_deg": math.degrees(o.angle_error),
+            "tip_rows": o.tip_rows,
+            "force_rows": o.force_rows,
+            "angle_rows": o.angle_rows,
+            "no_contact_rows": o.no_contact_rows,
+            "failed_rows": o.failed_rows,
+            "identification": self.fit.public(),
+            "sweeps": {label: e.public() for label, e in self.sweeps.items()},
+        }
+
+
+@dataclass(frozen=True)
+class ComparisonResult:
+    """The comparison of :func:`compare_models`.
+
+    ``models`` maps a model's name to its :class:`ModelComparison` (in the order asked for);
+    ``sweep_labels`` are the log's sweeps (``log.sweeps()`` order), labelled uniquely.
+    """
+
+    log: ExperimentLog
+    actuator: Actuator
+    models: Mapping[str, ModelComparison]
+    sweep_labels: tuple[str, ...]
+    identification_rows: int
+
+    def public(self) -> dict[str, Any]:
+        """As ``compare --json`` prints it."""
+        return {
+            "log": self.log.path,
+            "rows": len(self.log),
+            "identification_rows": self.identification_rows,
+            "models": {name: m.public() for name, m in self.models.items()},
+        }
+
+    def sweeps(self) -> list[tuple[str, Sweep]]:
+        """``(label, sweep)`` for every sweep of the log."""
+        return list(zip(self.sweep_labels, self.log.sweeps()))
+
+
+def sweep_labels(log: ExperimentLog) -> tuple[str, ...]:
+    """Unique labels of the log's sweeps (``Sweep.label``, a clash gets ``#2``, ``#3``...)."""
+    out: list[str] = []
+    for sw in log.sweeps():
+        label, n = sw.label, 1
+        while label in out:
+            n += 1
+            label = f"{sw.label} #{n}"
+        out.append(label)
+    return tuple(out)
+
+
+def _run_model(name: str, act: Actuator, log: ExperimentLog, labels: Sequence[str], fit: StiffnessFit) -> ModelComparison:
+    fitted = replace(act, ei=fit.ei, ea=fit.ea)
+    by_index: dict[int, RowPrediction] = {}
+    no_contact: set[int] = set()
+    failed: set[int] = set()
+    per_sweep: dict[str, SweepErrors] = {}
+    for label, sw in zip(labels, log.sweeps()):
+        states = model_states(name, fitted, sw.conditions())
+        preds = []
+        for row, st in zip(sw.rows, states):
+            if _not_reached(name, row, st):
+                no_contact.add(row.index)
+            elif isinstance(st, Exception):
+                failed.add(row.index)
+            if isinstance(st, Exception):
+                p = RowPrediction(row, None, " ".join(str(st).split()) or type(st).__name__)
+            else:
+                p = RowPrediction(row, st)
+            by_index[row.index] = p
+            preds.append(p)
+        per_sweep[label] = _errors(label, sw.test, preds, no_contact, failed)
+    preds_all = tuple(by_index[r.index] for r in log.rows)
+    test = "contact" if all(r.test == "contact" for r in log.rows) else "free"
+    overall = _errors("all", test, preds_all, no_contact, failed)
+    return ModelComparison(name, fit, preds_all, overall, MappingProxyType(per_sweep), frozenset(no_contact), frozenset(failed))
+
+
+def compare_models(
+    act: Actuator,
+    log: ExperimentLog,
+    *,
+    models: Sequence[str] = MODELS,
+    fix_ei: float | None = None,
+    fix_ea: float | None = None,
+    progress: Callable[[str], None] | None = None,
+) -> ComparisonResult:
+    """Identify each model's stiffness from the log's zero-load sweep and run it on the whole log.
+
+    Parameters
+    ----------
+    act : the actuator (geometry, and effects for ``proposed``); its ``ei``/``ea`` are replaced
+        by each model's own
+    log : the experiment log
+    models : which of :data:`MODELS` to compare, in order
+    fix_ei, fix_ea : hold that stiffness fixed for every model instead of identifying it
+    progress : called with one-line progress messages
+
+    Raises
+    ------
+    UsageError
+        For an unknown or repeated model, or a log without identification rows (unless both
+        stiffnesses are fixed).
+    """
+    models = tuple(models)
+    if not models:
+        raise UsageError("no model to compare")
+    for m in models:
+        _check_model(m)
+    if len(set(models)) != len(models):
+        raise UsageError(f"a model is listed twice: {', '.join(models)}")
+    say = progress or (lambda _msg: None)
+    rows = log.identification_rows()
+    labels = sweep_labels(log)
+    out: dict[str, ModelComparison] = {}
+    for name in models:
+        say(f"{name}: identifying EI, EA on {len(rows)} zero-load rows")
+        fit = fit_model_stiffness(name, act, rows, fix_ei=fix_ei, fix_ea=fix_ea)
+        say(f"{name}: EI = {fit.ei:.5g} N·m², EA = {fit.ea:.5g} N; running {len(log)} rows in {len(labels)} sweeps")
+        out[name] = _run_model(name, act, log, labels, fit)
+    return ComparisonResult(log, act, MappingProxyType(out), labels, len(rows))
+
+
+# --------------------------------------------------------------------------------------------
+# text
+# --------------------------------------------------------------------------------------------
+
+
+def _fmt(v: float, spec: str) -> str:
+    return format(v, spec) if math.isfinite(v) else "–"
+
+
+def _sweep_rows(result: ComparisonResult) -> list[tuple[str, str, str, list[str]]]:
+    """(sweep label, quantity, rows, one cell per model) for the per-sweep table."""
+    out = []
+    names = list(result.models)
+    for label, sw in result.sweeps():
+        errs = [result.models[n].sweeps[label] for n in names]
+        if sw.test == "free":
+            if errs[0].tip_rows:
+                out.append((label, "tip error [mm]", str(errs[0].tip_rows),
+                            [_fmt(e.tip_error * 1e3, ".2f") + (f" ({e.failed_rows} failed)" if e.failed_rows else "") for e in errs]))
+        else:
+            if errs[0].force_rows:
+                out.append((label, "force error [N]", str(errs[0].force_rows),
+                            [_fmt(e.force_error, ".4f") + (f" ({e.no_contact_rows} off)" if e.no_contact_rows else "")
+                             + (f" ({e.failed_rows} failed)" if e.failed_rows else "") for e in errs]))
+            if any(e.angle_rows for e in errs):
+                out.append((label, "angle error [deg]", "/".join(str(e.angle_rows) for e in errs),
+                            [_fmt(math.degrees(e.angle_error), ".2f") for e in errs]))
+    return out
+
+
+def format_table(result: ComparisonResult) -> str:
+    """The human-readable tables of ``compare``: one line per model, then one per sweep."""
+    lines = [f"{'model':<9} {'EI N·m²':>9} {'EA N':>9} {'tip err mm':>11} {'force err N':>12} "
+             f"{'angle err deg':>14} {'no contact':>11} {'failed':>7}"]
+    for name, m in result.models.items():
+        o = m.overall
+        ea = f"{m.ea:9.4g}" + ("*" if "ea" in m.fit.at_bound else "")
+        ei = f"{m.ei:9.4g}" + ("*" if "ei" in m.fit.at_bound else "")
+        lines.append(f"{name:<9} {ei:>9} {ea:>9} {_fmt(o.tip_error * 1e3, '11.2f')} "
+                     f"{_fmt(o.force_error, '12.4f')} {_fmt(math.degrees(o.angle_error), '14.2f')} "
+                     f"{o.no_contact_rows:>5}/{o.force_rows:<5} {o.failed_rows:>7}")
+    rows = _sweep_rows(result)
+    if rows:
+        names = list(result.models)
+        w = max(len(r[0]) for r in rows)
+        cw = max([14] + [len(c) for r in rows for c in r[3]])
+        lines.append("")
+        lines.append(f"{'sweep':<{w}}  {'quantity':<17} {'rows':>8}  " + "  ".join(f"{n:>{cw}}" for n in names))
+        for label, q, n, cells in rows:
+            lines.append(f"{label:<{w}}  {q:<17} {n:>8}  " + "  ".join(f"{c:>{cw}}" for c in cells))
+    notes = _notes(result)
+    if notes:
+        lines.append("")
+        lines.extend(notes)
+    return "\n".join(lines)
+
+
+def lowest(result: ComparisonResult, measure: str) -> str | None:
+    """The model with the lowest ``measure`` (``"tip_error"``, ``"force_error"``, ``"angle_error"``), or
+    ``None`` if no model has a finite value."""
+    finite = [(getattr(m, measure), n) for n, m in result.models.items() if math.isfinite(getattr(m, measure))]
+    return min(finite)[1] if finite else None
+
+
+def _ranking(result: ComparisonResult) -> str:
+    parts = []
+    for measure, text in (("tip_error", "tip error"), ("force_error", "force error"), ("angle_error", "angle error")):
+        best = lowest(result, measure)
+        if best is not None:
+            parts.append(f"{text}: {best}")
+    return "lowest " + ", ".join(parts) if parts else ""
+
+
+def _notes(result: ComparisonResult) -> list[str]:
+    notes = [_ranking(result)] if len(result.models) > 1 and _ranking(result) else []
+    for name, m in result.models.items():
+        if m.fit.at_bound:
+            which = " and ".join(p.upper() for p in m.fit.at_bound)
+            notes.append(f"* {name}: {which} ended on the bound of the search: the model cannot fit the "
+                         "zero-load sweep with a finite value there")
+        if not m.fit.success:
+            notes.append(f"{name}: the stiffness fit did not converge ({m.fit.message})")
+        o = m.overall
+        if o.no_contact_rows:
+            notes.append(f"{name}: the tip does not reach the plane at {o.no_contact_rows} of {o.force_rows} "
+                         "contact rows; they count a force of 0 N")
+        if o.failed_rows:
+            notes.append(f"{name}: no solution at {o.failed_rows} row(s), left out of the tip and angle errors"
+                         " (a contact row among them counts force 0 N)")
+    return notes
+
+
+PAPER_TIP_ERRORS_MM = {"50 g": {"cbt": 116.2, "pcc": 63.5, "proposed": 21.4},
+                       "100 g": {"cbt": 94.0, "pcc": 82.8, "proposed": 22.1}}
+"""Mean end-point errors the paper reports (§6.2; its own bench, for reference only)."""
+
+
+def report_markdown(result: ComparisonResult, figures: Sequence[str] = ()) -> str:
+    """The markdown report (``compare.md``): definitions, the tables, the figures."""
+    names = list(result.models)
+    out = [
+        "# Proposed model vs CBT and PCC",
+        "",
+        f"Log: `{result.log.path}` ({len(result.log)} rows, {len(result.sweep_labels)} sweeps). "
+        f"Each model identifies its own EI and EA on the {result.identification_rows} zero-load rows in a horizontal "
+        "plane by weighted least squares (tip x, y, length: σ = 1 mm; bend angle: σ = 0.5°), then runs at the "
+        "logged pressures.",
+        "",
+        "Tip error: mean distance between measured and model tip over the free rows with a measured tip. "
+        "Force error: mean |model − measured| force over the contact rows with a measured force; a model "
+        "whose tip does not reach the plane counts 0 N there. Angle error: mean |model − measured| contact "
+        "angle over the rows where the model is in contact.",
+        "",
+        "| model | EI [N·m²] | EA [N] | tip error [mm] | force error [N] | angle error [deg] | rows off the plane | failed rows |",
+        "|---|---:|---:|---:|---:|---:|---:|---:|",
+    ]
+    for name, m in result.models.items():
+        o = m.overall
+        ei = f"{m.ei:.4g}" + (" (bound)" if "ei" in m.fit.at_bound else "")
+        ea = f"{m.ea:.4g}" + (" (bound)" if "ea" in m.fit.at_bound else "")
+        out.append(f"| {name} | {ei} | {ea} | {_fmt(o.tip_error * 1e3, '.2f')} | {_fmt(o.force_error, '.4f')} | "
+                   f"{_fmt(math.degrees(o.angle_error), '.2f')} | {o.no_contact_rows}/{o.force_rows} | {o.failed_rows} |")
+    rows = _sweep_rows(result)
+    if rows:
+        out += ["", "## Per sweep", "", "| sweep | quantity | rows | " + " | ".join(names) + " |",
+                "|---|---|---:|" + "---:|" * len(names)]
+        out += [f"| {label} | {q} | {n} | " + " | ".join(cells) + " |" for label, q, n, cells in rows]
+    notes = _notes(result)
+    if notes:
+        out += ["", "## Notes", ""] + [f"- {n.removeprefix('* ')}" for n in notes]
+    if figures:
+        out += ["", "## Figures", ""] + [f"![{Path(f).stem}]({Path(f).name})" for f in figures]
+    out += ["", "For reference, the paper (§6.2, its own bench) reports mean end-point errors of "
+            "CBT 116.2 mm and PCC 63.5 mm (50 g), CBT 94 mm and PCC 82.8 mm (100 g), and 21.4 mm / 22.1 mm "
+            "for its model.", ""]
+    return "\n".join(out)
+
+
+# --------------------------------------------------------------------------------------------
+# figures (Figs. 13 and 18)
+# --------------------------------------------------------------------------------------------
+
+_COLOURS = {"proposed": "#d62728", "pcc": "#2ca02c", "cbt": "#9467bd", "measured": "black"}
+_LINESTYLES = ("-", "--", ":", "-.")
+
+
+def _endpoint_sweeps(result: ComparisonResult) -> list[tuple[str, Sweep]]:
+    """The free sweeps with a measured tip of Fig. 13: the loaded ones (all free ones if none is loaded)."""
+    free = [(label, sw) for label, sw in result.sweeps() if sw.test == "free" and any(r.has_tip for r in sw.rows)]
+    loaded = [(label, sw) for label, sw in free if sw.rows[0].load > 0 or sw.rows[0].gravity_dir is not None]
+    return loaded or free
+
+
+def _contact_sweeps(result: ComparisonResult) -> list[tuple[str, Sweep]]:
+    return [(label, sw) for label, sw in result.sweeps() if sw.test == "contact" and any(r.force is not None for r in sw.rows)]
+
+
+def _prediction(result: ComparisonResult, name: str, row: LogRow) -> RowPrediction:
+    return result.models[name].predictions[row.index]
+
+
+def _new_figure(n_panels: int, width: float = 4.6, height: float = 4.0) -> tuple[Any, list[Any]]:
+    from matplotlib.backends.backend_agg import FigureCanvasAgg
+    from matplotlib.figure import Figure
+
+    ncols = min(n_panels, 3)
+    nrows = math.ceil(n_panels / ncols)
+    fig = Figure(figsize=(width * ncols, height * nrows), layout="constrained")
+    FigureCanvasAgg(fig)
+    axes = [fig.add_subplot(nrows, ncols, k + 1) for k in range(n_panels)]
+    return fig, axes
+
+
+def _short_label(sw: Sweep) -> str:
+    r = sw.rows[0]
+    return f"{r.load:.4g} N" if r.load > 0 else sw.label
+
+
+def figure_endpoints(result: ComparisonResult) -> Any | None:
+    """Fig. 13: end-point coordinates of each model vs measured per free loaded sweep, and the tip
+    error vs pressure. A ``matplotlib.figure.Figure`` (Agg), or ``None`` without such sweeps."""
+    sweeps = _endpoint_sweeps(result)
+    if not sweeps:
+        return None
+    fig, axes = _new_figure(len(sweeps) + 1)
+    letters = "abcdefghijklmnopqrstuvwxyz"
+    for k, (label, sw) in enumerate(sweeps):
+        ax = axes[k]
+        rows = [r for r in sw.rows if r.has_tip]
+        ax.plot([r.tip_x * 1e3 for r in rows], [r.tip_y * 1e3 for r in rows], "o", color=_COLOURS["measured"],
+                mfc="none", label="measured")
+        for name in result.models:
+            pts = [(p.result.tip_x * 1e3, p.result.tip_y * 1e3) if p.ok else (math.nan, math.nan)
+                   for p in (_prediction(result, name, r) for r in sw.rows)]
+            xy = np.array(pts, dtype=float).reshape(-1, 2)
+            ax.plot(xy[:, 0], xy[:, 1], ".-", color=_COLOURS.get(name), label=name)
+        ax.set_title(f"({letters[k % 26]}) {label}", fontsize=9)
+        ax.set_xlabel("tip x [mm]")
+        ax.set_ylabel("tip y [mm]")
+        ax.set_aspect("equal", adjustable="datalim")
+        ax.grid(True, alpha=0.3)
+        ax.legend(fontsize=8)
+    ax = axes[-1]
+    for j, (label, sw) in enumerate(sweeps):
+        rows = [r for r in sw.rows if r.has_tip]
+        p_kpa = [r.pressure / 1e3 for r in rows]
+        for name in result.models:
+            d = tip_distances([_prediction(result, name, r) for r in rows]) * 1e3
+            ax.plot(p_kpa, d, marker=".", ls=_LINESTYLES[j % len(_LINESTYLES)], color=_COLOURS.get(name),
+                    label=f"{name} — {_short_label(sw)}")
+    ax.set_title(f"({letters[len(sweeps) % 26]}) tip error", fontsize=9)
+    ax.set_xlabel("logged pressure [kPa]")
+    ax.set_ylabel("tip error [mm]")
+    ax.grid(True, alpha=0.3)
+    ax.legend(fontsize=6)
+    return fig
+
+
+def figure_forces(result: ComparisonResult) -> Any | None:
+    """Fig. 18: contact force vs pressure per model vs measured, one panel per contact sweep (a model
+    off the plane is drawn at 0 N, as it is scored). A ``Figure`` (Agg), or ``None`` without contact rows."""
+    sweeps = _contact_sweeps(result)
+    if not sweeps:
+        return None
+    fig, axes = _new_figure(len(sweeps))
+    letters = "abcdefghijklmnopqrstuvwxyz"
+    for k, (label, sw) in enumerate(sweeps):
+        ax = axes[k]
+        rows = [r for r in sw.rows if r.force is not None]
+        p_kpa = np.array([r.pressure / 1e3 for r in rows])
+        ax.plot(p_kpa, [r.force for r in rows], "o", color=_COLOURS["measured"], mfc="none", label="measured")
+        for name in result.models:
+            preds = [_prediction(result, name, r) for r in rows]
+            f = np.array([p.result.force if p.ok and p.result.force is not None else 0.0 for p in preds])
+            ax.plot(p_kpa, f, ".-", color=_COLOURS.get(name), label=name)
+        ax.set_title(f"({letters[k % 26]}) {label}", fontsize=9)
+        ax.set_xlabel("logged pressure [kPa]")
+        ax.set_ylabel("contact force [N]")
+        ax.grid(True, alpha=0.3)
+        ax.legend(fontsize=8)
+    return fig
+
+
+def _new_file_mode(path: Path) -> int:
+    """The mode a file written at ``path`` gets: an existing file's, else ``0o666`` less the umask."""
+    try:
+        return path.stat().st_mode & 0o777
+    except OSError:
+        umask = os.umask(0)
+        os.umask(umask)
+        return 0o666 & ~umask
+
+
+def _save_png_atomic(fig: Any, path: Path) -> Path:
+    """Save ``fig`` as PNG to a temporary file beside ``path``, then move it over ``path``."""
+    mode = _new_file_mode(path)
+    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".png")
+    os.close(fd)
+    try:
+        fig.savefig(tmp, format="png", dpi=120)
+        os.chmod(tmp, mode)
+        os.replace(tmp, path)
+    except BaseException:
+        try:
+            os.unlink(tmp)
+        except OSError:
+            pass
+        raise
+    return path
+
+
+def write_report(result: ComparisonResult, directory: str | os.PathLike[str]) -> list[Path]:
+    """Write ``fig13_endpoints.png``, ``fig18_forces.png`` (where the log has such sweeps) and
+    ``compare.md`` into ``directory`` (created if needed), each atomically. Returns the paths."""
+    d = Path(directory)
+    if d.exists() and not d.is_dir():
+        raise UsageError(f"{d}: exists and is not a directory")
+    d.mkdir(parents=True, exist_ok=True)
+    written: list[Path] = []
+    for fname, make in (("fig13_endpoints.png", figure_endpoints), ("fig18_forces.png", figure_forces)):
+        fig = make(result)
+        if fig is not None:
+            written.append(_save_png_atomic(fig, d / fname))
+    md = d / "compare.md"
+    mode = _new_file_mode(md)
+    write_text_atomic(md, report_markdown(result, [p.name for p in written]))
+    os.chmod(md, mode)  # write_text_atomic leaves mkstemp's 0600
+    written.append(md)
+    return written
+
+
+# --------------------------------------------------------------------------------------------
+# recording
+# --------------------------------------------------------------------------------------------
+
+
+def write_comparison_recording(result: ComparisonResult, path: str | os.PathLike[str], run: str = "compare") -> Path:
+    """A rerun recording of every model's shapes side by side (``/<run>/<model>/...``), with the
+    measured values and the contact planes: one ``CurveSet`` per (model, sweep)."""
+    from .recording import (CurveSet, MeasuredSet, actuator_properties, curves_from_equilibria,
+                            measured_from_rows, sweep_conditions, write_recording)
+
+    curves: list[CurveSet] = []
+    measured: list[MeasuredSet] = []
+    planes: dict[str, float] = {}
+    sweeps: dict[str, dict[str, Any]] = {}
+    for label, sw in result.sweeps():
+        rows = list(sw.rows)
+        sweeps[label] = sweep_conditions(rows[0].condition(), test=sw.test)
+        if rows[0].contact_dy is not None:
+            planes[label] = rows[0].contact_dy
+        m = measured_from_rows(label, rows)
+        if np.any(np.isfinite(m.tips)) or m.scalars:
+            measured.append(m)
+        for name, mc in result.models.items():
+            preds = [mc.predictions[r.index] for r in rows]
+            tip_err = [math.hypot(p.result.tip_x - r.tip_x, p.result.tip_y - r.tip_y) * 1e3
+                       if p.ok and r.test == "free" and r.has_tip else math.nan for p, r in zip(preds, rows)]
+            force_err = [abs((p.result.force if p.ok and p.result.force is not None else 0.0) - r.force)
+                         if r.test == "contact" and r.force is not None else math.nan for p, r in zip(preds, rows)]
+            extra = {n: np.array(v) for n, v in (("tip_error_mm", tip_err), ("force_error_n", force_err))
+                     if np.any(np.isfinite(v))}
+            curves.append(curves_from_equilibria(name, label, [p.result for p in preds], rows=[r.index for r in rows],
+                                                 pressure_pa=[r.pressure for r in rows], scalars=extra))
+    props: dict[str, Any] = {"command": "compare", "log": str(result.log.path)}
+    props.update({k: v for k, v in actuator_properties(result.actuator).items() if k not in ("ei_nm2", "ea_n")})
+    for name, mc in result.models.items():
+        props[f"{name}_ei_nm2"] = mc.ei
+        props[f"{name}_ea_n"] = mc.ea
+        for key, v in (("tip_error_mm", mc.tip_error * 1e3), ("force_error_n", mc.force_error)):
+            if math.isfinite(v):
+                props[f"{name}_{key}"] = v
+    return write_recording(path, run, curves, measured, planes, sweeps=sweeps, properties=props)

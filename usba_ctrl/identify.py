@@ -1,0 +1,818 @@
+"""Identification of EI and EA (and any effect's parameters) from an experiment log.
+
+Two methods (DESIGN §3):
+
+- :func:`identify_paper` — the paper's (eqs. 32–37): straight lines through the origin of the
+  curvature ``K = θ/l_d`` and the strain ``ε = (l_d − l0)/l0`` against the logged pressure, on
+  the zero-load, horizontal-plane rows; ``EI = A_in·e0/k_b``, ``EA = A_in/k_e``.
+- :func:`fit` — nonlinear least squares of the rod model itself over every row of a log at once
+  (free tips, lengths, bend angles, contact forces and angles), optionally with the parameters
+  of one effect free. ``scipy.optimize.least_squares`` with CasADi's exact Jacobians
+  (:mod:`usba_ctrl.sensitivity`). Every evaluation follows each sweep's loading path at the trial
+  parameters, each row warm-started from the previous row's state (DESIGN §4), so the model is a
+  function of the parameters alone. Parameters are optimised in scaled form (``log EI``,
+  ``log EA``, effect parameters scaled to their typical size or in log for wide positive ranges).
+
+The gauge. The logged pressure is a reading with a uniform ±h error (paper: h = 0.25 kPa), which
+near 10 kPa moves the tip by tens of mm. :func:`fit` uses the effective variance: per row the
+residual vector has covariance ``diag(σ_sensor²) + g·gᵀ·σ_P²`` with ``g = ∂(outputs)/∂P`` at the
+current estimate; residuals are whitened by its Cholesky factor, and the weights are recomputed
+each outer iteration until the estimate stops moving. The model runs at the gauge's expected true
+pressure (the logged value, except below ``h`` where the clipping at 0 shifts it) and ``σ_P²`` is
+the variance of the true pressure given the reading (``h²/3`` above ``h``). Intervals come from the
+whitened Jacobian at the optimum; a reduced χ² clearly above 1 is reported and inflates them.
+
+:func:`fit_report` renders a result as text, in the spirit of lmfit's ``fit_report``.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from dataclasses import dataclass, field, replace
+from typing import Callable, Sequence
+
+import numpy as np
+from scipy import linalg, optimize, stats
+
+from .actuator import Actuator
+from .effects import get_effect
+from .equilibrium import Condition
+from .errors import ConvergenceError, NoSolutionError, UsageError
+from .logs import ExperimentLog, LogRow
+from .predict import RowPrediction, angle_error, force_error, predict_log, tip_distances, tip_error
+from .sensitivity import param_index
+from .continuation import PathState, loading_path
+from .rod import param_vector
+from .sensitivity import sensitivity_function
+
+KINDS: tuple[str, ...] = ("tip_x", "tip_y", "length", "bend_angle", "force", "contact_angle")
+"""Residual kinds; each is the :class:`LogRow` attribute of the same name."""
+
+_OUTPUT = {"tip_x": 0, "tip_y": 1, "bend_angle": 2, "length": 3, "force": 4, "contact_angle": 2}
+_UNIT = {"tip_x": (1e3, "mm"), "tip_y": (1e3, "mm"), "length": (1e3, "mm"), "bend_angle": (180 / math.pi, "deg"),
+         "force": (1.0, "N"), "contact_angle": (180 / math.pi, "deg")}
+_PRESSURE = param_index("pressure")
+_FAILED_RESIDUAL = 1e3  # whitened residual of a row the model cannot solve at a trial point
+_INFLATE_P = 0.01
+_GAUGE_NODES = 3  # Gauss–Legendre sigma points of the gauge error per row (0: tangent linearisation)
+_GAUGE_BIAS = True  # χ² upper-tail probability below which the intervals are inflated
+
+
+# ---------------------------------------------------------------- noise model
+
+
+@dataclass(frozen=True)
+class Sigmas:
+    """Measurement noise of the residual kinds (SI) and the gauge's half-width.
+
+    ``position`` is the σ of tip coordinates and lengths [m], ``angle`` of bend and contact
+    angles [rad], ``force`` of contact forces [N]; ``gauge`` is the half-width ``h`` of the
+    uniform gauge error [Pa] (σ_P = h/√3).
+    """
+
+    position: float = 1e-3
+    angle: float = math.radians(0.5)
+    force: float = 0.01
+    gauge: float = 250.0
+
+    def __post_init__(self) -> None:
+        for name in ("position", "angle", "force"):
+            v = getattr(self, name)
+            if not (isinstance(v, (int, float)) and math.isfinite(v) and v > 0):
+                raise UsageError(f"sigma {name} must be a positive finite number, got {v!r}")
+        if not (math.isfinite(self.gauge) and self.gauge >= 0):
+            raise UsageError(f"the gauge half-width must be a finite number >= 0, got {self.gauge!r}")
+
+    def of(self, kind: str) -> float:
+        """The sensor σ of residual ``kind`` (SI)."""
+        if kind in ("tip_x", "tip_y", "length"):
+            return self.position
+        if kind in ("bend_angle", "contact_angle"):
+            return self.angle
+        return self.force
+
+
+def gauge_moments(logged: float, half_width: float) -> tuple[float, float]:
+    """Mean and variance of the true pressure given a reading: ``max(logged + U(−h, h), 0)`` [Pa, Pa²]."""
+    h = half_width
+    if h == 0:
+        return logged, 0.0
+    if logged >= h:
+        return logged, h * h / 3
+    top = logged + h
+    mean = top * top / (4 * h)
+    second = top**3 / (6 * h)
+    return mean, max(second - mean * mean, 0.0)
+
+
+# ---------------------------------------------------------------- the paper's method
+
+
+@dataclass(frozen=True)
+class LinearFit:
+    """A straight line through the origin, ``y = slope·x`` (SI), by least squares."""
+
+    x: np.ndarray
+    y: np.ndarray
+    slope: float
+    stderr: float
+    ci95: tuple[float, float]
+    residual_std: float
+
+    @classmethod
+    def through_origin(cls, x: np.ndarray, y: np.ndarray) -> "LinearFit":
+        """Fit ``y = k·x``; the slope's interval from the scatter about the line (Student t)."""
+        sxx = float(x @ x)
+        k = float(x @ y) / sxx
+        r = y - k * x
+        dof = x.size - 1
+        s = math.sqrt(float(r @ r) / dof) if dof > 0 else math.nan
+        se = s / math.sqrt(sxx)
+        t = float(stats.t.ppf(0.975, dof)) if dof > 0 else math.nan
+        return cls(x, y, k, se, (k - t * se, k + t * se), s)
+
+
+@dataclass(frozen=True)
+class PaperResult:
+    """The paper's identification (eqs. 32–37).
+
+    ``curvature`` fits ``K = θ/l_d`` [1/m] against the logged pressure [Pa], ``strain`` fits
+    ``ε``; ``ei``/``ea`` with their standard errors, 95 % intervals (the slopes' intervals,
+    inverted) and correlation; ``endpoint_error`` is the paper's mean tip distance on the
+    identification rows [m] (the model with the identified EI/EA at the logged pressures);
+    ``actuator`` is the identified actuator and ``predictions`` the model on every row of the log.
+    """
+
+    ei: float
+    ea: float
+    ei_stderr: float
+    ea_stderr: float
+    ei_ci95: tuple[float, float]
+    ea_ci95: tuple[float, float]
+    correlation: float
+    curvature: LinearFit
+    strain: LinearFit
+    rows: tuple[LogRow, ...]
+    endpoint_error: float
+    actuator: Actuator
+    predictions: tuple[RowPrediction, ...]
+
+    @property
+    def values(self) -> dict[str, float]:
+        """``{"ei": …, "ea": …}`` (SI)."""
+        return {"ei": self.ei, "ea": self.ea}
+
+
+def paper_rows(log: ExperimentLog) -> tuple[LogRow, ...]:
+    """The identification rows usable by the paper's method: measured length and bend angle, P > 0."""
+    return tuple(r for r in log.identification_rows() if r.length is not None and r.bend_angle is not None and r.pressure > 0)
+
+
+def paper_estimate(act: Actuator, log: ExperimentLog) -> tuple[LinearFit, LinearFit]:
+    """The two straight-line fits of the paper's method (no model runs)."""
+    rows = paper_rows(log)
+    if len(rows) < 2:
+        raise UsageError(
+            f"{log.path}: the paper's identification needs at least 2 free rows with zero load, an empty "
+            f"gravity_dir_deg (horizontal plane), a positive pressure and measured length_mm and bend_angle_deg; "
+            f"found {len(rows)}"
+        )
+    p = np.array([r.pressure for r in rows])
+    ld = np.array([r.length for r in rows])
+    theta = np.array([r.bend_angle for r in rows])
+    return LinearFit.through_origin(p, theta / ld), LinearFit.through_origin(p, (ld - act.l0) / act.l0)
+
+
+def identify_paper(act: Actuator, log: ExperimentLog) -> PaperResult:
+    """The paper's identification on ``log``'s zero-load horizontal-plane rows (geometry from ``act``)."""
+    kfit, efit = paper_estimate(act, log)
+    if kfit.slope <= 0 or efit.slope <= 0:
+        raise UsageError(f"{log.path}: the identification rows do not bend and stretch with pressure "
+                         f"(curvature slope {kfit.slope:.3g}, strain slope {efit.slope:.3g})")
+    num_ei, num_ea = act.a_in * act.e0, act.a_in
+    ei, ea = num_ei / kfit.slope, num_ea / efit.slope
+
+    def invert(num: float, ci: tuple[float, float]) -> tuple[float, float]:
+        return (num / ci[1], num / ci[0] if ci[0] > 0 else math.inf)
+
+    # both slopes are Σ P·e / Σ P²: their correlation (that of EI and EA, both decreasing in their
+    # slope) from the residuals, P²-weighted (sandwich form)
+    w = kfit.x**2
+    rk, re = kfit.y - kfit.slope * kfit.x, efit.y - efit.slope * efit.x
+    denom = math.sqrt(float((rk * rk) @ w) * float((re * re) @ w))
+    corr = float((rk * re) @ w) / denom if denom > 0 else 0.0
+    fitted = replace(act, ei=ei, ea=ea)
+    preds = tuple(predict_log(fitted, log))
+    id_index = {r.index for r in paper_rows(log)}
+    d = tip_distances([p for p in preds if p.row.index in id_index])
+    return PaperResult(
+        ei=ei, ea=ea,
+        ei_stderr=ei * kfit.stderr / kfit.slope, ea_stderr=ea * efit.stderr / efit.slope,
+        ei_ci95=invert(num_ei, kfit.ci95), ea_ci95=invert(num_ea, efit.ci95),
+        correlation=corr, curvature=kfit, strain=efit, rows=paper_rows(log),
+        endpoint_error=float(np.nanmean(d)) if d.size else math.nan,
+        actuator=fitted, predictions=preds,
+    )
+
+
+# ---------------------------------------------------------------- the full fit
+
+
+@dataclass(frozen=True)
+class Residual:
+    """One residual of a fit: ``measured − model`` of one kind on one row (SI).
+
+    ``sigma`` is the effective σ (sensor and gauge) of this component; ``pressure`` the pressure
+    the model ran at (the gauge's expected true pressure).
+    """
+
+    row: int
+    sweep: str
+    kind: str
+    measured: float
+    model: float
+    sigma: float
+    pressure: float
+
+    @property
+    def residual(self) -> float:
+        """``measured − model``."""
+        return self.measured - self.model
+
+    @property
+    def normalized(self) -> float:
+        """The residual in units of its effective σ."""
+        return self.residual / self.sigma
+
+
+@dataclass(frozen=True)
+class FitResult:
+    """The result of :func:`fit` (values SI, keyed by parameter name).
+
+    Parameters
+    ----------
+    names : the fitted parameters, ``("ei", "ea")`` then the free effect's symbols
+    values, stderr, ci95 : estimates, standard errors and 95 % intervals ``(low, high)``
+    covariance, correlation : ``len(names)`` square matrices (SI), in the order of ``names``
+    chi2, dof, reduced_chi2, p_value : the whitened sum of squares at the optimum (gauge included),
+        degrees of freedom, ``chi2/dof`` and its upper-tail probability
+    inflation : the factor the covariance was multiplied by (``reduced_chi2`` when the fit is
+        clearly worse than the noise allows, else 1)
+    neg2_log_likelihood : ``chi2 + Σ log det(2π·C_row)`` (Gaussian, for model comparison)
+    n_data, n_rows : residual components and rows in the fit
+    residuals : every residual, by row and kind
+    actuator : the fitted actuator
+    predictions : the fitted model at every row of the log, at the logged pressures
+    free_effect : the effect whose parameters were free, or ``None``
+    success, message : whether the optimiser converged, and its message
+    nfev, n_outer, elapsed : model evaluations, reweighting iterations, seconds
+    sigmas : the noise model used
+    notes : warnings (inflated intervals, excluded rows, parameters at a bound)
+    """
+
+    names: tuple[str, ...]
+    values: dict[str, float]
+    stderr: dict[str, float]
+    ci95: dict[str, tuple[float, float]]
+    covariance: np.ndarray
+    correlation: np.ndarray
+    chi2: float
+    dof: int
+    reduced_chi2: float
+    p_value: float
+    inflation: float
+    neg2_log_likelihood: float
+    n_data: int
+    n_rows: int
+    residuals: tuple[Residual, ...]
+    actuator: Actuator
+    predictions: tuple[RowPrediction, ...]
+    free_effect: str | None
+    success: bool
+    message: str
+    nfev: int
+    n_outer: int
+    elapsed: float
+    sigmas: Sigmas
+    notes: tuple[str, ...] = field(default_factory=tuple)
+
+    @property
+    def ei(self) -> float:
+        """Fitted EI [N·m²]."""
+        return self.values["ei"]
+
+    @property
+    def ea(self) -> float:
+        """Fitted EA [N]."""
+        return self.values["ea"]
+
+    @property
+    def effect_params(self) -> dict[str, float]:
+        """The free effect's fitted parameters (SI, by symbol); empty without one."""
+        return {n: self.values[n] for n in self.names[2:]}
+
+    def correlations(self) -> dict[tuple[str, str], float]:
+        """Pairwise correlations ``{(a, b): r}`` for ``a`` before ``b`` in ``names``."""
+        n = len(self.names)
+        return {(self.names[i], self.names[j]): float(self.correlation[i, j]) for i in range(n) for j in range(i + 1, n)}
+
+    def residual_array(self, kind: str | None = None) -> np.ndarray:
+        """Normalized residuals (of one ``kind``, or all)."""
+        return np.array([r.normalized for r in self.residuals if kind is None or r.kind == kind])
+
+
+@dataclass(frozen=True)
+class _Param:
+    """A fitted parameter and its scaled coordinate ``t``: ``value = exp(t)`` or ``scale·t``."""
+
+    name: str
+    log: bool
+    scale: float
+    lower: float
+    upper: float
+
+    def value(self, t: float) -> float:
+        return math.exp(t) if self.log else self.scale * t
+
+    def coord(self, v: float) -> float:
+        return math.log(v) if self.log else v / self.scale
+
+    def dvalue(self, t: float) -> float:
+        return math.exp(t) if self.log else self.scale
+
+    def bounds(self) -> tuple[float, float]:
+        return self.coord(self.lower), self.coord(self.upper)
+
+
+def _params(free_effect: str | None) -> list[_Param]:
+    out = [_Param("ei", True, 1.0, 1e-5, 10.0), _Param("ea", True, 1.0, 1e-1, 1e6)]
+    if free_effect is not None:
+        for p in get_effect(free_effect).params:
+            wide = p.lower > 0 and p.upper / p.lower > 100
+            scale = abs(p.typical) if p.typical != 0 and math.isfinite(p.typical) else (p.upper - p.lower) / 10
+            out.append(_Param(p.symbol, wide, scale, p.lower, p.upper))
+    return out
+
+
+@dataclass(frozen=True)
+class _FitRow:
+    row: LogRow
+    sweep: str
+    cond: Condition  # at the gauge's expected true pressure
+    kinds: tuple[str, ...]
+    measured: np.ndarray
+    sigma: np.ndarray
+    var_p: float
+
+
+def _fit_rows(log: ExperimentLog, sigmas: Sigmas) -> list[_FitRow]:
+    labels = {r.index: s.label for s in log.sweeps() for r in s.rows}
+    out = []
+    for r in log.rows:
+        kinds = tuple(k for k in KINDS if getattr(r, k) is not None)
+        if not kinds:
+            continue
+        mean, var = gauge_moments(r.pressure, sigmas.gauge)
+        out.append(_FitRow(r, labels[r.index], replace(r.condition(), pressure=mean), kinds,
+                           np.array([getattr(r, k) for k in kinds]), np.array([sigmas.of(k) for k in kinds]), var))
+    return out
+
+
+def _sweep_states(act: Actuator, conds: Sequence[Condition]) -> list[tuple[Condition, PathState] | Exception]:
+    """Follow one sweep's loading path at ``act`` (DESIGN §4), each row from the previous row's state.
+
+    A contact row whose tip does not touch the plane yields its free state (with the free
+    condition), so that its residuals continue smoothly through contact onset; a row without a
+    solution yields its exception and the next row continues from the last state that existed.
+    """
+    out: list[tuple[Condition, PathState] | Exception] = []
+    state: PathState | None = None
+    for cond in conds:
+        try:
+            state = loading_path(act, cond, state)
+            out.append((cond, state))
+        except NoSolutionError as exc:
+            if cond.contact_dy is None:
+                out.append(exc)
+                continue
+            free = replace(cond, contact_dy=None)
+            try:
+                state = loading_path(act, free, state)
+                out.append((free, state))
+            except (NoSolutionError, ConvergenceError) as exc2:
+                out.append(exc2)
+        except ConvergenceError as exc:
+            out.append(exc)
+    return out
+
+
+def _state_outputs(cond: Condition, state: PathState) -> np.ndarray:
+    """Outputs :data:`usba_ctrl.sensitivity.OUTPUTS` of a rod state, without derivatives."""
+    force = state.u[1] if state.mode == "contact" else 0.0
+    return np.array([state.out[1], state.out[2], state.out[3], state.out[4], force])
+
+
+def _outputs(act: Actuator, cond: Condition, state: PathState) -> tuple[np.ndarray, np.ndarray]:
+    """Outputs :data:`usba_ctrl.sensitivity.OUTPUTS` of a rod state and their Jacobian in every parameter."""
+    c = param_vector(act, cond)
+    if state.mode == "contact":
+        y, jac = sensitivity_function(True)(np.array(state.u[:2]), c, cond.contact_dy)
+    else:
+        y, jac = sensitivity_function(False)(np.array(state.u[:1]), c)
+    return np.asarray(y).ravel(), np.asarray(jac)
+
+
+class _Model:
+    """The fit's model: rows, parameters and the evaluation cache.
+
+    Every evaluation follows each sweep's loading path at the trial parameters, so the model is a
+    function of the parameters alone: warm-starting rows from the states of earlier trial points
+    would let a row near a fold (a heavy weight swinging over) stay on the branch of another
+    parameter set. Following a sweep costs about one Newton solve per row.
+    """
+
+    def __init__(self, act: Actuator, log: ExperimentLog, rows: list[_FitRow], params: list[_Param],
+                 free_effect: str | None, gauge: float):
+        self.act, self.rows, self.params, self.free_effect = act, rows, params, free_effect
+        self.cols = [param_index(p.name) for p in params]
+        measured = {fr.row.index for fr in rows}
+        # every row of a sweep with a measured row is followed (an unmeasured row still shapes the path)
+        self.sweeps = [[(r.index, replace(r.condition(), pressure=gauge_moments(r.pressure, gauge)[0]))
+                        for r in sw.rows] for sw in log.sweeps() if any(r.index in measured for r in sw.rows)]
+        self.logged = {r.index: r.pressure for r in log.rows}
+        self.gauge = gauge
+        self.nfev = 0
+        self._key: bytes | None = None
+        self._cache: list | None = None
+
+    def actuator(self, t: np.ndarray) -> Actuator:
+        v = {p.name: p.value(float(x)) for p, x in zip(self.params, t)}
+        act = replace(self.act, ei=v["ei"], ea=v["ea"])
+        if self.free_effect is not None:
+            act = act.with_effect(self.free_effect, {p.name: v[p.name] for p in self.params[2:]})
+        return act
+
+    def evaluate(self, t: np.ndarray) -> list[tuple[np.ndarray, np.ndarray, np.ndarray] | None]:
+        """Per row: model outputs of its kinds, their Jacobian in ``t`` and ``∂/∂P``; ``None`` if unsolvable."""
+        key = np.asarray(t, dtype=float).tobytes()
+        if key == self._key:
+            return self._cache
+        act = self.actuator(t)
+        dv = np.array([p.dvalue(float(x)) for p, x in zip(self.params, t)])
+        states: dict[int, tuple[Condition, PathState] | Exception] = {}
+        for sweep in self.sweeps:
+            states.update(zip((i for i, _ in sweep), _sweep_states(act, [c for _, c in sweep])))
+        out = []
+        for fr in self.rows:
+            st = states[fr.row.index]
+            if isinstance(st, Exception):
+                out.append(None)
+                continue
+            y, jac = _outputs(act, *st)
+            idx = [_OUTPUT[k] for k in fr.kinds]
+            out.append((y[idx], jac[np.ix_(idx, self.cols)] * dv, jac[idx, _PRESSURE]))
+        self.nfev += 1
+        self._key, self._cache = key, out
+        return out
+
+    def gauge_spread(self, t: np.ndarray) -> list[tuple[np.ndarray, np.ndarray] | None]:
+        """Per row: the mean and covariance of its outputs over the gauge's error (sigma points).
+
+        Each sweep is followed at the true pressures ``max(logged + δ_j, 0)`` for Gauss–Legendre
+        nodes ``δ_j`` of the uniform error on ``[−h, h]``; unlike the tangent ``g·gᵀ·σ_P²`` this
+        stays right where the outputs bend sharply with pressure and across a fold inside the
+        gauge's range (a weight swinging over), where the row's outputs are ambiguous.
+        """
+        act = self.actuator(t)
+        xi, w = np.polynomial.legendre.leggauss(_GAUGE_NODES)
+        w = w / w.sum()
+        samples: dict[int, list[np.ndarray | None]] = {fr.row.index: [] for fr in self.rows}
+        for d in xi * self.gauge:
+            for sweep in self.sweeps:
+                conds = [replace(c, pressure=max(self.logged[i] + d, 0.0)) for i, c in sweep]
+                for (i, _), st in zip(sweep, _sweep_states(act, conds)):
+                    if i in samples:
+                        samples[i].append(None if isinstance(st, Exception) else _state_outputs(*st))
+        out = []
+        for fr in self.rows:
+            ys = samples[fr.row.index]
+            if any(y is None for y in ys):
+                out.append(None)
+                continue
+            idx = [_OUTPUT[k] for k in fr.kinds]
+            Y = np.array([y[idx] for y in ys])
+            mean = w @ Y
+            dev = Y - mean
+            out.append((mean, (dev * w[:, None]).T @ dev))
+        return out
+
+
+def _weights(rows: list[_FitRow], evals, spread) -> tuple[list[np.ndarray], list[np.ndarray]]:
+    """Per row, the lower Cholesky factor of the residual covariance and the gauge's bias.
+
+    With ``spread`` (sigma points, :meth:`_Model.gauge_spread`): ``diag(σ²) + Cov_gauge`` and the
+    bias ``E[y] − y(P̄)``; without: the tangent ``diag(σ²) + g gᵀ σ_P²`` and no bias.
+    """
+    chol, bias = [], []
+    for fr, ev, sp in zip(rows, evals, spread or [None] * len(rows)):
+        cov = np.diag(fr.sigma**2)
+        b = np.zeros(len(fr.kinds))
+        if sp is not None and ev is not None:
+            cov = cov + sp[1]
+            b = sp[0] - ev[0] if _GAUGE_BIAS else b
+        elif ev is not None:
+            g = ev[2]
+            cov = cov + fr.var_p * np.outer(g, g)
+        chol.append(np.linalg.cholesky(cov))
+        bias.append(b)
+    return chol, bias
+
+
+def _whitened(rows, evals, weights, n_par: int) -> tuple[np.ndarray, np.ndarray]:
+    res, jac = [], []
+    for fr, ev, L, b in zip(rows, evals, *weights):
+        if ev is None:
+            res.append(np.full(len(fr.kinds), _FAILED_RESIDUAL))
+            jac.append(np.zeros((len(fr.kinds), n_par)))
+            continue
+        res.append(linalg.solve_triangular(L, ev[0] + b - fr.measured, lower=True))
+        jac.append(linalg.solve_triangular(L, ev[1], lower=True))
+    return np.concatenate(res), np.vstack(jac)
+
+
+def fit(
+    act: Actuator,
+    log: ExperimentLog,
+    free_effect: str | None = None,
+    *,
+    sigmas: Sigmas = Sigmas(),
+    start: dict[str, float] | None = None,
+    max_outer: int = 6,
+    start_from_paper: bool = True,
+    progress: Callable[[str], None] | None = None,
+) -> FitResult:
+    """Fit EI, EA (and ``free_effect``'s parameters) to every row of ``log`` by weighted least squares.
+
+    Parameters
+    ----------
+    act : geometry, the starting EI/EA, and effects held fixed (an effect named ``free_effect`` is
+        freed, starting from its value in ``act``)
+    log : the experiment log; every measured cell of every row is a residual
+    free_effect : an effect name from :data:`usba_ctrl.effects.REGISTRY` whose parameters are also
+        fitted, or ``None``
+    sigmas : sensor noise and gauge half-width
+    start : starting values (SI, by name: ``"ei"``, ``"ea"``, effect symbols) overriding ``act``;
+        an effect parameter without one starts at its typical value
+    start_from_paper : start EI and EA (unless given in ``start``) from the paper's straight-line
+        estimate when the log has usable identification rows (:func:`paper_estimate`, no model runs)
+    max_outer : most reweighting (effective-variance) iterations
+    progress : called with a line of text as the fit proceeds
+
+    Returns
+    -------
+    FitResult
+        Raises :class:`UsageError` for a log without any measured cell, and
+        :class:`ConvergenceError` if the model has no solution on any row at the start.
+    """
+    t0 = time.perf_counter()
+    say = progress or (lambda msg: None)
+    if free_effect is not None:
+        get_effect(free_effect)
+    params = _params(free_effect)
+    start = dict(start or {})
+    init = {"ei": act.ei, "ea": act.ea}
+    if start_from_paper and len(paper_rows(log)) >= 2:
+        kfit, efit = paper_estimate(act, log)
+        if kfit.slope > 0 and efit.slope > 0:
+            init.update(ei=act.a_in * act.e0 / kfit.slope, ea=act.a_in / efit.slope)
+    if free_effect is not None:
+        given = act.effects.get(free_effect, {})
+        for p in get_effect(free_effect).params:
+            init[p.symbol] = given.get(p.symbol, p.typical)
+    for k, v in start.items():
+        if k not in init:
+            raise UsageError(f"unknown start parameter {k!r} (fitted: {', '.join(init)})")
+        init[k] = float(v)
+    t = np.array([p.coord(min(max(init[p.name], p.lower), p.upper)) for p in params])
+    lo, hi = np.array([p.bounds() for p in params]).T
+    t = np.clip(t, lo + 1e-9 * (hi - lo), hi - 1e-9 * (hi - lo))
+
+    rows = _fit_rows(log, sigmas)
+    if not rows:
+        raise UsageError(f"{log.path}: no measured cell to fit (every row has empty measurement columns)")
+    model = _Model(act, log, rows, params, free_effect, sigmas.gauge)
+    say(f"fit: {len(rows)} rows, {sum(len(r.kinds) for r in rows)} residuals, "
+        f"parameters {', '.join(p.name for p in params)}")
+    notes: list[str] = []
+    first = model.evaluate(t)
+    bad = [fr for fr, ev in zip(rows, first) if ev is None]
+    if bad:
+        if len(bad) == len(rows):
+            raise ConvergenceError(f"the model has no solution on any row of {log.path} at the starting point")
+        notes.append(f"{len(bad)} rows without a solution at the starting point were left out (lines "
+                     + ", ".join(str(fr.row.line) for fr in bad) + ")")
+        rows = [fr for fr in rows if fr not in bad]
+        model = _Model(act, log, rows, params, free_effect, sigmas.gauge)
+
+    n_par = len(params)
+    success, message, n_outer = False, "", 0
+    for n_outer in range(1, max_outer + 1):
+        weights = _weights(rows, model.evaluate(t), model.gauge_spread(t) if _GAUGE_NODES else None)
+
+        def fun(x):
+            return _whitened(rows, model.evaluate(x), weights, n_par)[0]
+
+        def jac(x):
+            return _whitened(rows, model.evaluate(x), weights, n_par)[1]
+
+        sol = optimize.least_squares(fun, t, jac=jac, bounds=(lo, hi), method="trf", x_scale=1.0,
+                                     ftol=1e-12, xtol=1e-12, gtol=1e-10, max_nfev=200)
+        success, message = bool(sol.success), str(sol.message)
+        J = jac(sol.x)
+        step = sol.x - t
+        t = sol.x
+        try:
+            sd = np.sqrt(np.diag(np.linalg.pinv(J.T @ J)))
+        except np.linalg.LinAlgError:
+            sd = np.full(n_par, np.inf)
+        moved = float(np.max(np.abs(step) / np.maximum(sd, 1e-300)))
+        say(f"fit: pass {n_outer}: cost {2 * sol.cost:.6g}, "
+            + ", ".join(f"{p.name} = {p.value(float(x)):.6g}" for p, x in zip(params, t))
+            + f" (moved {moved:.3g} σ)")
+        if moved < 1e-2:
+            break
+    else:
+        notes.append(f"the effective-variance weights were still changing after {max_outer} passes")
+
+    # intervals at the optimum, with the weights taken there
+    evals = model.evaluate(t)
+    weights = _weights(rows, evals, model.gauge_spread(t) if _GAUGE_NODES else None)
+    chol = weights[0]
+    r, J = _whitened(rows, evals, weights, n_par)
+    failed = sum(ev is None for ev in evals)
+    if failed:
+        notes.append(f"{failed} rows have no solution at the optimum")
+    n_data = int(r.size)
+    dof = n_data - n_par
+    chi2 = float(r @ r)
+    cov_t = np.linalg.pinv(J.T @ J)
+    p_value = float(stats.chi2.sf(chi2, dof)) if dof > 0 else math.nan
+    red = chi2 / dof if dof > 0 else math.nan
+    inflation = 1.0
+    if dof > 0 and p_value < _INFLATE_P and red > 1:
+        inflation = red
+        notes.append(f"reduced chi-square {red:.3g} is clearly above 1 (p = {p_value:.2g}): the model does not "
+                     f"explain the data to within the stated noise; intervals inflated by x{math.sqrt(red):.3g}")
+    z = float(stats.t.ppf(0.975, dof)) if inflation > 1 else float(stats.norm.ppf(0.975))
+    dv = np.array([p.dvalue(float(x)) for p, x in zip(params, t)])
+    cov = cov_t * np.outer(dv, dv) * inflation
+    sd = np.sqrt(np.maximum(np.diag(cov), 0.0))
+    corr = cov / np.outer(np.where(sd > 0, sd, 1), np.where(sd > 0, sd, 1))
+    names = tuple(p.name for p in params)
+    values = {p.name: p.value(float(x)) for p, x in zip(params, t)}
+    for p, x, l_, h_ in zip(params, t, lo, hi):
+        if min(x - l_, h_ - x) < 1e-6 * (h_ - l_):
+            notes.append(f"{p.name} is at its bound ({p.value(float(x)):.6g}); its interval is not meaningful")
+    fitted = model.actuator(t)
+    logdet = 2 * sum(float(np.sum(np.log(np.diag(L)))) for L in chol) + n_data * math.log(2 * math.pi)
+
+    residuals = []
+    for fr, ev, L, b in zip(rows, evals, *weights):
+        if ev is None:
+            continue
+        s_eff = np.sqrt(np.sum(L**2, axis=1))
+        for k, kind in enumerate(fr.kinds):
+            residuals.append(Residual(fr.row.index, fr.sweep, kind, float(fr.measured[k]), float(ev[0][k] + b[k]),
+                                      float(s_eff[k]), fr.cond.pressure))
+    preds = tuple(predict_log(fitted, log))
+    elapsed = time.perf_counter() - t0
+    say(f"fit: done in {elapsed:.1f} s ({model.nfev} model evaluations)")
+    return FitResult(
+        names=names, values=values, stderr=dict(zip(names, map(float, sd))),
+        ci95={n: (values[n] - z * s, values[n] + z * s) for n, s in zip(names, map(float, sd))},
+        covariance=cov, correlation=corr, chi2=chi2, dof=dof, reduced_chi2=red, p_value=p_value,
+        inflation=inflation, neg2_log_likelihood=chi2 + logdet, n_data=n_data, n_rows=len(rows),
+        residuals=tuple(residuals), actuator=fitted, predictions=preds, free_effect=free_effect,
+        success=success, message=message, nfev=model.nfev, n_outer=n_outer, elapsed=elapsed,
+        sigmas=sigmas, notes=tuple(notes),
+    )
+
+
+# ---------------------------------------------------------------- errors and report
+
+
+def sweep_errors(log: ExperimentLog, preds: Sequence[RowPrediction]) -> list[dict[str, object]]:
+    """Per sweep: label, test, rows, and the model's tip [mm], force [N] and contact-angle [deg] errors."""
+    by_index = {p.row.index: p for p in preds}
+    out = []
+    for sweep in log.sweeps():
+        ps = [by_index[r.index] for r in sweep.rows]
+        out.append({"sweep": sweep.label, "test": sweep.test, "rows": len(ps),
+                    "tip_error_mm": tip_error(ps) * 1e3, "force_error_n": force_error(ps),
+                    "contact_angle_error_deg": math.degrees(angle_error(ps))})
+    return out
+
+
+def _fmt_ci(ci: tuple[float, float]) -> str:
+    return f"[{ci[0]:.6g}, {ci[1]:.6g}]"
+
+
+def _errors_block(log: ExperimentLog, preds: Sequence[RowPrediction]) -> list[str]:
+    lines = ["[[Errors]] (model at the logged pressures)"]
+    te, fe, ae = tip_error(preds), force_error(preds), angle_error(preds)
+    if math.isfinite(te):
+        lines.append(f"    tip error (free rows with a measured tip): {te * 1e3:.3f} mm")
+    if math.isfinite(fe):
+        lines.append(f"    contact force error:                      {fe:.4f} N")
+    if math.isfinite(ae):
+        lines.append(f"    contact angle error:                      {math.degrees(ae):.3f} deg")
+    for s in sweep_errors(log, preds):
+        parts = []
+        if math.isfinite(s["tip_error_mm"]):
+            parts.append(f"tip {s['tip_error_mm']:.3f} mm")
+        if math.isfinite(s["force_error_n"]):
+            parts.append(f"force {s['force_error_n']:.4f} N")
+        if math.isfinite(s["contact_angle_error_deg"]):
+            parts.append(f"angle {s['contact_angle_error_deg']:.3f} deg")
+        lines.append(f"    {s['sweep']:<36} {s['rows']:3d} rows  " + ", ".join(parts or ["(nothing measured)"]))
+    return lines
+
+
+_PUBLIC = {"ei": ("EI", 1.0, "N·m²"), "ea": ("EA", 1.0, "N")}
+
+
+def _public_name(name: str, free_effect: str | None) -> tuple[str, float, str]:
+    if name in _PUBLIC:
+        return _PUBLIC[name]
+    for p in get_effect(free_effect).params:
+        if p.symbol == name:
+            return p.key, 1 / p.to_si, p.unit
+    return name, 1.0, ""
+
+
+def fit_report(result: FitResult, log: ExperimentLog | None = None) -> str:
+    """A text report of a :func:`fit`: values ± stderr, intervals, correlations, χ², errors per sweep."""
+    r = result
+    lines = [
+        "[[Fit Statistics]]",
+        f"    method             = full (rod model, least squares, effective variance)",
+        f"    free effect        = {r.free_effect or 'none'}",
+        f"    rows / residuals   = {r.n_rows} / {r.n_data}",
+        f"    parameters         = {len(r.names)}",
+        f"    degrees of freedom = {r.dof}",
+        f"    chi-square         = {r.chi2:.4g}",
+        f"    reduced chi-square = {r.reduced_chi2:.4g} (p = {r.p_value:.3g})",
+        f"    noise              = {r.sigmas.position * 1e3:g} mm, {math.degrees(r.sigmas.angle):g} deg, "
+        f"{r.sigmas.force:g} N, gauge ±{r.sigmas.gauge / 1e3:g} kPa",
+        f"    evaluations        = {r.nfev} ({r.n_outer} reweighting passes, {r.elapsed:.1f} s)",
+        f"    converged          = {r.success} ({r.message})",
+        "[[Variables]]",
+    ]
+    for n in r.names:
+        label, f, unit = _public_name(n, r.free_effect)
+        v, s = r.values[n] * f, r.stderr[n] * abs(f)
+        lo, hi = sorted((r.ci95[n][0] * f, r.ci95[n][1] * f))
+        rel = f" ({100 * s / abs(v):.2f}%)" if v else ""
+        lines.append(f"    {label + ':':<14} {v:.6g} +/- {s:.3g} {unit}{rel}   95%: {_fmt_ci((lo, hi))}")
+    corr = r.correlations()
+    if corr:
+        lines.append("[[Correlations]]")
+        for (a, b), c in sorted(corr.items(), key=lambda kv: -abs(kv[1])):
+            lines.append(f"    C({_public_name(a, r.free_effect)[0]}, {_public_name(b, r.free_effect)[0]}) = {c:+.4f}")
+    lines.append("[[Residuals]] (rms of normalized residuals, by kind)")
+    for kind in KINDS:
+        a = r.residual_array(kind)
+        if a.size:
+            lines.append(f"    {kind:<14} {a.size:4d}  rms {math.sqrt(float(a @ a) / a.size):.3f}")
+    if log is not None:
+        lines += _errors_block(log, r.predictions)
+    if r.notes:
+        lines.append("[[Notes]]")
+        lines += [f"    {n}" for n in r.notes]
+    return "\n".join(lines)
+
+
+def paper_report(result: PaperResult, log: ExperimentLog | None = None) -> str:
+    """A text report of :func:`identify_paper`."""
+    r = result
+    lines = [
+        "[[Fit Statistics]]",
+        "    method             = paper (linear fits of curvature and strain against pressure, eqs. 32-37)",
+        f"    identification rows = {len(r.rows)}",
+        f"    curvature slope    = {r.curvature.slope * 1e3:.6g} +/- {r.curvature.stderr * 1e3:.3g} 1/(m·kPa)",
+        f"    strain slope       = {r.strain.slope * 1e3:.6g} +/- {r.strain.stderr * 1e3:.3g} 1/kPa",
+        "[[Variables]]",
+        f"    EI:            {r.ei:.6g} +/- {r.ei_stderr:.3g} N·m² ({100 * r.ei_stderr / r.ei:.2f}%)   95%: {_fmt_ci(r.ei_ci95)}",
+        f"    EA:            {r.ea:.6g} +/- {r.ea_stderr:.3g} N ({100 * r.ea_stderr / r.ea:.2f}%)   95%: {_fmt_ci(r.ea_ci95)}",
+        "[[Correlations]]",
+        f"    C(EI, EA) = {r.correlation:+.4f}",
+        f"[[Endpoint error]] identification sweep, model at the logged pressures: {r.endpoint_error * 1e3:.3f} mm",
+    ]
+    if log is not None:
+        lines += _errors_block(log, r.predictions)
+    return "\n".join(lines)
+
+
+__all__ = ["KINDS", "Sigmas", "gauge_moments", "LinearFit", "PaperResult", "paper_rows", "paper_estimate",
+           "identify_paper", "Residual", "FitResult", "fit", "sweep_errors", "fit_report", "paper_report"]
