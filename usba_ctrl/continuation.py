@@ -112,6 +112,7 @@ def follow(act: Actuator, cond: Condition, state: PathState, target: float) -> P
     p = state.pressure
     step = min(MAX_STEP, max(abs(target - p), MIN_STEP))
     prev: PathState | None = None
+    snapped = False
     while p != target:
         direction = 1.0 if target > p else -1.0
         p_next = target if abs(target - p) <= step else p + direction * step
@@ -129,13 +130,14 @@ def follow(act: Actuator, cond: Condition, state: PathState, target: float) -> P
                 raise ConvergenceError(f"contact branch ends near {p / 1e3:.4g} kPa")
             trend = state.u[0] - prev.u[0] if prev is not None else 0.0
             nxt = snap(act, cond, state, p_next, trend)
+            snapped = True
         event = _event(cond, state, nxt)
         if event is not None:
             nxt = _switch(act, cond, state, nxt, event)
         prev, state, p = state, nxt, nxt.pressure
         if nxt.iterations <= 4:
             step = min(step * 2, MAX_STEP)
-    return state
+    return replace(state, snapped=True) if snapped else state
 
 
 def _predict(prev: PathState | None, state: PathState, p_next: float):

@@ -88,7 +88,8 @@ def _pressure_stiffening(t: RodTerms, v: tuple[Any, ...]) -> RodTerms:
 
 def _pressure_threshold(t: RodTerms, v: tuple[Any, ...]) -> RodTerms:
     (p0,) = v
-    return replace(t, pressure=ca.fmax(t.pressure - p0, 0))
+    # switched off (p0 = 0) the pressure passes unchanged, so its derivative at P = 0 stays 1
+    return replace(t, pressure=ca.if_else(p0 > 0, ca.fmax(t.pressure - p0, 0), t.pressure))
 
 
 REGISTRY: dict[str, Effect] = {

@@ -56,7 +56,8 @@ _PRESSURE = param_index("pressure")
 _FAILED_RESIDUAL = 1e3  # whitened residual of a row the model cannot solve at a trial point
 _INFLATE_P = 0.01
 _GAUGE_NODES = 3  # Gauss–Legendre sigma points of the gauge error per row (0: tangent linearisation)
-_GAUGE_BIAS = True  # χ² upper-tail probability below which the intervals are inflated
+_GAUGE_BIAS = True
+_SETTLED = 0.05  # a reweighting pass that moves the estimate less than this many σ ends the fit  # χ² upper-tail probability below which the intervals are inflated
 
 
 # ---------------------------------------------------------------- noise model
@@ -548,7 +549,7 @@ def fit(
     *,
     sigmas: Sigmas = Sigmas(),
     start: dict[str, float] | None = None,
-    max_outer: int = 6,
+    max_outer: int = 5,
     start_from_paper: bool = True,
     progress: Callable[[str], None] | None = None,
 ) -> FitResult:
@@ -616,38 +617,53 @@ def fit(
         model = _Model(act, log, rows, params, free_effect, sigmas.gauge)
 
     n_par = len(params)
+
+    def weights_at(x):
+        return _weights(rows, model.evaluate(x), model.gauge_spread(x) if _GAUGE_NODES else None)
+
+    def score(x, w) -> float:
+        """−2 log L up to a constant: χ² with the weights ``w`` plus their log-determinant."""
+        r = _whitened(rows, model.evaluate(x), w, n_par)[0]
+        return float(r @ r) + 2 * sum(float(np.sum(np.log(np.diag(L)))) for L in w[0])
+
     success, message, n_outer = False, "", 0
+    weights = weights_at(t)
+    passes: list[tuple[float, np.ndarray, tuple, bool, str]] = []  # (score, t, weights, success, message)
+    converged = False
     for n_outer in range(1, max_outer + 1):
-        weights = _weights(rows, model.evaluate(t), model.gauge_spread(t) if _GAUGE_NODES else None)
+        w_pass = weights
 
         def fun(x):
-            return _whitened(rows, model.evaluate(x), weights, n_par)[0]
+            return _whitened(rows, model.evaluate(x), w_pass, n_par)[0]
 
         def jac(x):
-            return _whitened(rows, model.evaluate(x), weights, n_par)[1]
+            return _whitened(rows, model.evaluate(x), w_pass, n_par)[1]
 
         sol = optimize.least_squares(fun, t, jac=jac, bounds=(lo, hi), method="trf", x_scale=1.0,
-                                     ftol=1e-12, xtol=1e-12, gtol=1e-10, max_nfev=200)
-        success, message = bool(sol.success), str(sol.message)
+                                     ftol=1e-9, xtol=1e-9, gtol=1e-9, max_nfev=200)
         J = jac(sol.x)
-        step = sol.x - t
+        sd = np.sqrt(np.maximum(np.diag(np.linalg.pinv(J.T @ J)), 1e-300))
+        moved = float(np.max(np.abs(sol.x - t) / sd))
         t = sol.x
-        try:
-            sd = np.sqrt(np.diag(np.linalg.pinv(J.T @ J)))
-        except np.linalg.LinAlgError:
-            sd = np.full(n_par, np.inf)
-        moved = float(np.max(np.abs(step) / np.maximum(sd, 1e-300)))
-        say(f"fit: pass {n_outer}: cost {2 * sol.cost:.6g}, "
+        weights = weights_at(t)  # reweight at the new estimate (also the next pass's weights)
+        passes.append((score(t, weights), t.copy(), weights, bool(sol.success), str(sol.message)))
+        say(f"fit: pass {n_outer}: chi2 {2 * sol.cost:.6g}, score {passes[-1][0]:.6g}, "
             + ", ".join(f"{p.name} = {p.value(float(x)):.6g}" for p, x in zip(params, t))
             + f" (moved {moved:.3g} σ)")
-        if moved < 1e-2:
+        if moved < _SETTLED:
+            converged = True
             break
+        if len(passes) > 1 and passes[-1][0] > min(p[0] for p in passes[:-1]) + 1.0:
+            break  # reweighting made the likelihood worse (the model may not fit): keep the best pass
+    if converged:
+        _, t, weights, success, message = passes[-1]
     else:
-        notes.append(f"the effective-variance weights were still changing after {max_outer} passes")
+        _, t, weights, success, message = min(passes, key=lambda p: p[0])
+        notes.append(f"the effective-variance weights did not settle in {n_outer} passes (the model may not "
+                     "fit the data); the pass with the highest likelihood is reported")
 
     # intervals at the optimum, with the weights taken there
     evals = model.evaluate(t)
-    weights = _weights(rows, evals, model.gauge_spread(t) if _GAUGE_NODES else None)
     chol = weights[0]
     r, J = _whitened(rows, evals, weights, n_par)
     failed = sum(ev is None for ev in evals)

@@ -30,7 +30,9 @@ as one system in the pressure *and* the equilibrium unknowns ``u = [μ0]`` (free
   weights, targets, bounds) passed as a parameter (rockit style).
 
 Every root is then checked against the forward model itself (:func:`continuation.follow` from
-the sample before it), so the returned state is the one ``solve`` gives at that pressure.
+the sample before it), so the returned state is the one ``solve`` gives at that pressure. A
+target the tip passes only during a snap-through (between the fold and the state it snaps to) has
+no static state: it is not reached, and the error says so.
 
 Branches are memoised per (actuator parameters, loads, plane, ``p_max``): a controller asking for
 many grip forces on one plane pays for the sweep once (:func:`clear_cache` empties the memo).
@@ -539,7 +541,16 @@ def _resync(b: Branch, s: Sample, pressure: float) -> Sample | None:
 
 
 def _fold(b: Branch, s: Sample, prev: Sample | None, f: Sample) -> Sample | None:
-    """The branch ends at the limit point ``f`` past ``s``: snap (free) or stop (contact)."""
+    """The branch ends at the limit point ``f`` past ``s``: snap (free) or stop (contact).
+
+    A state a hair before the fold (a thousandth of the last parameter step) is added first: it
+    has finite pressure derivatives, so the sign of every rate just before the fold is known.
+    """
+    kind, j = ("mu0", 1) if s.mode == "free" else ("force", 2)
+    w = f.v[j] - 1e-3 * (f.v[j] - s.v[j])
+    near = newton_square(s.mode, kind, w, s.v + (1 - 1e-3) * (f.v - s.v), b.c, b.dy, (s.pressure, f.pressure))
+    if near is not None and near.jac * s.jac > 0 and s.pressure < near.pressure <= f.pressure:
+        b.pieces[-1].append(near)
     b.pieces[-1].append(f)
     if s.mode == "contact":
         b.ends.append("branch_end")
@@ -586,7 +597,7 @@ def locate_fold(b: Branch, s: Sample, prev: Sample | None, p_limit: float) -> Sa
                 return None
             continue
         if e.jac * s.jac <= 0:
-            return _refine_fold(b, kind, j, last, e, s.jac)
+            return _refine_fold(b, kind, j, last, e)
         if e.pressure > p_limit or e.pressure < s.pressure - MIN_STEP:
             return None  # no limit point before p_limit: the step failed for another reason
         pts.append(e)
@@ -595,7 +606,8 @@ def locate_fold(b: Branch, s: Sample, prev: Sample | None, p_limit: float) -> Sa
     return None
 
 
-def _refine_fold(b: Branch, kind: str, j: int, a: Sample, z: Sample, sign: float) -> Sample | None:
+def _refine_fold(b: Branch, kind: str, j: int, a: Sample, z: Sample) -> Sample | None:
+    """The limit point between ``a`` and ``z`` (opposite stability), by Brent on the Jacobian."""
     cache: dict[float, Sample] = {}
 
     def jac(w: float) -> float:
@@ -633,7 +645,7 @@ def _extremum(b: Branch, kind: str, pi: int, i: int) -> Sample | None:
     def dq(p: float) -> float:
         t = (p - sa.pressure) / (sb.pressure - sa.pressure)
         e = newton_at(sa.mode, p, sa.u + t * (sb.u - sa.u), b.c, b.dy)
-        if e is None:
+        if e is None or e.jac * sa.jac <= 0:
             raise ConvergenceError("lost the branch while locating an extremum")
         found[p] = e
         return e.dq(kind)
@@ -808,16 +820,23 @@ def _unreachable(b: Branch, kind: str, target: float) -> NoSolutionError:
             "the end of the contact branch)" if b.ends[-1] == "branch_end" else "p_max)")
     elif b.ends[-1] == "branch_end":
         where += " (the branch ends there)"
+    jump = ""
+    for k, end in enumerate(b.ends):
+        if end == "fold" and k + 1 < len(b.pieces):
+            a, z = b.pieces[k][-1].q(kind), b.pieces[k + 1][0].q(kind)
+            if min(a, z) <= target <= max(a, z):
+                jump = f"; it is passed only in the snap-through at {b.pieces[k][-1].pressure / 1e3:.6g} kPa"
+                break
     return NoSolutionError(
         f"target {name} {target * f:.6g} {unit} is out of reach below p_max = {b.p_max / 1e3:.6g} kPa: "
-        f"the loading path gives {name} in [{lo * f:.6g}, {hi * f:.6g}] {unit} over {where}")
+        f"the loading path gives {name} in [{lo * f:.6g}, {hi * f:.6g}] {unit} over {where}{jump}")
 
 
-def _result(b: Branch, kind: str, target: float, roots: list[tuple[Sample, PathState]]) -> InverseResult:
+def _result(act: Actuator, b: Branch, kind: str, target, roots: list[tuple[Sample, PathState]]) -> InverseResult:
     e, st = roots[0]
     cond = replace(b.cond, pressure=e.pressure)
-    eq = equilibrium_from_state(b.act, cond, st)
-    _, jac = sensitivities(b.act, cond, eq)
+    eq = equilibrium_from_state(act, cond, st)
+    _, jac = sensitivities(act, cond, eq)
     ip = param_index("pressure")
     vel = (float(jac[OUTPUTS.index("tip_x"), ip]), float(jac[OUTPUTS.index("tip_y"), ip]))
     if kind == "tip_xy":
@@ -837,7 +856,7 @@ def _free_inverse(act, kind, target, load, load_dir, gravity_dir, p_max) -> Inve
     roots = _roots(b, kind, target)
     if not roots:
         raise _unreachable(b, kind, target)
-    return _result(b, kind, target, roots)
+    return _result(act, b, kind, target, roots)
 
 
 def inverse_tip_y(act: Actuator, y: float, *, load: float = 0.0, load_dir: float = HANGING,
@@ -880,7 +899,7 @@ def inverse_tip_xy(act: Actuator, x: float, y: float, *, load: float = 0.0, load
     best = min(dist)
     i = min(k for k, d in enumerate(dist) if d <= best + 1e-12)
     order = [cands[i]] + sorted((c for k, c in enumerate(cands) if k != i), key=lambda c: c[0].pressure)
-    return _result(b, "tip_xy", (tx, ty), order)
+    return _result(act, b, "tip_xy", (tx, ty), order)
 
 
 def _dd(s: Sample, tx: float, ty: float) -> float:
@@ -898,7 +917,7 @@ def _xy_candidates(b: Branch, tx: float, ty: float) -> list[tuple[Sample, PathSt
     for pi, piece in enumerate(b.pieces):
         first, last = piece[0], piece[-1]
         if len(piece) > 1:
-            if _dd(first, tx, ty) > 0 or (not math.isfinite(_dd(first, tx, ty)) and d2(first) < d2(piece[1])):
+            if _dd(first, tx, ty) >= 0 or (not math.isfinite(_dd(first, tx, ty)) and d2(first) < d2(piece[1])):
                 if pi == 0 or b.ends[pi - 1] in ("fold", "break"):
                     cands.append((first, first.state))
             dl = _dd(last, tx, ty)
@@ -912,9 +931,10 @@ def _xy_candidates(b: Branch, tx: float, ty: float) -> list[tuple[Sample, PathSt
             if _finite(da, db) and da < 0 <= db:
                 e = _xy_minimum(b, sa, sb, tx, ty)
                 cands.append((e, _confirm(b, sa, e)))
-    if not cands:  # a single-sample branch
-        s = b.pieces[0][0]
-        cands.append((s, s.state))
+    # never worse than the best sampled state (a minimum the rates could not bracket)
+    best = min(b.samples(), key=d2)
+    if not cands or d2(best) < min(d2(e) for e, _ in cands) - 1e-24:
+        cands.append((best, best.state))
     return cands
 
 
@@ -929,7 +949,7 @@ def _xy_minimum(b: Branch, sa: Sample, sb: Sample, tx: float, ty: float) -> Samp
     def state(p: float) -> Sample:
         tt = (p - lo) / (hi - lo)
         e = newton_at(sa.mode, p, sa.u + tt * (sb.u - sa.u), b.c, b.dy)
-        if e is None:
+        if e is None or e.jac * sa.jac <= 0:
             raise ConvergenceError(f"lost the branch near {p / 1e3:.6g} kPa")
         return e
 
@@ -973,7 +993,7 @@ def inverse_force(act: Actuator, force: float, contact_dy: float, *, load: float
     roots = _roots(b, "force", f) if f >= 0 else []
     if not roots:
         raise _unreachable(b, "force", f)
-    return _result(b, "force", f, roots)
+    return _result(act, b, "force", f, roots)
 
 
 def _no_contact(b: Branch) -> NoSolutionError:

@@ -1,0 +1,345 @@
+"""The discrepancy workflow: where model and measurements disagree, which effect is missing.
+
+1. Fit the base model (EI, EA) to the whole log (:func:`usba_ctrl.identify.fit`), with the
+   effective variance of each residual: sensor noise plus the gauge's ±0.25 kPa carried through
+   ``∂output/∂P``. A correct model then leaves χ² ≈ its degrees of freedom.
+2. Break the whitened residuals down by sweep (test kind, load, plane) and pressure: χ² per sweep
+   and its probability under the noise, the mean signed residual of each kind, and its trend with
+   pressure.
+3. For each effect of the registry, refit EI, EA and the effect's parameters together. Score by
+   the likelihood-ratio statistic Δ(−2 log L), the information criteria (AIC, BIC) and the
+   held-out −2 log L of leave-one-sweep-out refits.
+4. Name the effect only if it is clearly significant: ΔBIC ≥ :data:`MIN_DELTA_BIC` (very strong
+   evidence on Kass & Raftery's scale), likelihood-ratio p < :data:`MAX_P` and a better held-out
+   score than the base model. Otherwise the answer is ``none``.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from dataclasses import dataclass, field, replace
+from typing import Callable, Sequence
+
+import numpy as np
+from scipy import stats
+
+from .actuator import Actuator
+from .effects import EFFECT_NAMES, get_effect, to_public
+from .identify import FitResult, Sigmas, evaluate, fit
+from .logs import ExperimentLog
+from .predict import RowPrediction, force_error, predict_log, tip_error
+
+MIN_DELTA_BIC = 10.0
+MAX_P = 1e-3
+
+
+@dataclass(frozen=True)
+class SweepBreakdown:
+    """How one sweep's residuals compare with the noise.
+
+    ``chi2``/``n`` are the whitened sum of squares and its number of residuals; ``p_value`` the
+    probability of a χ² at least that large from noise alone; ``bias`` the mean normalized residual
+    (measured − model, in σ) of each kind; ``trend`` the correlation of the normalized residuals
+    with pressure.
+    """
+
+    label: str
+    test: str
+    rows: int
+    n: int
+    chi2: float
+    p_value: float
+    bias: dict[str, float]
+    mean_residual: dict[str, float]
+    trend: float
+
+
+@dataclass(frozen=True)
+class Candidate:
+    """One effect's refit and its evidence."""
+
+    effect: str
+    fit: FitResult
+    delta_m2ll: float
+    lrt_p: float
+    aic: float
+    bic: float
+    delta_bic: float
+    cv_m2ll: float | None
+    tip_error: float
+    force_error: float
+    tip_shift: float
+    sweeps_chi2: dict[str, float]
+
+    @property
+    def params_public(self) -> dict[str, float]:
+        """The fitted effect parameters with their public keys (DESIGN §4)."""
+        return to_public(self.effect, self.fit.effect_params)
+
+    def significant(self, base_cv: float | None) -> bool:
+        """Whether the improvement over the base model is clearly significant."""
+        cv_ok = base_cv is None or (self.cv_m2ll is not None and self.cv_m2ll < base_cv)
+        return self.delta_bic >= MIN_DELTA_BIC and self.lrt_p < MAX_P and cv_ok
+
+
+@dataclass(frozen=True)
+class Discovery:
+    """The outcome of :func:`discover`."""
+
+    effect: str
+    base: FitResult
+    base_bic: float
+    base_aic: float
+    base_cv_m2ll: float | None
+    candidates: tuple[Candidate, ...]
+    breakdown: tuple[SweepBreakdown, ...]
+    reason: str
+    augmented: Actuator
+    error_before: float
+    error_after: float
+    force_error_before: float
+    force_error_after: float
+    predictions_before: tuple[RowPrediction, ...]
+    predictions_after: tuple[RowPrediction, ...]
+    elapsed: float
+    notes: tuple[str, ...] = field(default_factory=tuple)
+
+    @property
+    def chosen(self) -> Candidate | None:
+        """The named effect's candidate, or ``None``."""
+        return next((c for c in self.candidates if c.effect == self.effect), None)
+
+
+def breakdown(result: FitResult, log: ExperimentLog) -> tuple[SweepBreakdown, ...]:
+    """Per sweep: χ² of the whitened residuals against the noise, biases and the pressure trend."""
+    out = []
+    for sweep in log.sweeps():
+        res = [r for r in result.residuals if r.sweep == sweep.label]
+        if not res:
+            continue
+        z = np.array([r.normalized for r in res])
+        chi2 = float(z @ z)
+        kinds = sorted({r.kind for r in res}, key=[*dict.fromkeys(r.kind for r in res)].index)
+        bias = {k: float(np.mean([r.normalized for r in res if r.kind == k])) for k in kinds}
+        mean = {k: float(np.mean([r.residual for r in res if r.kind == k])) for k in kinds}
+        p = np.array([r.pressure for r in res])
+        trend = float(np.corrcoef(p, z)[0, 1]) if len(res) > 2 and np.std(p) > 0 and np.std(z) > 0 else 0.0
+        out.append(SweepBreakdown(sweep.label, sweep.test, len(sweep.rows), len(res), chi2,
+                                  float(stats.chi2.sf(chi2, len(res))), bias, mean, trend))
+    return tuple(out)
+
+
+def _bic(result: FitResult) -> tuple[float, float]:
+    k = len(result.names)
+    m2ll = result.neg2_log_likelihood
+    return m2ll + 2 * k, m2ll + k * math.log(result.n_data)
+
+
+def cross_validate(act: Actuator, log: ExperimentLog, effect: str | None, full: FitResult,
+                   sigmas: Sigmas) -> float:
+    """Leave-one-sweep-out: Σ over sweeps of the held-out −2 log L of the refit on the others."""
+    sweeps = log.sweeps()
+    if len(sweeps) < 2:
+        return math.nan
+    total = 0.0
+    start = dict(full.values)
+    for held in sweeps:
+        keep = tuple(r for r in log.rows if r not in held.rows)
+        train = ExperimentLog(log.path, keep)
+        try:
+            sub = fit(full.actuator, train, effect, sigmas=sigmas, start=start, start_from_paper=False, max_outer=3)
+            total += evaluate(sub.actuator, ExperimentLog(log.path, held.rows), sigmas)[0]
+        except Exception:  # a fold the model cannot fit counts as a failure of the model
+            return math.inf
+    return total
+
+
+def _sweep_chi2(result: FitResult) -> dict[str, float]:
+    out: dict[str, float] = {}
+    for r in result.residuals:
+        out[r.sweep] = out.get(r.sweep, 0.0) + r.normalized**2
+    return out
+
+
+def _tip_shift(aug: Actuator, effect: str, log: ExperimentLog, preds: Sequence[RowPrediction]) -> float:
+    """RMS tip shift [m] the fitted effect causes on the free rows with a measured tip."""
+    off = replace(aug, effects={k: v for k, v in aug.effects.items() if k != effect})
+    without = predict_log(off, log)
+    shifts = [math.hypot(a.result.tip_x - b.result.tip_x, a.result.tip_y - b.result.tip_y)
+              for a, b in zip(preds, without)
+              if a.row.test == "free" and a.row.tip_x is not None and a.ok and b.ok]
+    return float(np.sqrt(np.mean(np.square(shifts)))) if shifts else 0.0
+
+
+def discover(act: Actuator, log: ExperimentLog, *, sigmas: Sigmas = Sigmas(),
+             candidates: Sequence[str] = EFFECT_NAMES, progress: Callable[[str], None] | None = None,
+             cross_validation: bool = True) -> Discovery:
+    """Find which effect of the registry the base model is missing on ``log`` (or ``none``).
+
+    Parameters
+    ----------
+    act : geometry (and the starting EI, EA); effects already in ``act`` are kept fixed
+    log : the experiment log
+    sigmas : sensor noise and gauge half-width
+    candidates : effect names to try (default: the whole registry)
+    progress : called with a line of text per step
+    cross_validation : run the leave-one-sweep-out refits (for candidates with any evidence)
+    """
+    t0 = time.perf_counter()
+    say = progress or (lambda m: None)
+    for name in candidates:
+        get_effect(name)
+    say("discover: fitting the base model (EI, EA)")
+    base = fit(act, log, None, sigmas=sigmas)
+    base_aic, base_bic = _bic(base)
+    parts = breakdown(base, log)
+    scored: list[Candidate] = []
+    for name in candidates:
+        if name in act.effects:
+            continue
+        say(f"discover: trying {name}")
+        try:
+            res = fit(act, log, name, sigmas=sigmas, start={"ei": base.ei, "ea": base.ea})
+        except Exception as exc:  # an effect the log cannot constrain is reported, not fatal
+            say(f"discover: {name} could not be fitted ({' '.join(str(exc).split())})")
+            continue
+        aic, bic = _bic(res)
+        dm = base.neg2_log_likelihood - res.neg2_log_likelihood
+        k = len(res.names) - len(base.names)
+        scored.append(Candidate(
+            effect=name, fit=res, delta_m2ll=dm, lrt_p=float(stats.chi2.sf(max(dm, 0.0), k)),
+            aic=aic, bic=bic, delta_bic=base_bic - bic, cv_m2ll=None,
+            tip_error=tip_error(res.predictions), force_error=force_error(res.predictions),
+            tip_shift=_tip_shift(res.actuator, name, log, res.predictions), sweeps_chi2=_sweep_chi2(res)))
+    base_cv = None
+    if cross_validation and any(c.delta_bic > 0 for c in scored):
+        say("discover: leave-one-sweep-out refits of the base model")
+        base_cv = cross_validate(act, log, None, base, sigmas)
+        for i, c in enumerate(scored):
+            if c.delta_bic > 0:
+                say(f"discover: leave-one-sweep-out refits with {c.effect}")
+                scored[i] = replace(c, cv_m2ll=cross_validate(act, log, c.effect, c.fit, sigmas))
+    scored.sort(key=lambda c: -c.delta_bic)
+    passing = [c for c in scored if c.significant(base_cv)]
+    chosen = passing[0] if passing else None
+    before, after = base.predictions, (chosen.fit.predictions if chosen else base.predictions)
+    reason = _reason(base, parts, scored, chosen, base_cv)
+    return Discovery(
+        effect=chosen.effect if chosen else "none", base=base, base_bic=base_bic, base_aic=base_aic,
+        base_cv_m2ll=base_cv, candidates=tuple(scored), breakdown=parts, reason=reason,
+        augmented=chosen.fit.actuator if chosen else base.actuator,
+        error_before=tip_error(before), error_after=tip_error(after),
+        force_error_before=force_error(before), force_error_after=force_error(after),
+        predictions_before=tuple(before), predictions_after=tuple(after),
+        elapsed=time.perf_counter() - t0,
+    )
+
+
+_UNIT = {"tip_x": ("mm", 1e3), "tip_y": ("mm", 1e3), "length": ("mm", 1e3), "bend_angle": ("deg", 180 / math.pi),
+         "contact_angle": ("deg", 180 / math.pi), "force": ("N", 1.0)}
+
+
+def _describe(b: SweepBreakdown) -> str:
+    worst = max(b.bias, key=lambda k: abs(b.bias[k]))
+    unit, f = _UNIT[worst]
+    way = "above" if b.mean_residual[worst] > 0 else "below"
+    trend = ""
+    if abs(b.trend) > 0.5:
+        trend = ", growing with pressure" if b.trend * b.mean_residual[worst] > 0 else ", shrinking with pressure"
+    return (f"'{b.label}' (χ²/n = {b.chi2 / b.n:.3g}): measured {worst} {way} the model by "
+            f"{abs(b.mean_residual[worst]) * f:.3g} {unit} on average{trend}")
+
+
+def _reason(base: FitResult, parts, scored: list[Candidate], chosen: Candidate | None, base_cv) -> str:
+    noise = (f"The base model (EI = {base.ei:.4g} N·m², EA = {base.ea:.4g} N) leaves χ² = {base.chi2:.4g} on "
+             f"{base.dof} degrees of freedom (p = {base.p_value:.2g}), where the sensor noise and the ±"
+             f"{base.sigmas.gauge / 1e3:g} kPa gauge together would give about {base.dof}.")
+    bad = [b for b in parts if b.p_value < 1e-3]
+    where = ("Disagreeing sweeps: " + "; ".join(_describe(b) for b in bad) + ".") if bad else \
+        "No sweep disagrees beyond the noise."
+    lines = [noise, where]
+    for c in scored:
+        cv = f", held-out −2 log L {c.cv_m2ll:.4g} vs {base_cv:.4g}" if c.cv_m2ll is not None and base_cv is not None else ""
+        params = ", ".join(f"{k} = {v:.4g}" for k, v in c.params_public.items())
+        lines.append(f"{c.effect} ({params}): Δ(−2 log L) = {c.delta_m2ll:.4g}, ΔBIC = {c.delta_bic:.4g}, "
+                     f"p = {c.lrt_p:.2g}{cv}; tip error {c.tip_error * 1e3:.3g} mm.")
+    if chosen:
+        others = [c for c in scored if c is not chosen]
+        runner = f" The next best, {others[0].effect}, explains less (ΔBIC {others[0].delta_bic:.4g})." if others else ""
+        lines.append(f"Named: {chosen.effect}. Its improvement is clearly significant (ΔBIC ≥ {MIN_DELTA_BIC:g}, "
+                     f"p < {MAX_P:g}, better on held-out sweeps); the tip error falls from "
+                     f"{tip_error(base.predictions) * 1e3:.3g} mm to {chosen.tip_error * 1e3:.3g} mm.{runner}")
+    else:
+        best = scored[0] if scored else None
+        why = (f" The best candidate, {best.effect}, gains ΔBIC = {best.delta_bic:.3g} (needs ≥ {MIN_DELTA_BIC:g}) "
+               f"at p = {best.lrt_p:.2g}" + ("" if best.delta_bic < MIN_DELTA_BIC or best.lrt_p >= MAX_P
+                                            else ", but does worse on held-out sweeps") + ".") if best else ""
+        lines.append("Named: none. No effect improves the fit clearly beyond what the noise explains." + why)
+    return "\n".join(lines)
+
+
+def discovery_json(d: Discovery) -> dict[str, object]:
+    """The JSON object of ``discover --json`` (DESIGN §6)."""
+    chosen = d.chosen
+    return {
+        "effect": d.effect,
+        "params": chosen.params_public if chosen else {},
+        "ei_nm2": d.augmented.ei,
+        "ea_n": d.augmented.ea,
+        "error_before_mm": d.error_before * 1e3,
+        "error_after_mm": d.error_after * 1e3,
+        "force_error_before_n": d.force_error_before,
+        "force_error_after_n": d.force_error_after,
+        "base": {"ei_nm2": d.base.ei, "ea_n": d.base.ea, "chi2": d.base.chi2, "dof": d.base.dof,
+                 "p_value": d.base.p_value, "neg2_log_likelihood": d.base.neg2_log_likelihood,
+                 "aic": d.base_aic, "bic": d.base_bic, "cv_neg2_log_likelihood": d.base_cv_m2ll},
+        "candidates": {
+            c.effect: {
+                "params": c.params_public,
+                "ci95": {p.key: [lo / p.to_si, hi / p.to_si] for p in get_effect(c.effect).params
+                         for lo, hi in [c.fit.ci95[p.symbol]]},
+                "ei_nm2": c.fit.ei, "ea_n": c.fit.ea,
+                "error_mm": c.tip_error * 1e3, "force_error_n": c.force_error,
+                "tip_shift_mm": c.tip_shift * 1e3,
+                "neg2_log_likelihood": c.fit.neg2_log_likelihood, "delta_neg2_log_likelihood": c.delta_m2ll,
+                "lrt_p": c.lrt_p, "aic": c.aic, "bic": c.bic, "delta_bic": c.delta_bic,
+                "cv_neg2_log_likelihood": c.cv_m2ll, "significant": c.significant(d.base_cv_m2ll),
+            }
+            for c in d.candidates
+        },
+        "sweeps": [{"sweep": b.label, "test": b.test, "rows": b.rows, "chi2": b.chi2, "n": b.n,
+                    "p_value": b.p_value, "trend_with_pressure": b.trend} for b in d.breakdown],
+        "reason": d.reason,
+        "elapsed_s": d.elapsed,
+    }
+
+
+def discovery_report(d: Discovery, log: ExperimentLog, figures: Sequence[str] = ()) -> str:
+    """A markdown report of the discovery, with the figures' file names."""
+    j = discovery_json(d)
+    out = [f"# Discrepancy report: {log.path}", "", f"**Effect: `{d.effect}`**"]
+    if d.chosen:
+        out.append("; ".join(f"{k} = {v:.4g}" for k, v in d.chosen.params_public.items()))
+    out += ["", "| | before | after |", "|---|---|---|",
+            f"| mean tip error (free rows) | {j['error_before_mm']:.3f} mm | {j['error_after_mm']:.3f} mm |",
+            f"| mean contact-force error | {j['force_error_before_n']:.4f} N | {j['force_error_after_n']:.4f} N |",
+            f"| EI | {d.base.ei:.5g} N·m² | {d.augmented.ei:.5g} N·m² |",
+            f"| EA | {d.base.ea:.5g} N | {d.augmented.ea:.5g} N |", "", "## Why", ""]
+    out += [f"- {line}" for line in d.reason.splitlines()]
+    out += ["", "## Residuals of the base model by sweep", "",
+            "| sweep | rows | χ² | n | p | trend with pressure |", "|---|---|---|---|---|---|"]
+    out += [f"| {b.label} | {b.rows} | {b.chi2:.4g} | {b.n} | {b.p_value:.2g} | {b.trend:+.2f} |" for b in d.breakdown]
+    out += ["", "## Candidates", "", "| effect | parameters | Δ(−2 log L) | ΔBIC | p | held-out −2 log L | tip error |",
+            "|---|---|---|---|---|---|---|"]
+    for c in d.candidates:
+        params = ", ".join(f"{k} = {v:.4g}" for k, v in c.params_public.items())
+        cv = f"{c.cv_m2ll:.4g}" if c.cv_m2ll is not None else "—"
+        out.append(f"| {c.effect} | {params} | {c.delta_m2ll:.4g} | {c.delta_bic:.4g} | {c.lrt_p:.2g} | {cv} | "
+                   f"{c.tip_error * 1e3:.3g} mm |")
+    if d.base_cv_m2ll is not None:
+        out.append(f"\nBase model held-out −2 log L: {d.base_cv_m2ll:.4g}.")
+    if figures:
+        out += ["", "## Figures", ""] + [f"![{f}]({f})" for f in figures]
+    return "\n".join(out) + "\n"
+
