@@ -33,6 +33,7 @@ import sys
 import time
 import warnings
 
+import casadi as ca
 import numpy as np
 from scipy.integrate import solve_ivp
 from scipy.optimize import fsolve
@@ -158,26 +159,46 @@ def bench_inverse(repeats: int) -> float:
     return statistics.median(times) * 1e3
 
 
-def bench_batch(n_p: int = 100, n_f: int = 101) -> tuple[float, int, int]:
-    """A (pressure × load) grid of free 100 g-class states, warm-started from a coarse table."""
-    pressures = np.linspace(8e3, 14e3, n_p)
-    loads = np.linspace(0.3, 1.0, n_f)
-    coarse_p = np.linspace(8e3, 14e3, 7)
-    coarse_f = np.linspace(0.3, 1.0, 8)
-    table = np.array([[solve_condition(ACT, Condition(p, f)).tip_angle for f in coarse_f] for p in coarse_p])
+def bench_batch(n_p: int = 100, n_f: int = 101, jit: bool = True) -> tuple[float, int, int]:
+    """A (pressure × load) grid of free states, warm-started from a coarse loading-path table.
+
+    The tip angle and the sign of the base curvature (the elliptic branch) are interpolated from
+    a 7 × 8 table of loading-path solutions; each branch's points go through one mapped call of
+    the one-call warm solver, compiled to C (``jit``; the compile time is not counted).
+    """
     from scipy.interpolate import RegularGridInterpolator
 
-    guess = RegularGridInterpolator((coarse_p, coarse_f), table)
+    pressures = np.linspace(8e3, 14e3, n_p)
+    loads = np.linspace(0.3, 1.0, n_f)
+    coarse_p, coarse_f = np.linspace(8e3, 14e3, 7), np.linspace(0.3, 1.0, 8)
+    eqs = [[solve_condition(ACT, Condition(p, f)) for f in coarse_f] for p in coarse_p]
+    theta = RegularGridInterpolator((coarse_p, coarse_f), np.array([[e.tip_angle for e in r] for r in eqs]))
+    kappa0 = RegularGridInterpolator((coarse_p, coarse_f), np.array([[e.theta[1] - e.theta[0] for e in r] for r in eqs]))
     P, F = np.meshgrid(pressures, loads, indexing="ij")
-    u0 = guess(np.column_stack([P.ravel(), F.ravel()]))[None, :]
-    params = np.column_stack([elliptic_params(ACT, Condition(p, f)) for p, f in zip(P.ravel(), F.ravel())])
-    n = P.size
-    batched = warm_function(False, 1).map(n, "thread", os.cpu_count() or 1)
-    batched(u0, params)
-    t, (u, out) = _timed(lambda: batched(u0, params), 3)
-    out = np.asarray(out)
-    ok = int(np.sum((np.abs(out[0] - ACT.l0) < 1e-12) & (out[5] > 0.5)))
-    return ok / t, n, ok
+    pts = np.column_stack([P.ravel(), F.ravel()])
+    u0 = theta(pts)
+    branch = np.where(kappa0(pts) >= 0, 1, -1)
+    params = np.column_stack([elliptic_params(ACT, Condition(p, f)) for p, f in pts])
+    calls = []
+    for b in (1, -1):
+        idx = np.nonzero(branch == b)[0]
+        if idx.size == 0:
+            continue
+        fn = warm_function(False, b)
+        opts = {"jit": True, "compiler": "shell", "jit_options": {"flags": ["-O2"]}} if jit else {}
+        mapped = fn.map(idx.size, "thread", os.cpu_count() or 1)
+        if jit:
+            u_, p_ = ca.MX.sym("u", 1, idx.size), ca.MX.sym("p", 9, idx.size)
+            mapped = ca.Function("batch", [u_, p_], mapped(u_, p_), opts)
+        calls.append((mapped, u0[idx][None, :], params[:, idx]))
+
+    def run():
+        return [np.asarray(m(u, p)[1]) for m, u, p in calls]
+
+    run()
+    t, outs = _timed(run, 3)
+    ok = sum(int(np.sum((np.abs(o[0] - ACT.l0) < 1e-12) & (o[5] > 0.5))) for o in outs)
+    return ok / t, P.size, ok
 
 
 def bench_discover() -> float | None:

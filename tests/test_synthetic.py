@@ -48,7 +48,8 @@ def test_plan_validation():
 
 
 def test_log_reads_back_with_the_plan(paper_log):
-    log = parse_log(paper_log.csv_text(), "synthetic")
+    log = paper_log.experiment_log("synthetic")
+    assert log.rows == parse_log(paper_log.csv_text(), "synthetic").rows
     assert len(log) == paper_log.truth["rows_written"] == len(paper_log.truth["rows"])
     sweeps = log.sweeps()
     assert [s.label.split()[0] for s in sweeps] == ["free", "free", "free", "contact", "contact"]

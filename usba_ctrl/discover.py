@@ -212,17 +212,23 @@ def discover(act: Actuator, log: ExperimentLog, *, sigmas: Sigmas = Sigmas(),
             aic=aic, bic=bic, delta_bic=base_bic - bic, cv_m2ll=None,
             tip_error=tip_error(res.predictions), force_error=force_error(res.predictions),
             tip_shift=_tip_shift(res.actuator, name, log, res.predictions), sweeps_chi2=_sweep_chi2(res)))
-    base_cv = None
-    if cross_validation and any(c.delta_bic > 0 for c in scored):
-        say("discover: leave-one-sweep-out refits of the base model")
-        base_cv = cross_validate(act, log, None, base, sigmas)
-        for i, c in enumerate(scored):
-            if c.delta_bic > 0:
-                say(f"discover: leave-one-sweep-out refits with {c.effect}")
-                scored[i] = replace(c, cv_m2ll=cross_validate(act, log, c.effect, c.fit, sigmas))
     scored.sort(key=lambda c: -c.delta_bic)
-    passing = [c for c in scored if c.significant(base_cv)]
-    chosen = passing[0] if passing else None
+    # held-out refits for the screened candidates only, best first, until one holds up
+    base_cv, chosen = None, None
+    for i, c in enumerate(scored):
+        if not c.significant(None):
+            break
+        if not cross_validation:
+            chosen = c
+            break
+        if base_cv is None:
+            say("discover: leave-one-sweep-out refits of the base model")
+            base_cv = cross_validate(act, log, None, base, sigmas)
+        say(f"discover: leave-one-sweep-out refits with {c.effect}")
+        scored[i] = c = replace(c, cv_m2ll=cross_validate(act, log, c.effect, c.fit, sigmas))
+        if c.significant(base_cv):
+            chosen = c
+            break
     before, after = base.predictions, (chosen.fit.predictions if chosen else base.predictions)
     reason = _reason(base, parts, scored, chosen, base_cv)
     return Discovery(

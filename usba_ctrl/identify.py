@@ -15,12 +15,20 @@ Two methods (DESIGN §3):
 
 The gauge. The logged pressure is a reading with a uniform ±h error (paper: h = 0.25 kPa), which
 near 10 kPa moves the tip by tens of mm. :func:`fit` uses the effective variance: per row the
-residual vector has covariance ``diag(σ_sensor²) + g·gᵀ·σ_P²`` with ``g = ∂(outputs)/∂P`` at the
-current estimate; residuals are whitened by its Cholesky factor, and the weights are recomputed
-each outer iteration until the estimate stops moving. The model runs at the gauge's expected true
-pressure (the logged value, except below ``h`` where the clipping at 0 shifts it) and ``σ_P²`` is
-the variance of the true pressure given the reading (``h²/3`` above ``h``). Intervals come from the
-whitened Jacobian at the optimum; a reduced χ² clearly above 1 is reported and inflates them.
+residual vector has covariance ``diag(σ_sensor²) + Cov_P(outputs)``, the second term being the
+spread of the row's outputs over the gauge's error. To first order that is ``g·gᵀ·σ_P²`` with
+``g = ∂(outputs)/∂P`` (σ_P² = h²/3); it is computed from three Gauss–Legendre sigma points of
+the uniform error (each sweep followed at ``max(logged + δ_j, 0)``), which equals the tangent form
+where the outputs are smooth in P and stays right where they are not: near a fold, where a
+hanging weight swings over and a row within the gauge's range of it may be on either branch (the
+tangent there is unbounded or on the wrong branch, and the fit does not settle). The model runs at
+the gauge's expected true pressure (the logged value; below ``h`` the clipping at 0 shifts it) and
+each row's prediction carries the gauge's mean effect ``E[y] − y(P̄)``. Residuals are whitened by
+the covariance's Cholesky factor; covariance and bias are taken at the current estimate and
+recomputed after each pass until the estimate moves less than 0.05 σ (or the likelihood stops
+improving, when the model does not fit: the best pass is kept). Intervals come from the whitened
+Jacobian at the optimum, ``(JᵀJ)⁻¹``; a reduced χ² clearly above 1 (p < 0.01) is reported and
+inflates them by it.
 
 :func:`fit_report` renders a result as text, in the spirit of lmfit's ``fit_report``.
 """
@@ -30,7 +38,7 @@ from __future__ import annotations
 import math
 import time
 from dataclasses import dataclass, field, replace
-from typing import Callable, Sequence
+from typing import Callable, NamedTuple, Sequence
 
 import numpy as np
 from scipy import linalg, optimize, stats
@@ -54,10 +62,10 @@ _UNIT = {"tip_x": (1e3, "mm"), "tip_y": (1e3, "mm"), "length": (1e3, "mm"), "ben
          "force": (1.0, "N"), "contact_angle": (180 / math.pi, "deg")}
 _PRESSURE = param_index("pressure")
 _FAILED_RESIDUAL = 1e3  # whitened residual of a row the model cannot solve at a trial point
-_INFLATE_P = 0.01
+_INFLATE_P = 0.01  # χ² upper-tail probability below which the intervals are inflated
 _GAUGE_NODES = 3  # Gauss–Legendre sigma points of the gauge error per row (0: tangent linearisation)
-_GAUGE_BIAS = True
-_SETTLED = 0.05  # a reweighting pass that moves the estimate less than this many σ ends the fit  # χ² upper-tail probability below which the intervals are inflated
+_GAUGE_BIAS = True  # correct each row's prediction by the gauge's mean effect E[y] − y(P̄)
+_SETTLED = 0.05  # a reweighting pass that moves the estimate less than this many σ ends the fit
 
 
 # ---------------------------------------------------------------- noise model
@@ -542,6 +550,23 @@ def _whitened(rows, evals, weights, n_par: int) -> tuple[np.ndarray, np.ndarray]
     return np.concatenate(res), np.vstack(jac)
 
 
+def _covariance(J: np.ndarray) -> tuple[np.ndarray, list[int]]:
+    """``(JᵀJ)⁻¹`` of a whitened Jacobian; a parameter no residual depends on gets an infinite variance.
+
+    Returns the covariance (in the fit's scaled coordinates) and the undetermined parameters' indices.
+    """
+    norms = np.linalg.norm(J, axis=0)
+    dead = [i for i, v in enumerate(norms) if not v > 1e-9 * max(float(norms.max()), 1e-300)]
+    live = [i for i in range(J.shape[1]) if i not in dead]
+    n = J.shape[1]
+    cov = np.full((n, n), np.nan)
+    if live:
+        cov[np.ix_(live, live)] = np.linalg.pinv(J[:, live].T @ J[:, live])
+    for i in dead:
+        cov[i, i] = np.inf
+    return cov, dead
+
+
 def fit(
     act: Actuator,
     log: ExperimentLog,
@@ -672,7 +697,11 @@ def fit(
     n_data = int(r.size)
     dof = n_data - n_par
     chi2 = float(r @ r)
-    cov_t = np.linalg.pinv(J.T @ J)
+    cov_t, undetermined = _covariance(J)
+    names = tuple(p.name for p in params)
+    if undetermined:
+        notes.append("not determined by this log (no residual depends on it): "
+                     + ", ".join(names[i] for i in undetermined) + "; its interval is unbounded")
     p_value = float(stats.chi2.sf(chi2, dof)) if dof > 0 else math.nan
     red = chi2 / dof if dof > 0 else math.nan
     inflation = 1.0
@@ -682,10 +711,10 @@ def fit(
                      f"explain the data to within the stated noise; intervals inflated by x{math.sqrt(red):.3g}")
     z = float(stats.t.ppf(0.975, dof)) if inflation > 1 else float(stats.norm.ppf(0.975))
     dv = np.array([p.dvalue(float(x)) for p, x in zip(params, t)])
-    cov = cov_t * np.outer(dv, dv) * inflation
-    sd = np.sqrt(np.maximum(np.diag(cov), 0.0))
-    corr = cov / np.outer(np.where(sd > 0, sd, 1), np.where(sd > 0, sd, 1))
-    names = tuple(p.name for p in params)
+    with np.errstate(invalid="ignore"):
+        cov = cov_t * np.outer(dv, dv) * inflation
+        sd = np.sqrt(np.maximum(np.diag(cov), 0.0))
+        corr = cov / np.outer(np.where(sd > 0, sd, 1), np.where(sd > 0, sd, 1))
     values = {p.name: p.value(float(x)) for p, x in zip(params, t)}
     for p, x, l_, h_ in zip(params, t, lo, hi):
         if min(x - l_, h_ - x) < 1e-6 * (h_ - l_):
@@ -693,14 +722,7 @@ def fit(
     fitted = model.actuator(t)
     logdet = 2 * sum(float(np.sum(np.log(np.diag(L)))) for L in chol) + n_data * math.log(2 * math.pi)
 
-    residuals = []
-    for fr, ev, L, b in zip(rows, evals, *weights):
-        if ev is None:
-            continue
-        s_eff = np.sqrt(np.sum(L**2, axis=1))
-        for k, kind in enumerate(fr.kinds):
-            residuals.append(Residual(fr.row.index, fr.sweep, kind, float(fr.measured[k]), float(ev[0][k] + b[k]),
-                                      float(s_eff[k]), fr.cond.pressure))
+    residuals = _residuals(rows, evals, weights)
     preds = tuple(predict_log(fitted, log))
     elapsed = time.perf_counter() - t0
     say(f"fit: done in {elapsed:.1f} s ({model.nfev} model evaluations)")
@@ -713,6 +735,52 @@ def fit(
         success=success, message=message, nfev=model.nfev, n_outer=n_outer, elapsed=elapsed,
         sigmas=sigmas, notes=tuple(notes),
     )
+
+
+class Evaluation(NamedTuple):
+    """A fixed model scored on a log with the fit's noise model (see :func:`evaluate`)."""
+
+    neg2_log_likelihood: float
+    chi2: float
+    n_data: int
+    residuals: tuple[Residual, ...]
+
+
+def evaluate(act: Actuator, log: ExperimentLog, sigmas: Sigmas = Sigmas()) -> Evaluation:
+    """Score ``act`` as it is (nothing fitted) on every measured cell of ``log``.
+
+    The likelihood of :func:`fit` (sensor noise plus the gauge's spread, taken at ``act``), so a
+    model fitted on some sweeps can be scored on held-out ones. A row the model cannot solve makes
+    both scores infinite.
+    """
+    rows = _fit_rows(log, sigmas)
+    if not rows:
+        raise UsageError(f"{log.path}: no measured cell to score")
+    params = _params(None)
+    model = _Model(act, log, rows, params, None, sigmas.gauge)
+    t = np.array([math.log(act.ei), math.log(act.ea)])
+    evals = model.evaluate(t)
+    n_data = sum(len(fr.kinds) for fr in rows)
+    if any(ev is None for ev in evals):
+        return Evaluation(math.inf, math.inf, n_data, ())
+    weights = _weights(rows, evals, model.gauge_spread(t) if _GAUGE_NODES else None)
+    r = _whitened(rows, evals, weights, len(params))[0]
+    chi2 = float(r @ r)
+    logdet = 2 * sum(float(np.sum(np.log(np.diag(L)))) for L in weights[0]) + n_data * math.log(2 * math.pi)
+    return Evaluation(chi2 + logdet, chi2, n_data, tuple(_residuals(rows, evals, weights)))
+
+
+def _residuals(rows, evals, weights) -> list[Residual]:
+    """Every residual of the rows that have a solution, with its effective σ and the gauge's bias."""
+    out = []
+    for fr, ev, L, b in zip(rows, evals, *weights):
+        if ev is None:
+            continue
+        s_eff = np.sqrt(np.sum(L**2, axis=1))
+        for k, kind in enumerate(fr.kinds):
+            out.append(Residual(fr.row.index, fr.sweep, kind, float(fr.measured[k]), float(ev[0][k] + b[k]),
+                                float(s_eff[k]), fr.cond.pressure))
+    return out
 
 
 # ---------------------------------------------------------------- errors and report
@@ -831,4 +899,4 @@ def paper_report(result: PaperResult, log: ExperimentLog | None = None) -> str:
 
 
 __all__ = ["KINDS", "Sigmas", "gauge_moments", "LinearFit", "PaperResult", "paper_rows", "paper_estimate",
-           "identify_paper", "Residual", "FitResult", "fit", "sweep_errors", "fit_report", "paper_report"]
+           "identify_paper", "Residual", "FitResult", "fit", "Evaluation", "evaluate", "sweep_errors", "fit_report", "paper_report"]

@@ -9,21 +9,25 @@ touches no matplotlib cache.
 - :func:`series_axes` — a measured and a model quantity against pressure (e.g. contact force)
 - :func:`identification_figure`, :func:`endpoints_figure`, :func:`contact_figure` — the figures
   ``identify --plot`` writes; :func:`save_figure` writes one atomically.
+- :func:`residuals_figure`, :func:`tip_paths_figure` — what ``discover`` shows: residuals against
+  pressure per sweep before and after, and tip paths measured, base and augmented.
 """
 
 from __future__ import annotations
 
 import os
-import tempfile
 from pathlib import Path
 from typing import TYPE_CHECKING, Sequence
 
 import numpy as np
 
+from .atomic import write_atomically
+
 if TYPE_CHECKING:  # pragma: no cover
     from matplotlib.axes import Axes
     from matplotlib.figure import Figure
 
+    from .discover import Discovery
     from .logs import ExperimentLog
     from .predict import RowPrediction
 
@@ -39,19 +43,7 @@ def new_figure(ncols: int = 1, nrows: int = 1, size: tuple[float, float] | None 
 
 def save_figure(fig: "Figure", path: str | os.PathLike[str], dpi: int = 120) -> Path:
     """Write ``fig`` as PNG to ``path`` atomically (a failure leaves an existing file untouched)."""
-    path = Path(path)
-    fd, tmp = tempfile.mkstemp(dir=path.parent if str(path.parent) else ".", prefix=f".{path.name}.", suffix=".png")
-    os.close(fd)
-    try:
-        fig.savefig(tmp, dpi=dpi, format="png")
-        os.replace(tmp, path)
-    except BaseException:
-        try:
-            os.unlink(tmp)
-        except OSError:
-            pass
-        raise
-    return path
+    return write_atomically(path, lambda tmp: fig.savefig(tmp, dpi=dpi, format="png"))
 
 
 def fit_line_axes(ax: "Axes", x: np.ndarray, y: np.ndarray, lines: Sequence[tuple[str, float]],
@@ -158,4 +150,50 @@ def contact_figure(log: "ExperimentLog", preds: Sequence["RowPrediction"]) -> "F
         series_axes(a, forces, "pressure [kPa]", "contact force [N]", "contact force")
     if angles:
         series_axes(b, angles, "pressure [kPa]", "contact angle [deg]", "contact angle")
+    return fig
+
+
+def residuals_figure(d: "Discovery", log: "ExperimentLog") -> "Figure":
+    """Normalized residuals (measured − model, in effective σ) against pressure per sweep, base vs augmented."""
+    sweeps = [s.label for s in log.sweeps()]
+    fits = [("base model", d.base)] + ([(f"with {d.effect}", d.chosen.fit)] if d.chosen else [])
+    fig, axes = new_figure(len(fits), 1, size=(6.0 * len(fits), 4.5))
+    for ax, (title, fit) in zip(axes, fits):
+        for k, label in enumerate(sweeps):
+            res = [r for r in fit.residuals if r.sweep == label]
+            if res:
+                ax.plot([r.pressure / 1e3 for r in res], [r.normalized for r in res], "o", ms=3.5,
+                        color=f"C{k % 10}", label=label)
+        ax.axhspan(-2, 2, color="0.85", zorder=0, label="±2σ (noise)")
+        ax.set_xlabel("pressure [kPa]")
+        ax.set_ylabel("residual / effective σ")
+        ax.set_title(f"{title}: χ² = {fit.chi2:.4g} on {fit.dof} dof")
+        ax.grid(True, alpha=0.3)
+        ax.legend(fontsize="x-small")
+    return fig
+
+
+def tip_paths_figure(log: "ExperimentLog", models: Sequence[tuple[str, Sequence["RowPrediction"]]]) -> "Figure | None":
+    """Tip paths of the free loaded sweeps: measured points and each model's path (mm)."""
+    sweeps = [s for s in log.sweeps() if any(r.test == "free" and r.has_tip for r in s.rows)]
+    if not sweeps:
+        return None
+    fig, (ax,) = new_figure(1, size=(7.5, 6.5))
+    styles = ["--", "-", ":", "-."]
+    for k, sweep in enumerate(sweeps):
+        color = f"C{k % 10}"
+        rows = [r for r in sweep.rows if r.test == "free" and r.has_tip]
+        ax.plot([r.tip_x * 1e3 for r in rows], [r.tip_y * 1e3 for r in rows], "o", mfc="none", color=color,
+                label=f"{sweep.label} measured")
+        for j, (name, preds) in enumerate(models):
+            by_index = {p.row.index: p for p in preds}
+            pts = np.array([(by_index[r.index].result.tip_x * 1e3, by_index[r.index].result.tip_y * 1e3)
+                            for r in rows if by_index[r.index].ok]).reshape(-1, 2)
+            ax.plot(pts[:, 0], pts[:, 1], styles[j % 4], color=color, lw=1.2, label=f"{sweep.label} {name}")
+    ax.set_xlabel("x [mm]")
+    ax.set_ylabel("y [mm]")
+    ax.set_aspect("equal", adjustable="datalim")
+    ax.grid(True, alpha=0.3)
+    ax.legend(fontsize="x-small")
+    ax.set_title("tip paths: measured and models")
     return fig

@@ -30,7 +30,7 @@ from .actuator import DEFAULT_ACTUATOR, Actuator, actuator_to_toml, write_text_a
 from .effects import get_effect, to_public
 from .equilibrium import Condition, Equilibrium
 from .errors import ConvergenceError, NoSolutionError
-from .logs import format_log, write_log
+from .logs import ExperimentLog, format_log, parse_log, write_log
 from .solve import solve_sweep
 
 MEASURED_COLUMNS = ("tip_x_mm", "tip_y_mm", "length_mm", "bend_angle_deg", "force_n", "contact_angle_deg")
@@ -174,6 +174,10 @@ class SyntheticLog:
     def csv_text(self) -> str:
         """The log as CSV text."""
         return format_log(self.rows)
+
+    def experiment_log(self, name: str = "<synthetic>") -> ExperimentLog:
+        """The log as an :class:`~usba_ctrl.logs.ExperimentLog` (SI), as :func:`~usba_ctrl.logs.read_log` reads it."""
+        return parse_log(self.csv_text(), name)
 
     def write(self, directory: str | os.PathLike[str]) -> Path:
         """Write ``experiments.csv``, ``truth.json`` and ``actuator.toml`` (geometry only) into ``directory``."""

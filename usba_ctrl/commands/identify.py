@@ -15,7 +15,7 @@ from ..logs import ExperimentLog, read_log
 from ..predict import angle_error, force_error, tip_error
 from .common import actuator_from_args, add_actuator_options, emit_json, nonnegative_float, positive_float, progress
 
-HELP = "identify EI and EA (with 95% intervals) from an experiment log"
+HELP = "identify EI and EA, with 95-percent intervals, from an experiment log"
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
@@ -124,8 +124,8 @@ def _plots(directory: str, log: ExperimentLog, act, paper: PaperResult | None, f
         k_lines = [("paper fit", kfit.slope * 1e3)]
         e_lines = [("paper fit", efit.slope * 1e3)]
         if full is not None:
-            k_lines.append(("full fit", act.a_in * act.e0 / full.ei))
-            e_lines.append(("full fit", act.a_in / full.ea))
+            k_lines.append(("full fit", act.a_in * act.e0 / full.ei * 1e3))  # per kPa
+            e_lines.append(("full fit", act.a_in / full.ea * 1e3))
         p_kpa = kfit.x / 1e3
         fig = plots.identification_figure(p_kpa, kfit.y, efit.y, k_lines, e_lines)
         written.append(plots.save_figure(fig, d / "identify_curvature_strain.png"))
@@ -151,7 +151,6 @@ def run(args: argparse.Namespace) -> int:
     say = (lambda msg: progress(msg, args.json))
     paper = full = None
     if args.method == "paper":
-        progress(f"paper identification on {len(paper_rows(log))} zero-load rows", args.json)
         paper = identify_paper(act, log)
         fitted = paper.actuator
         result = _paper_json(paper, log)
@@ -174,11 +173,7 @@ def run(args: argparse.Namespace) -> int:
     if args.plot:
         result["plots"] = _plots(args.plot, log, act, paper, full, args.json)
     if args.out:
-        try:
-            save_actuator(fitted, args.out, comment)
-        except OSError as exc:
-            raise UsageError(f"{args.out}: cannot write the actuator file "
-                             f"({exc.strerror or exc.__class__.__name__}); nothing was written") from None
+        save_actuator(fitted, args.out, comment)  # atomic: a failure is a one-line UsageError, nothing replaced
         progress(f"wrote {args.out}", args.json)
     if args.json:
         emit_json(result)

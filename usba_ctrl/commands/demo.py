@@ -1,0 +1,157 @@
+"""``usba-ctrl demo``: the paper's study end to end on the bundled sample log (the main job)."""
+
+from __future__ import annotations
+
+import argparse
+import time
+from importlib import resources
+from pathlib import Path
+
+from ..actuator import load_actuator, save_actuator
+from ..atomic import write_text_atomic
+from ..logs import ExperimentLog, read_log
+from .common import emit_json, progress
+
+HELP = "run the paper's study end to end on the bundled sample log (identify, predict, inverse, discover, compare)"
+
+
+def add_arguments(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--log-file", metavar="LOG.csv", help="experiment log to use (default: the bundled sample)")
+    p.add_argument("--report", metavar="DIR", default="identification/demo",
+                   help="folder for the report and plots (default identification/demo)")
+    p.add_argument("--log", dest="record", metavar="RUN.rrd", default="logs/demo.rrd",
+                   help="rerun recording of the models (default logs/demo.rrd)")
+    p.add_argument("--target-force-n", type=float, default=1.0, metavar="F",
+                   help="grip force for the inverse step [N] (default 1.0)")
+    p.add_argument("--contact-dy-mm", type=float, default=40.0, metavar="D",
+                   help="plane for the inverse step [mm] (default 40)")
+    p.add_argument("--json", action="store_true", help="print exactly one JSON object with the summary")
+
+
+def _sample() -> tuple[Path, Path]:
+    data = resources.files("usba_ctrl") / "data"
+    return Path(str(data / "sample_log.csv")), Path(str(data / "sample_actuator.toml"))
+
+
+def _sweep_errors(log: ExperimentLog, preds) -> dict[str, float]:
+    from ..predict import force_error, tip_error
+
+    by_index = {p.row.index: p for p in preds}
+    out = {}
+    for sweep in log.sweeps():
+        ps = [by_index[r.index] for r in sweep.rows]
+        out[sweep.label] = tip_error(ps) * 1e3 if sweep.test == "free" else force_error(ps)
+    return out
+
+
+def run(args: argparse.Namespace) -> int:
+    from ..compare import compare_models
+    from ..discover import discover, discovery_report
+    from ..identify import fit, identify_paper
+    from ..inverse import inverse_force
+    from .. import plots
+
+    t0 = time.perf_counter()
+    quiet = args.json
+    log_path, act_path = _sample()
+    if args.log_file:
+        log_path = Path(args.log_file)
+    act = load_actuator(act_path)
+    log = read_log(log_path)
+    report = Path(args.report)
+    report.mkdir(parents=True, exist_ok=True)
+    summary: dict[str, object] = {"log": str(log_path), "rows": len(log), "sweeps": len(log.sweeps())}
+
+    progress(f"[1/5] identify: the paper's linear fits on {len(log.identification_rows())} zero-load rows", quiet)
+    paper = identify_paper(act, log)
+    progress("[1/5] identify: full least squares over every row", quiet)
+    full = fit(act, log)
+    summary["identify"] = {
+        "paper": {"ei_nm2": paper.ei, "ea_n": paper.ea, "ei_ci95": list(paper.ei_ci95), "ea_ci95": list(paper.ea_ci95),
+                  "endpoint_error_mm": paper.endpoint_error * 1e3},
+        "full": {"ei_nm2": full.ei, "ea_n": full.ea, "ei_ci95": list(full.ci95["ei"]), "ea_ci95": list(full.ci95["ea"]),
+                 "reduced_chi2": full.reduced_chi2},
+    }
+    identified = paper.actuator
+
+    progress("[2/5] predict the 50 g / 100 g end-free sweeps and the contact sweeps (paper's stiffness)", quiet)
+    summary["predict"] = _sweep_errors(log, paper.predictions)
+
+    progress(f"[3/5] inverse: pressure for {args.target_force_n:g} N on the plane y = {args.contact_dy_mm:g} mm", quiet)
+    inv = inverse_force(identified, args.target_force_n, args.contact_dy_mm * 1e-3)
+    summary["inverse"] = inv.summary()
+
+    progress("[4/5] discover: which effect is missing", quiet)
+    d = discover(act, log, progress=lambda m: progress("      " + m, quiet))
+    from ..discover import discovery_json
+
+    summary["discover"] = {k: v for k, v in discovery_json(d).items() if k not in ("candidates", "sweeps", "reason")}
+    summary["discover"]["candidates"] = {k: {"delta_bic": v["delta_bic"], "error_mm": v["error_mm"]}
+                                         for k, v in discovery_json(d)["candidates"].items()}
+
+    progress("[5/5] compare against classical beam theory and constant curvature", quiet)
+    cmp_base = compare_models(act, log)
+    cmp_aug = compare_models(d.augmented, log, models=("proposed",))
+    summary["compare"] = {name: {"tip_error_mm": m.tip_error * 1e3, "force_error_n": m.force_error}
+                          for name, m in cmp_base.models.items()}
+    summary["compare"][f"proposed+{d.effect}"] = {"tip_error_mm": cmp_aug.models["proposed"].tip_error * 1e3,
+                                                  "force_error_n": cmp_aug.models["proposed"].force_error}
+
+    figures = []
+    ident = plots.identification_figure(paper.curvature.x / 1e3, paper.curvature.y, paper.strain.y,
+                                        [("paper fit", paper.curvature.slope * 1e3)],
+                                        [("paper fit", paper.strain.slope * 1e3)])
+    for name, fig in (("identification.png", ident),
+                      ("endpoints.png", plots.endpoints_figure(log, paper.predictions, "paper stiffness")),
+                      ("residuals.png", plots.residuals_figure(d, log)),
+                      ("tip_paths.png", plots.tip_paths_figure(log, [("base", d.predictions_before),
+                                                                     ("augmented", d.predictions_after)]))):
+        if fig is not None:
+            plots.save_figure(fig, report / name)
+            figures.append(name)
+    save_actuator(d.augmented, report / "actuator_augmented.toml", comment=f"usba-ctrl demo: effect {d.effect}")
+    write_text_atomic(report / "discover.md", discovery_report(d, log, figures))
+    write_text_atomic(report / "demo.md", _markdown(summary, figures))
+    if args.record:
+        from ..recording import log_predictions
+
+        log_predictions(Path(args.record), "demo", log,
+                        {"base": d.predictions_before, "augmented": d.predictions_after}, d.augmented)
+        summary["recording"] = args.record
+    summary["report"] = str(report / "demo.md")
+    summary["elapsed_s"] = time.perf_counter() - t0
+    if args.json:
+        emit_json(summary)
+    else:
+        print(_table(summary, d.effect))
+    return 0
+
+
+def _table(s: dict, effect: str) -> str:
+    i = s["identify"]
+    lines = ["", "usba-ctrl demo: the paper's study on " + s["log"], "",
+             f"  identification (paper)  EI {i['paper']['ei_nm2']:.4g} N·m²  EA {i['paper']['ea_n']:.4g} N  "
+             f"endpoint error {i['paper']['endpoint_error_mm']:.2f} mm",
+             f"  identification (full)   EI {i['full']['ei_nm2']:.4g} N·m²  EA {i['full']['ea_n']:.4g} N",
+             "", "  prediction error per sweep (tip mm for free sweeps, force N for contact sweeps):"]
+    lines += [f"    {k:40s} {v:9.3f}" for k, v in s["predict"].items()]
+    inv = s["inverse"]
+    lines += ["", f"  inverse: {inv['force_n']:.4g} N at {inv['pressure_kpa']:.4f} kPa "
+                  f"(dF/dP {inv['dforce_dp_n_per_kpa']:.4g} N/kPa)"]
+    dd = s["discover"]
+    params = ", ".join(f"{k} = {v:.4g}" for k, v in dd["params"].items())
+    lines += ["", f"  discover: effect {effect} {params}",
+              f"    tip error {dd['error_before_mm']:.2f} mm -> {dd['error_after_mm']:.2f} mm, "
+              f"force error {dd['force_error_before_n']:.4f} N -> {dd['force_error_after_n']:.4f} N"]
+    lines += ["", "  compare (mean tip error mm, mean force error N):"]
+    lines += [f"    {k:28s} {v['tip_error_mm']:9.2f} {v['force_error_n']:9.4f}" for k, v in s["compare"].items()]
+    lines += ["", f"  report {s['report']}" + (f", recording {s['recording']}" if "recording" in s else ""),
+              f"  {s['elapsed_s']:.1f} s"]
+    return "\n".join(lines)
+
+
+def _markdown(s: dict, figures: list[str]) -> str:
+    out = ["# usba-ctrl demo", "", "```", _table(s, s["discover"]["effect"]).strip(), "```", ""]
+    out += [f"![{f}]({f})" for f in figures]
+    return "\n".join(out) + "\n"
+

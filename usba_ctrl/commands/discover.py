@@ -1,0 +1,94 @@
+"""``usba-ctrl discover``: which physical effect the base model is missing on a log, and the gap it closes."""
+
+from __future__ import annotations
+
+import argparse
+import math
+from pathlib import Path
+
+from ..actuator import save_actuator
+from ..discover import discover, discovery_json, discovery_report
+from ..effects import EFFECT_NAMES
+from ..identify import Sigmas
+from ..logs import read_log
+from .common import (actuator_from_args, add_actuator_options, add_log_option, emit_json, log_path,
+                     nonnegative_float, positive_float, progress)
+
+HELP = "find where model and log disagree, name the missing effect, add it and show the gap shrink"
+
+
+def add_arguments(p: argparse.ArgumentParser) -> None:
+    p.add_argument("log", metavar="LOG.csv", help="experiment log (DESIGN §5 format)")
+    p.add_argument("--report", metavar="DIR",
+                   help="folder for the markdown report, plots and augmented actuator (default identification/<log name>/)")
+    p.add_argument("--out", metavar="ACT.toml",
+                   help="augmented actuator file (default <report>/actuator_augmented.toml)")
+    p.add_argument("--no-report", action="store_true", help="write no report, plots or actuator file")
+    p.add_argument("--candidates", metavar="NAMES",
+                   help=f"comma-separated effects to try (default all: {','.join(EFFECT_NAMES)})")
+    p.add_argument("--sigma-pos-mm", type=positive_float, default=1.0, metavar="S", help="σ of positions [mm] (default 1)")
+    p.add_argument("--sigma-angle-deg", type=positive_float, default=0.5, metavar="S", help="σ of angles [deg] (default 0.5)")
+    p.add_argument("--sigma-force-n", type=positive_float, default=0.01, metavar="S", help="σ of forces [N] (default 0.01)")
+    p.add_argument("--gauge-kpa", type=nonnegative_float, default=0.25, metavar="H",
+                   help="pressure gauge accuracy: uniform ±H [kPa] (default 0.25)")
+    add_actuator_options(p)
+    add_log_option(p, "discover")
+
+
+def _candidates(text: str | None) -> tuple[str, ...]:
+    if not text:
+        return EFFECT_NAMES
+    names = tuple(n.strip() for n in text.split(",") if n.strip())
+    unknown = [n for n in names if n not in EFFECT_NAMES]
+    if unknown or not names:
+        raise ValueError(f"unknown effect {', '.join(unknown) or repr(text)} (known: {', '.join(EFFECT_NAMES)})")
+    return names
+
+
+def run(args: argparse.Namespace) -> int:
+    act = actuator_from_args(args)
+    log = read_log(args.log)
+    candidates = _candidates(args.candidates)
+    sigmas = Sigmas(args.sigma_pos_mm * 1e-3, math.radians(args.sigma_angle_deg), args.sigma_force_n, args.gauge_kpa * 1e3)
+    report_dir = None if args.no_report else Path(args.report) if args.report else Path("identification") / Path(args.log).stem
+    if args.no_report and args.out:
+        raise ValueError("--out and --no-report contradict each other")
+    d = discover(act, log, sigmas=sigmas, candidates=candidates, progress=lambda m: progress(m, False))
+    progress(f"discover: done in {d.elapsed:.1f} s", False)
+    written: list[str] = []
+    if report_dir is not None:
+        from .. import plots
+
+        report_dir.mkdir(parents=True, exist_ok=True)
+        for name, fig in (("residuals.png", plots.residuals_figure(d, log)),
+                          ("tip_paths.png", plots.tip_paths_figure(log, [("base", d.predictions_before),
+                                                                         ("augmented", d.predictions_after)]))):
+            if fig is not None:
+                plots.save_figure(fig, report_dir / name)
+                written.append(name)
+        out = Path(args.out) if args.out else report_dir / "actuator_augmented.toml"
+        save_actuator(d.augmented, out, comment=f"identified by usba-ctrl discover from {args.log}; effect: {d.effect}")
+        from ..atomic import write_text_atomic
+
+        write_text_atomic(report_dir / "discover.md", discovery_report(d, log, written))
+    path = log_path(args, "discover")
+    if path is not None:
+        from ..recording import log_predictions
+
+        log_predictions(path, "discover", log, {"base": d.predictions_before, "augmented": d.predictions_after}, d.augmented)
+    if args.json:
+        out = discovery_json(d)
+        if report_dir is not None:
+            out["report"] = str(report_dir / "discover.md")
+        emit_json(out)
+        return 0
+    print(d.reason)
+    print()
+    print(f"effect: {d.effect}  " + ("  ".join(f"{k} = {v:.4g}" for k, v in (d.chosen.params_public.items() if d.chosen else []))))
+    print(f"EI {d.augmented.ei:.5g} N·m², EA {d.augmented.ea:.5g} N")
+    print(f"mean tip error  {d.error_before * 1e3:8.3f} mm -> {d.error_after * 1e3:8.3f} mm")
+    if math.isfinite(d.force_error_before):
+        print(f"mean force error {d.force_error_before:8.4f} N  -> {d.force_error_after:8.4f} N")
+    if report_dir is not None:
+        print(f"report: {report_dir / 'discover.md'}")
+    return 0
