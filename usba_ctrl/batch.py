@@ -13,8 +13,8 @@ import functools
 import casadi as ca
 import numpy as np
 
-from .rod import N_PARAMS, rod_function, rod_newton_function
-from .sensitivity import OUTPUTS, param_index
+from .rod import rod_newton_function
+from .sensitivity import OUTPUTS, sensitivity_columns_function
 
 TOL_MU, TOL_Y = 1e-13, 1e-13
 MAX_NEWTON = 20
@@ -23,31 +23,6 @@ MAX_NEWTON = 20
 @functools.lru_cache(maxsize=None)
 def _mapped_newton(contact: bool, n: int) -> ca.Function:
     return rod_newton_function(contact).map(n)
-
-
-@functools.lru_cache(maxsize=None)
-def sensitivity_columns_function(contact: bool, columns: tuple[str, ...]) -> ca.Function:
-    """``(u, c[, dy]) → (y, dy/dc[:, columns])``: outputs :data:`OUTPUTS` and their selected sensitivities.
-
-    Differentiating only with respect to the columns a fit needs keeps the call cheap.
-    """
-    c = ca.SX.sym("c", N_PARAMS)
-    sel = ca.vertcat(*[c[param_index(name)] for name in columns])
-    rod = rod_function()
-    if contact:
-        u = ca.SX.sym("u", 2)
-        dy = ca.SX.sym("dy")
-        out = rod(u, c)
-        r = ca.vertcat(out[0], out[2] - dy)
-        y = ca.vertcat(out[1], out[2], out[3], out[4], u[1])
-    else:
-        u = ca.SX.sym("u", 1)
-        out = rod(ca.vertcat(u, 0), c)
-        r = out[0]
-        y = ca.vertcat(out[1], out[2], out[3], out[4], 0)
-    total = ca.jacobian(y, sel) - ca.jacobian(y, u) @ ca.solve(ca.jacobian(r, u), ca.jacobian(r, sel))
-    ins = [u, c, dy] if contact else [u, c]
-    return ca.Function("sensitivity_columns", ins, [y, total])
 
 
 @functools.lru_cache(maxsize=None)

@@ -49,10 +49,9 @@ from .equilibrium import Condition
 from .errors import ConvergenceError, NoSolutionError, UsageError
 from .logs import ExperimentLog, LogRow
 from .predict import RowPrediction, angle_error, force_error, predict_log, tip_distances, tip_error
-from .sensitivity import param_index
 from .continuation import PathState, loading_path
 from .rod import param_vector
-from .sensitivity import sensitivity_function
+from .sensitivity import sensitivity_columns_function
 
 KINDS: tuple[str, ...] = ("tip_x", "tip_y", "length", "bend_angle", "force", "contact_angle")
 """Residual kinds; each is the :class:`LogRow` attribute of the same name."""
@@ -60,7 +59,6 @@ KINDS: tuple[str, ...] = ("tip_x", "tip_y", "length", "bend_angle", "force", "co
 _OUTPUT = {"tip_x": 0, "tip_y": 1, "bend_angle": 2, "length": 3, "force": 4, "contact_angle": 2}
 _UNIT = {"tip_x": (1e3, "mm"), "tip_y": (1e3, "mm"), "length": (1e3, "mm"), "bend_angle": (180 / math.pi, "deg"),
          "force": (1.0, "N"), "contact_angle": (180 / math.pi, "deg")}
-_PRESSURE = param_index("pressure")
 _FAILED_RESIDUAL = 1e3  # whitened residual of a row the model cannot solve at a trial point
 _INFLATE_P = 0.01  # χ² upper-tail probability below which the intervals are inflated
 _GAUGE_NODES = 3  # Gauss–Legendre sigma points of the gauge error per row (0: tangent linearisation)
@@ -422,13 +420,13 @@ def _state_outputs(cond: Condition, state: PathState) -> np.ndarray:
     return np.array([state.out[1], state.out[2], state.out[3], state.out[4], force])
 
 
-def _outputs(act: Actuator, cond: Condition, state: PathState) -> tuple[np.ndarray, np.ndarray]:
-    """Outputs :data:`usba_ctrl.sensitivity.OUTPUTS` of a rod state and their Jacobian in every parameter."""
+def _outputs(act: Actuator, cond: Condition, state: PathState, columns: tuple[str, ...]) -> tuple[np.ndarray, np.ndarray]:
+    """Outputs :data:`usba_ctrl.sensitivity.OUTPUTS` of a rod state and their Jacobian in ``columns``."""
     c = param_vector(act, cond)
     if state.mode == "contact":
-        y, jac = sensitivity_function(True)(np.array(state.u[:2]), c, cond.contact_dy)
+        y, jac = sensitivity_columns_function(True, columns)(np.array(state.u[:2]), c, cond.contact_dy)
     else:
-        y, jac = sensitivity_function(False)(np.array(state.u[:1]), c)
+        y, jac = sensitivity_columns_function(False, columns)(np.array(state.u[:1]), c)
     return np.asarray(y).ravel(), np.asarray(jac)
 
 
@@ -444,7 +442,7 @@ class _Model:
     def __init__(self, act: Actuator, log: ExperimentLog, rows: list[_FitRow], params: list[_Param],
                  free_effect: str | None, gauge: float):
         self.act, self.rows, self.params, self.free_effect = act, rows, params, free_effect
-        self.cols = [param_index(p.name) for p in params]
+        self.columns = tuple(p.name for p in params) + ("pressure",)
         measured = {fr.row.index for fr in rows}
         # every row of a sweep with a measured row is followed (an unmeasured row still shapes the path)
         self.sweeps = [[(r.index, replace(r.condition(), pressure=gauge_moments(r.pressure, gauge)[0]))
@@ -478,9 +476,9 @@ class _Model:
             if isinstance(st, Exception):
                 out.append(None)
                 continue
-            y, jac = _outputs(act, *st)
+            y, jac = _outputs(act, *st, self.columns)
             idx = [_OUTPUT[k] for k in fr.kinds]
-            out.append((y[idx], jac[np.ix_(idx, self.cols)] * dv, jac[idx, _PRESSURE]))
+            out.append((y[idx], jac[idx, :-1] * dv, jac[idx, -1]))
         self.nfev += 1
         self._key, self._cache = key, out
         return out

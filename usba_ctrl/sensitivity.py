@@ -68,3 +68,28 @@ def sensitivities(act: Actuator, cond: Condition, eq: Equilibrium) -> tuple[np.n
     else:
         y, jac = sensitivity_function(False)(np.array(eq.unknowns[:1]), c)
     return np.asarray(y).ravel(), np.asarray(jac)
+
+
+@functools.lru_cache(maxsize=None)
+def sensitivity_columns_function(contact: bool, columns: tuple[str, ...]) -> ca.Function:
+    """``(u, c[, dy]) → (y, dy/dc[:, columns])``: outputs :data:`OUTPUTS` and their selected sensitivities.
+
+    Differentiating only with respect to the columns a fit needs keeps the call cheap.
+    """
+    c = ca.SX.sym("c", N_PARAMS)
+    sel = ca.vertcat(*[c[param_index(name)] for name in columns])
+    rod = rod_function()
+    if contact:
+        u = ca.SX.sym("u", 2)
+        dy = ca.SX.sym("dy")
+        out = rod(u, c)
+        r = ca.vertcat(out[0], out[2] - dy)
+        y = ca.vertcat(out[1], out[2], out[3], out[4], u[1])
+    else:
+        u = ca.SX.sym("u", 1)
+        out = rod(ca.vertcat(u, 0), c)
+        r = out[0]
+        y = ca.vertcat(out[1], out[2], out[3], out[4], 0)
+    total = ca.jacobian(y, sel) - ca.jacobian(y, u) @ ca.solve(ca.jacobian(r, u), ca.jacobian(r, sel))
+    ins = [u, c, dy] if contact else [u, c]
+    return ca.Function("sensitivity_columns", ins, [y, total])

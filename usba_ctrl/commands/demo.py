@@ -111,7 +111,6 @@ def run(args: argparse.Namespace) -> int:
             figures.append(name)
     save_actuator(d.augmented, report / "actuator_augmented.toml", comment=f"usba-ctrl demo: effect {d.effect}")
     write_text_atomic(report / "discover.md", discovery_report(d, log, figures))
-    write_text_atomic(report / "demo.md", _markdown(summary, figures))
     if args.record:
         from ..recording import log_predictions
 
@@ -120,6 +119,7 @@ def run(args: argparse.Namespace) -> int:
         summary["recording"] = args.record
     summary["report"] = str(report / "demo.md")
     summary["elapsed_s"] = time.perf_counter() - t0
+    write_text_atomic(report / "demo.md", _markdown(summary, figures))
     if args.json:
         emit_json(summary)
     else:

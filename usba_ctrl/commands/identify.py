@@ -13,7 +13,8 @@ from ..identify import (FitResult, PaperResult, Sigmas, fit, fit_report, identif
                         paper_report, paper_rows, sweep_errors)
 from ..logs import ExperimentLog, read_log
 from ..predict import angle_error, force_error, tip_error
-from .common import actuator_from_args, add_actuator_options, emit_json, nonnegative_float, positive_float, progress
+from .common import (actuator_from_args, add_actuator_options, add_log_option, emit_json, log_path, nonnegative_float,
+                     positive_float, progress)
 
 HELP = "identify EI and EA, with 95-percent intervals, from an experiment log"
 
@@ -36,6 +37,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--gauge-kpa", type=nonnegative_float, default=0.25, metavar="H",
                    help="pressure gauge accuracy: uniform ±H [kPa] (default 0.25)")
     add_actuator_options(p)
+    add_log_option(p, "identify")
 
 
 def _check_out(path: str | None) -> None:
@@ -172,6 +174,12 @@ def run(args: argparse.Namespace) -> int:
                    f"EA 95% [{full.ci95['ea'][0]:.6g}, {full.ci95['ea'][1]:.6g}], reduced chi2 {full.reduced_chi2:.3g}")
     if args.plot:
         result["plots"] = _plots(args.plot, log, act, paper, full, args.json)
+    path = log_path(args, "identify")
+    if path is not None:
+        from ..recording import log_predictions
+
+        log_predictions(path, "identify", log, {"identified": (full or paper).predictions}, fitted)
+        result["recording"] = str(path)
     if args.out:
         save_actuator(fitted, args.out, comment)  # atomic: a failure is a one-line UsageError, nothing replaced
         progress(f"wrote {args.out}", args.json)
