@@ -21,10 +21,10 @@ from .equilibrium import Condition
 from .errors import ConvergenceError, NoSolutionError, UsageError
 from .rod import moment_scale, param_vector, rod_function, rod_newton_function
 
-MAX_NEWTON = 25
+MAX_NEWTON = 12
 TOL_MU = 1e-13  # N·m
 TOL_Y = 1e-13  # m
-MIN_STEP = 1e-3  # Pa
+MIN_STEP = 10.0  # Pa: folds are located to 10 Pa (the paper's gauge reads to ±250 Pa)
 MAX_STEP = 1000.0  # Pa
 
 
@@ -59,6 +59,7 @@ def newton(mode: str, u0, c: np.ndarray) -> PathState | None:
     cc = c if mode == "contact" else c[: fn.size1_in(1)]
     u = np.array(u0, dtype=float)
     scale = np.array([TOL_MU, TOL_Y][: u.size])
+    norms: list[float] = []
     for it in range(MAX_NEWTON):
         r, J, out = fn(u, cc)
         r = np.asarray(r).ravel()
@@ -67,6 +68,9 @@ def newton(mode: str, u0, c: np.ndarray) -> PathState | None:
             return None
         if np.all(np.abs(r) <= scale):
             return _state(mode, c, u, J, out, it, r)
+        norms.append(float(np.max(np.abs(r) / scale)))
+        if it >= 5 and norms[-1] > 0.1 * norms[-4]:
+            return None  # not converging: let the caller shorten the step
         try:
             du = np.linalg.solve(J, -r)
         except np.linalg.LinAlgError:
@@ -206,7 +210,7 @@ def snap(act: Actuator, cond: Condition, state: PathState, pressure: float, tren
     return replace(best, snapped=True)
 
 
-def free_roots(act: Actuator, cond: Condition, pressure: float, n_grid: int = 400) -> list[PathState]:
+def free_roots(act: Actuator, cond: Condition, pressure: float, n_grid: int = 160) -> list[PathState]:
     """Every free equilibrium at ``pressure`` found by scanning the base moment ``μ(0)``."""
     bound = moment_scale(act, cond)
     grid = np.linspace(-bound, bound, n_grid)
@@ -233,6 +237,8 @@ def check_plane(cond: Condition, state: PathState) -> None:
 
 def loading_path(act: Actuator, cond: Condition, start: PathState | None = None) -> PathState:
     """The state reached by the loading path for ``cond`` (from ``start`` along a sweep)."""
+    if start is not None and start.mode == "contact" and cond.contact_dy is None:
+        start = newton("free", start.u[:1], _c(act, cond, start.pressure))  # the plane is taken away
     if start is None:
         start = apply_loads(act, cond)
         check_plane(cond, start)

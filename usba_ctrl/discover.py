@@ -8,7 +8,8 @@
    pressure.
 3. For each effect of the registry, refit EI, EA and the effect's parameters together. Score by
    the likelihood-ratio statistic Δ(−2 log L), the information criteria (AIC, BIC) and the
-   held-out −2 log L of leave-one-sweep-out refits.
+   held-out −2 log L of leave-one-sweep-out refits (linearised at the optimum: one Gauss–Newton
+   step per held-out sweep, so no refits are needed).
 4. Name the effect only if it is clearly significant: ΔBIC ≥ :data:`MIN_DELTA_BIC` (very strong
    evidence on Kass & Raftery's scale), likelihood-ratio p < :data:`MAX_P` and a better held-out
    score than the base model. Otherwise the answer is ``none``.
@@ -26,7 +27,7 @@ from scipy import stats
 
 from .actuator import Actuator
 from .effects import EFFECT_NAMES, get_effect, to_public
-from .identify import FitResult, Sigmas, evaluate, fit
+from .identify import FitResult, Sigmas, fit
 from .logs import ExperimentLog
 from .predict import RowPrediction, force_error, predict_log, tip_error
 
@@ -136,22 +137,28 @@ def _bic(result: FitResult) -> tuple[float, float]:
     return m2ll + 2 * k, m2ll + k * math.log(result.n_data)
 
 
-def cross_validate(act: Actuator, log: ExperimentLog, effect: str | None, full: FitResult,
-                   sigmas: Sigmas) -> float:
-    """Leave-one-sweep-out: Σ over sweeps of the held-out −2 log L of the refit on the others."""
-    sweeps = log.sweeps()
-    if len(sweeps) < 2:
+def cross_validate(result: FitResult) -> float:
+    """Leave-one-sweep-out −2 log L, summed over sweeps, by the linearised refit of :func:`fit`'s optimum.
+
+    Holding sweep ``s`` out moves the estimate by ``Δθ = (J₋ₛᵀJ₋ₛ)⁻¹ Jₛᵀ rₛ`` (one Gauss–Newton
+    step of the fit on the other sweeps, since ``Jᵀr = 0`` at the optimum); the held-out score is
+    ``‖rₛ + Jₛ Δθ‖² + log det(2π Cₛ)``. No refits are needed, and it is exact for a model linear in
+    its parameters near the optimum.
+    """
+    r, J = result.whitened, result.whitened_jacobian
+    labels = np.repeat([b[0] for b in result.blocks], [b[1] for b in result.blocks])
+    logdet = {}
+    for label, _, ld in result.blocks:
+        logdet[label] = logdet.get(label, 0.0) + ld
+    if len(logdet) < 2:
         return math.nan
     total = 0.0
-    start = dict(full.values)
-    for held in sweeps:
-        keep = tuple(r for r in log.rows if r not in held.rows)
-        train = ExperimentLog(log.path, keep)
-        try:
-            sub = fit(full.actuator, train, effect, sigmas=sigmas, start=start, start_from_paper=False, max_outer=3)
-            total += evaluate(sub.actuator, ExperimentLog(log.path, held.rows), sigmas)[0]
-        except Exception:  # a fold the model cannot fit counts as a failure of the model
-            return math.inf
+    for label, ld in logdet.items():
+        held = labels == label
+        Jt, Js, rs = J[~held], J[held], r[held]
+        step = np.linalg.lstsq(Jt.T @ Jt, Js.T @ rs, rcond=None)[0]
+        e = rs + Js @ step
+        total += float(e @ e) + ld
     return total
 
 
@@ -184,7 +191,7 @@ def discover(act: Actuator, log: ExperimentLog, *, sigmas: Sigmas = Sigmas(),
     sigmas : sensor noise and gauge half-width
     candidates : effect names to try (default: the whole registry)
     progress : called with a line of text per step
-    cross_validation : run the leave-one-sweep-out refits (for candidates with any evidence)
+    cross_validation : score every model on held-out sweeps (linearised leave-one-sweep-out)
     """
     t0 = time.perf_counter()
     say = progress or (lambda m: None)
@@ -213,22 +220,11 @@ def discover(act: Actuator, log: ExperimentLog, *, sigmas: Sigmas = Sigmas(),
             tip_error=tip_error(res.predictions), force_error=force_error(res.predictions),
             tip_shift=_tip_shift(res.actuator, name, log, res.predictions), sweeps_chi2=_sweep_chi2(res)))
     scored.sort(key=lambda c: -c.delta_bic)
-    # held-out refits for the screened candidates only, best first, until one holds up
-    base_cv, chosen = None, None
-    for i, c in enumerate(scored):
-        if not c.significant(None):
-            break
-        if not cross_validation:
-            chosen = c
-            break
-        if base_cv is None:
-            say("discover: leave-one-sweep-out refits of the base model")
-            base_cv = cross_validate(act, log, None, base, sigmas)
-        say(f"discover: leave-one-sweep-out refits with {c.effect}")
-        scored[i] = c = replace(c, cv_m2ll=cross_validate(act, log, c.effect, c.fit, sigmas))
-        if c.significant(base_cv):
-            chosen = c
-            break
+    base_cv = cross_validate(base) if cross_validation else None
+    if base_cv is not None:
+        scored = [replace(c, cv_m2ll=cross_validate(c.fit)) for c in scored]
+    passing = [c for c in scored if c.significant(base_cv)]
+    chosen = passing[0] if passing else None
     before, after = base.predictions, (chosen.fit.predictions if chosen else base.predictions)
     reason = _reason(base, parts, scored, chosen, base_cv)
     return Discovery(

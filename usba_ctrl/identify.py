@@ -276,6 +276,9 @@ class FitResult:
     nfev, n_outer, elapsed : model evaluations, reweighting iterations, seconds
     sigmas : the noise model used
     notes : warnings (inflated intervals, excluded rows, parameters at a bound)
+    whitened, whitened_jacobian : the whitened residual vector at the optimum and its Jacobian in the
+        fit's scaled coordinates (rows of ``blocks`` in order)
+    blocks : per fitted row, ``(sweep label, number of residuals, log det(2π·C_row))``
     """
 
     names: tuple[str, ...]
@@ -303,6 +306,9 @@ class FitResult:
     elapsed: float
     sigmas: Sigmas
     notes: tuple[str, ...] = field(default_factory=tuple)
+    whitened: np.ndarray = field(default_factory=lambda: np.zeros(0))
+    whitened_jacobian: np.ndarray = field(default_factory=lambda: np.zeros((0, 0)))
+    blocks: tuple[tuple[str, int, float], ...] = ()
 
     @property
     def ei(self) -> float:
@@ -721,6 +727,8 @@ def fit(
     logdet = 2 * sum(float(np.sum(np.log(np.diag(L)))) for L in chol) + n_data * math.log(2 * math.pi)
 
     residuals = _residuals(rows, evals, weights)
+    blocks = tuple((fr.sweep, len(fr.kinds), 2 * float(np.sum(np.log(np.diag(L)))) + len(fr.kinds) * math.log(2 * math.pi))
+                   for fr, L in zip(rows, chol))
     preds = tuple(predict_log(fitted, log))
     elapsed = time.perf_counter() - t0
     say(f"fit: done in {elapsed:.1f} s ({model.nfev} model evaluations)")
@@ -731,7 +739,7 @@ def fit(
         inflation=inflation, neg2_log_likelihood=chi2 + logdet, n_data=n_data, n_rows=len(rows),
         residuals=tuple(residuals), actuator=fitted, predictions=preds, free_effect=free_effect,
         success=success, message=message, nfev=model.nfev, n_outer=n_outer, elapsed=elapsed,
-        sigmas=sigmas, notes=tuple(notes),
+        sigmas=sigmas, notes=tuple(notes), whitened=r, whitened_jacobian=J, blocks=blocks,
     )
 
 
