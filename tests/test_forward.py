@@ -194,3 +194,26 @@ def test_continuity_in_pressure_and_load(P, F):
     # d(tip)/dP is at most ~ l0^2 A e0 / EI per Pa, d(tip)/dF at most ~ l0^3 / EI per N
     assert math.hypot(b.tip_x - a.tip_x, b.tip_y - a.tip_y) < 5 * ACT.l0**2 * ACT.a_in * ACT.e0 / ACT.ei
     assert math.hypot(c.tip_x - a.tip_x, c.tip_y - a.tip_y) < 5e-4 * ACT.l0**3 / ACT.ei
+
+
+def test_fold_snaps_to_the_stable_state_and_keeps_it():
+    """A 1.5 N weight swings over near 12.5–13 kPa: the loading path ends at a fold and snaps."""
+    from usba_ctrl.continuation import free_roots
+    from usba_ctrl.solve import solve_sweep
+
+    up = [Condition(p, 1.5) for p in np.arange(11e3, 13.01e3, 500.0)]
+    res = solve_sweep(ACT, up)
+    before, after = res[-2], res[-1]
+    assert math.degrees(before.tip_angle) < 90 < 180 < math.degrees(after.tip_angle)
+    assert any("snapped" in n for n in after.notes)
+    # the snapped state is a true equilibrium (independent shooting) ...
+    ref, _ = free_state(after.unknowns[0], p=13e3, fy=-1.5, **GEOM)
+    assert math.hypot(after.tip_x - ref["x"], after.tip_y - ref["y"]) < 1e-8
+    # ... and no equilibrium is left near the branch the actuator was on
+    roots = free_roots(ACT, Condition(13e3, 1.5), 13e3)
+    assert all(abs(r.out[3] - before.tip_angle) > 0.5 for r in roots)
+    assert any(abs(r.out[3] - after.tip_angle) < 1e-9 for r in roots if r.jac > 0)
+    # a single solve follows the same loading path; lowering the pressure keeps the new branch
+    assert solve(13e3, 1.5).tip_angle == pytest.approx(after.tip_angle, abs=1e-10)
+    down = solve_sweep(ACT, up + [Condition(12.5e3, 1.5)])
+    assert math.degrees(down[-1].tip_angle) > 180

@@ -33,6 +33,7 @@ from .predict import RowPrediction, force_error, predict_log, tip_error
 
 MIN_DELTA_BIC = 10.0
 MAX_P = 1e-3
+CANDIDATE_NFEV = 60  # a candidate that explains the log converges in far fewer; one that does not need not
 
 
 @dataclass(frozen=True)
@@ -207,7 +208,7 @@ def discover(act: Actuator, log: ExperimentLog, *, sigmas: Sigmas = Sigmas(),
             continue
         say(f"discover: trying {name}")
         try:
-            res = fit(act, log, name, sigmas=sigmas, start={"ei": base.ei, "ea": base.ea})
+            res = fit(act, log, name, sigmas=sigmas, start={"ei": base.ei, "ea": base.ea}, max_nfev=CANDIDATE_NFEV)
         except Exception as exc:  # an effect the log cannot constrain is reported, not fatal
             say(f"discover: {name} could not be fitted ({' '.join(str(exc).split())})")
             continue

@@ -98,19 +98,19 @@ REGISTRY: dict[str, Effect] = {
         Effect(
             "self_weight",
             "buoyancy-corrected weight of the silicone, a distributed dead load along gravity",
-            (EffectParam("w", "w_n_per_m", "N/m", 1.0, 0.0, 50.0, 0.0, 1.5),),
+            (EffectParam("w", "w_n_per_m", "N/m", 1.0, 0.0, 20.0, 0.0, 1.5),),
             _self_weight,
         ),
         Effect(
             "base_compliance",
             "the clamp rotates: θ(0) = m(0)/k_base",
-            (EffectParam("k_base", "k_nm_per_rad", "N·m/rad", 1.0, 1e-3, 1e4, math.inf, 3.0),),
+            (EffectParam("k_base", "k_nm_per_rad", "N·m/rad", 1.0, 0.5, 1e4, math.inf, 3.0),),
             _base_compliance,
         ),
         Effect(
             "pressure_stiffening",
             "bending stiffness grows with pressure: EI_eff = EI·(1 + β·P_kPa)",
-            (EffectParam("beta", "beta_per_kpa", "1/kPa", 1e-3, -5e-5, 1e-3, 0.0, 2e-5),),
+            (EffectParam("beta", "beta_per_kpa", "1/kPa", 1e-3, -3e-5, 2e-4, 0.0, 2e-5),),
             _pressure_stiffening,
         ),
         Effect(

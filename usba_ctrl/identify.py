@@ -61,6 +61,7 @@ _UNIT = {"tip_x": (1e3, "mm"), "tip_y": (1e3, "mm"), "length": (1e3, "mm"), "ben
          "force": (1.0, "N"), "contact_angle": (180 / math.pi, "deg")}
 _FAILED_RESIDUAL = 1e3  # whitened residual of a row the model cannot solve at a trial point
 _INFLATE_P = 0.01  # χ² upper-tail probability below which the intervals are inflated
+_MISFIT = 30.0  # reduced χ² beyond which reweighting passes stop (the model is clearly wrong)
 _GAUGE_NODES = 3  # Gauss–Legendre sigma points of the gauge error per row (0: tangent linearisation)
 _GAUGE_BIAS = True  # correct each row's prediction by the gauge's mean effect E[y] − y(P̄)
 _SETTLED = 0.05  # a reweighting pass that moves the estimate less than this many σ ends the fit
@@ -579,6 +580,7 @@ def fit(
     sigmas: Sigmas = Sigmas(),
     start: dict[str, float] | None = None,
     max_outer: int = 5,
+    max_nfev: int = 200,
     start_from_paper: bool = True,
     progress: Callable[[str], None] | None = None,
 ) -> FitResult:
@@ -597,6 +599,7 @@ def fit(
     start_from_paper : start EI and EA (unless given in ``start``) from the paper's straight-line
         estimate when the log has usable identification rows (:func:`paper_estimate`, no model runs)
     max_outer : most reweighting (effective-variance) iterations
+    max_nfev : most model evaluations of the optimiser in one pass
     progress : called with a line of text as the fit proceeds
 
     Returns
@@ -669,7 +672,7 @@ def fit(
             return _whitened(rows, model.evaluate(x), w_pass, n_par)[1]
 
         sol = optimize.least_squares(fun, t, jac=jac, bounds=(lo, hi), method="trf", x_scale=1.0,
-                                     ftol=1e-9, xtol=1e-9, gtol=1e-9, max_nfev=200)
+                                     ftol=1e-9, xtol=1e-9, gtol=1e-9, max_nfev=max_nfev)
         J = jac(sol.x)
         sd = np.sqrt(np.maximum(np.diag(np.linalg.pinv(J.T @ J)), 1e-300))
         moved = float(np.max(np.abs(sol.x - t) / sd))
@@ -684,6 +687,10 @@ def fit(
             break
         if len(passes) > 1 and passes[-1][0] > min(p[0] for p in passes[:-1]) + 1.0:
             break  # reweighting made the likelihood worse (the model may not fit): keep the best pass
+        if 2 * sol.cost > _MISFIT * max(len(sol.fun) - n_par, 1):
+            notes.append(f"reduced chi-square above {_MISFIT:g} after pass {n_outer}: the model clearly does not "
+                         "fit, so the effective-variance weights were not refined further")
+            break
     if converged:
         _, t, weights, success, message = passes[-1]
     else:
