@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import json
 import math
+from dataclasses import replace
 
 import pytest
 
@@ -54,12 +55,13 @@ def test_no_effect_names_none(seed):
 
 
 def test_strong_self_weight_with_snap_through():
-    truth = START.with_effect("self_weight", {"w": 4.0})
-    syn = make_log(truth, plan=paper_plan(step_kpa=1.0, contacts_mm=(40.0,)), seed=5)
-    assert any(r.get("snapped") for r in syn.truth["rows"]), "the 100 g sweep should snap through"
+    truth = replace(START, ei=0.07).with_effect("self_weight", {"w": 3.0})
+    syn = make_log(truth, plan=paper_plan(step_kpa=1.0, contacts_mm=(40.0,), weight_max_kpa=16.0), seed=5)
+    assert any(r["snapped"] for r in syn.truth["rows"]), "a weight sweep should snap through"
     d = discover(START, syn.experiment_log())
-    assert d.effect == "self_weight"
-    assert d.chosen.fit.effect_params["w"] == pytest.approx(4.0, rel=0.05)
+    assert d.effect == "self_weight", d.reason
+    assert d.chosen.fit.effect_params["w"] == pytest.approx(3.0, rel=0.05)
+    assert d.error_after < 0.25 * d.error_before
 
 
 def test_discover_cli_json_report_and_actuator(tmp_path, capsys):

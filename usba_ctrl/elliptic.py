@@ -23,13 +23,12 @@ from __future__ import annotations
 
 import functools
 import math
-from dataclasses import dataclass, replace
+from dataclasses import dataclass
 
 import casadi as ca
 import numpy as np
 
 from .actuator import Actuator
-from .effects import REGISTRY
 from .elliptic_integrals import NODES, integrals
 from .equilibrium import Condition, Equilibrium
 from .errors import ConvergenceError
@@ -217,6 +216,7 @@ def newton_elliptic(act: Actuator, cond: Condition, u0, base_sign: int, max_iter
         return fast
     fn = elliptic_function(contact, base_sign, pure)
     u = np.array(u0, dtype=float)
+    du = np.full_like(u, np.inf)
     tol = np.array([1e-14, 1e-14][: u.size])
     for it in range(max_iter):
         r, J, out = fn(u, p)
@@ -274,4 +274,3 @@ def equilibrium_from_elliptic(act: Actuator, cond: Condition, sol: EllipticSolut
 
 
 __all__ = ["elliptic_function", "newton_elliptic", "refine_elliptic", "effective_pressure_and_ei"]
-_ = (REGISTRY, replace)

@@ -853,7 +853,7 @@ def fit_report(result: FitResult, log: ExperimentLog | None = None) -> str:
     r = result
     lines = [
         "[[Fit Statistics]]",
-        f"    method             = full (rod model, least squares, effective variance)",
+        "    method             = full (rod model, least squares, effective variance)",
         f"    free effect        = {r.free_effect or 'none'}",
         f"    rows / residuals   = {r.n_rows} / {r.n_data}",
         f"    parameters         = {len(r.names)}",

@@ -16,6 +16,7 @@ from __future__ import annotations
 
 import functools
 import math
+from dataclasses import replace
 
 import casadi as ca
 import numpy as np
@@ -32,6 +33,7 @@ from .elliptic import (
 from .equilibrium import Condition, Equilibrium
 from .errors import ConvergenceError, NoSolutionError
 from .pso import PSOResult, pso_minimize
+from .solve import shape_type
 
 FREE_TOL, FREE_MAX_ITER = 1e-4, 10_000
 CONTACT_TOL, CONTACT_MAX_ITER = 1e-3, 1_000
@@ -138,13 +140,9 @@ def solve_pso_ipopt(act: Actuator, cond: Condition, *, seed: int = 0) -> Equilib
     res, branch = pso_start(act, cond, seed=seed, tol=START_TOL, max_iter=START_MAX_ITER,
                             n_particles=START_PARTICLES, spread=True, nodes=START_NODES)
     sol = ipopt_refine(act, cond, tuple(res.x), branch)
-    from .solve import shape_type
-
     eq = equilibrium_from_elliptic(act, cond, sol, branch, "type1")
     kappa = np.gradient(eq.theta, eq.s_ref)
     loaded = cond.load != 0 or eq.in_contact
     note = f"cold start: PSO ({res.iterations} iterations, fitness {res.fitness:.2g}) then IPOPT"
-    from dataclasses import replace
-
     return replace(eq, shape_type=shape_type(kappa, loaded), method="elliptic", notes=(note,),
                    iterations=res.iterations + sol.iterations)

@@ -55,7 +55,6 @@ import io
 import math
 import os
 import re
-import tempfile
 import uuid
 import warnings
 from collections.abc import Callable, Iterable, Mapping, Sequence
