@@ -132,12 +132,13 @@ def ipopt_refine(act: Actuator, cond: Condition, u0, base_sign: int) -> Elliptic
     return newton_elliptic(act, cond, np.asarray(sol["x"]).ravel(), base_sign)
 
 
-START_TOL, START_MAX_ITER, START_PARTICLES, START_NODES = 1e-2, 300, 32, 12
+START_TOL, START_TOL_CONTACT, START_MAX_ITER, START_PARTICLES, START_NODES = 1e-2, 1e-2, 300, 32, 12
 
 
 def solve_pso_ipopt(act: Actuator, cond: Condition, *, seed: int = 0) -> Equilibrium:
     """Cold solve of the elliptic form: a PSO start (space-filling swarm, loose tolerance), then IPOPT."""
-    res, branch = pso_start(act, cond, seed=seed, tol=START_TOL, max_iter=START_MAX_ITER,
+    tol = START_TOL if cond.contact_dy is None else START_TOL_CONTACT
+    res, branch = pso_start(act, cond, seed=seed, tol=tol, max_iter=START_MAX_ITER,
                             n_particles=START_PARTICLES, spread=True, nodes=START_NODES)
     sol = ipopt_refine(act, cond, tuple(res.x), branch)
     eq = equilibrium_from_elliptic(act, cond, sol, branch, "type1")
