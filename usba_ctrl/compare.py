@@ -33,7 +33,6 @@ from __future__ import annotations
 
 import math
 import os
-import tempfile
 from dataclasses import dataclass, replace
 from pathlib import Path
 from types import MappingProxyType
@@ -42,7 +41,9 @@ from typing import Any, Callable, Mapping, Sequence
 import numpy as np
 from scipy.optimize import least_squares
 
-from .actuator import Actuator, write_text_atomic
+from .actuator import Actuator
+from .atomic import write_text_atomic
+from .plots import save_figure
 from .baselines import BaselineResult, cbt, pcc
 from .equilibrium import Condition, Equilibrium
 from .errors import ConvergenceError, NoSolutionError, UsageError
@@ -763,34 +764,6 @@ def figure_forces(result: ComparisonResult) -> Any | None:
     return fig
 
 
-def _new_file_mode(path: Path) -> int:
-    """The mode a file written at ``path`` gets: an existing file's, else ``0o666`` less the umask."""
-    try:
-        return path.stat().st_mode & 0o777
-    except OSError:
-        umask = os.umask(0)
-        os.umask(umask)
-        return 0o666 & ~umask
-
-
-def _save_png_atomic(fig: Any, path: Path) -> Path:
-    """Save ``fig`` as PNG to a temporary file beside ``path``, then move it over ``path``."""
-    mode = _new_file_mode(path)
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".png")
-    os.close(fd)
-    try:
-        fig.savefig(tmp, format="png", dpi=120)
-        os.chmod(tmp, mode)
-        os.replace(tmp, path)
-    except BaseException:
-        try:
-            os.unlink(tmp)
-        except OSError:
-            pass
-        raise
-    return path
-
-
 def write_report(result: ComparisonResult, directory: str | os.PathLike[str]) -> list[Path]:
     """Write ``fig13_endpoints.png``, ``fig18_forces.png`` (where the log has such sweeps) and
     ``compare.md`` into ``directory`` (created if needed), each atomically. Returns the paths."""
@@ -802,11 +775,9 @@ def write_report(result: ComparisonResult, directory: str | os.PathLike[str]) ->
     for fname, make in (("fig13_endpoints.png", figure_endpoints), ("fig18_forces.png", figure_forces)):
         fig = make(result)
         if fig is not None:
-            written.append(_save_png_atomic(fig, d / fname))
+            written.append(save_figure(fig, d / fname))
     md = d / "compare.md"
-    mode = _new_file_mode(md)
     write_text_atomic(md, report_markdown(result, [p.name for p in written]))
-    os.chmod(md, mode)  # write_text_atomic leaves mkstemp's 0600
     written.append(md)
     return written
 

@@ -34,27 +34,9 @@ def param_index(name: str) -> int:
     return names.index(name)
 
 
-@functools.lru_cache(maxsize=None)
 def sensitivity_function(contact: bool) -> ca.Function:
-    """``(u, c[, dy]) → (y, dy/dc)`` for a converged state (``u`` = ``[μ0]`` or ``[μ0, R]``)."""
-    c = ca.SX.sym("c", N_PARAMS)
-    rod = rod_function()
-    if contact:
-        u = ca.SX.sym("u", 2)
-        dy = ca.SX.sym("dy")
-        out = rod(u, c)
-        r = ca.vertcat(out[0], out[2] - dy)
-        y = ca.vertcat(out[1], out[2], out[3], out[4], u[1])
-    else:
-        u = ca.SX.sym("u", 1)
-        out = rod(ca.vertcat(u, 0), c)
-        r = out[0]
-        y = ca.vertcat(out[1], out[2], out[3], out[4], 0)
-    Ju, Jc = ca.jacobian(r, u), ca.jacobian(r, c)
-    Yu, Yc = ca.jacobian(y, u), ca.jacobian(y, c)
-    total = Yc - Yu @ ca.solve(Ju, Jc)
-    ins = [u, c, dy] if contact else [u, c]
-    return ca.Function("sensitivity", ins, [y, total])
+    """``(u, c[, dy]) → (y, dy/dc)`` for a converged state (``u`` = ``[μ0]`` or ``[μ0, R]``), every column."""
+    return sensitivity_columns_function(contact, param_names())
 
 
 def sensitivities(act: Actuator, cond: Condition, eq: Equilibrium) -> tuple[np.ndarray, np.ndarray]:
