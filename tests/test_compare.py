@@ -41,16 +41,6 @@ TOL_TRUTH = 1e-6  # relative: stiffness identified on noise-free zero-load rows
 G = 9.81
 
 
-@pytest.fixture(autouse=True)
-def _private_dirs(tmp_path_factory: pytest.TempPathFactory, monkeypatch: pytest.MonkeyPatch) -> None:
-    """Keep rerun's and matplotlib's config and caches out of the home directory."""
-    home = tmp_path_factory.mktemp("home")
-    for var in ("XDG_CACHE_HOME", "XDG_DATA_HOME", "XDG_CONFIG_HOME", "XDG_STATE_HOME"):
-        monkeypatch.setenv(var, str(home / var.lower()))
-    monkeypatch.setenv("HOME", str(home))
-    monkeypatch.setenv("MPLBACKEND", "Agg")
-
-
 # ------------------------------------------------------------------------------------------
 # paper-like synthetic logs
 # ------------------------------------------------------------------------------------------

@@ -28,15 +28,6 @@ L0, E0, A_IN, EI = 0.394, 14.3e-3, 2668e-6, 0.0806
 RERUN = Path(sys.executable).with_name("rerun")
 
 
-@pytest.fixture(autouse=True)
-def _private_dirs(tmp_path_factory: pytest.TempPathFactory, monkeypatch: pytest.MonkeyPatch) -> None:
-    """Keep rerun's config, analytics and caches out of the home directory."""
-    home = tmp_path_factory.mktemp("home")
-    for var in ("XDG_CACHE_HOME", "XDG_DATA_HOME", "XDG_CONFIG_HOME", "XDG_STATE_HOME"):
-        monkeypatch.setenv(var, str(home / var.lower()))
-    monkeypatch.setenv("HOME", str(home))
-
-
 def arc(pressure: float, n: int = 41, length: float = L0) -> np.ndarray:
     """The neutral axis of a pure-pressure state: a circular arc (metres), base to tip."""
     kappa = pressure * A_IN * E0 / EI
