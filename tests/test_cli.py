@@ -138,3 +138,19 @@ def test_console_script_runs_without_traceback(tmp_path):
     exe = [sys.executable, "-m", "usba_ctrl.cli"]
     p = subprocess.run(exe + ["solve", "--pressure-kpa", "x"], capture_output=True, text=True)
     assert p.returncode == 2 and "Traceback" not in p.stderr and len(p.stderr.strip().splitlines()) == 1
+
+
+def test_elliptic_predict_flags_rows_it_cannot_represent():
+    from usba_ctrl.logs import read_log
+    from usba_ctrl.predict import force_error, predict_log
+
+    act = DEFAULT_ACTUATOR.with_effect("self_weight", {"w": 1.5})
+    log = read_log(SAMPLE)
+    ell = predict_log(act, log, "elliptic")
+    rod = predict_log(act, log, "rod")
+    for e, r in zip(ell, rod):
+        if r.row.gravity_dir is None:  # horizontal plane: tip loads only, both formulations apply
+            assert e.ok and math.hypot(e.result.tip_x - r.result.tip_x, e.result.tip_y - r.result.tip_y) < 1e-8
+        else:
+            assert not e.ok and "self_weight" in e.reason and not e.no_solution
+    assert math.isnan(force_error(ell)) and force_error(rod) < 0.1

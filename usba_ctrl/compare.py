@@ -464,7 +464,8 @@ def _run_model(name: str, act: Actuator, log: ExperimentLog, labels: Sequence[st
             elif isinstance(st, Exception):
                 failed.add(row.index)
             if isinstance(st, Exception):
-                p = RowPrediction(row, None, " ".join(str(st).split()) or type(st).__name__)
+                p = RowPrediction(row, None, " ".join(str(st).split()) or type(st).__name__,
+                                  isinstance(st, NoSolutionError))
             else:
                 p = RowPrediction(row, st)
             by_index[row.index] = p

@@ -10,6 +10,7 @@ import numpy as np
 
 from .actuator import Actuator
 from .equilibrium import Equilibrium
+from .errors import NoSolutionError
 from .logs import ExperimentLog, LogRow
 from .solve import solve_sweep
 
@@ -21,6 +22,7 @@ class RowPrediction:
     row: LogRow
     result: Equilibrium | None
     reason: str | None = None
+    no_solution: bool = False  # the state does not exist (e.g. the tip does not reach the plane)
 
     @property
     def ok(self) -> bool:
@@ -45,7 +47,8 @@ def predict_log(act: Actuator, log: ExperimentLog, method: str = "rod") -> list[
         results = solve_sweep(act, [r.condition() for r in sweep.rows], method=method)
         for row, res in zip(sweep.rows, results):
             if isinstance(res, Exception):
-                by_index[row.index] = RowPrediction(row, None, " ".join(str(res).split()))
+                by_index[row.index] = RowPrediction(row, None, " ".join(str(res).split()),
+                                                    isinstance(res, NoSolutionError))
             else:
                 by_index[row.index] = RowPrediction(row, res)
     return [by_index[r.index] for r in log.rows]
@@ -69,10 +72,11 @@ def tip_error(preds: Sequence[RowPrediction]) -> float:
 def force_error(preds: Sequence[RowPrediction]) -> float:
     """Mean |model − measured| contact force over contact rows with a measured force [N].
 
-    A row whose model tip does not reach the plane counts with a model force of 0.
+    A row whose model tip does not reach the plane counts with a model force of 0; a row the
+    model could not compute for another reason is left out.
     """
     errs = [abs((p.result.force if p.ok and p.result.force is not None else 0.0) - p.row.force)
-            for p in preds if p.row.test == "contact" and p.row.force is not None]
+            for p in preds if p.row.test == "contact" and p.row.force is not None and (p.ok or p.no_solution)]
     return float(np.mean(errs)) if errs else math.nan
 
 

@@ -9,7 +9,7 @@ Discretisation: classical fixed-step RK4 with :data:`N_STEPS` steps, unrolled in
 ODE is analytic in ``S``, so RK4 converges at fourth order. Measured against DOP853 shooting at
 rtol 1e-13 on heavy type-1/type-2 cases, the worst tip error is 1.0e-8 m at 60 steps,
 2.0e-9 m at 90, 6.3e-10 m at 120 and 4.0e-11 m at 240; 120 steps keep the rod within the 1e-8
-relative agreement with the elliptic form at half the cost of 240 (``tests/test_rod.py`` holds
+relative agreement with the elliptic form at half the cost of 240 (``tests/test_forward.py`` holds
 that measurement).
 
 Parameter vector ``c`` (all SI), in the order of :data:`PARAM_NAMES`, followed by every effect's

@@ -72,22 +72,30 @@ def solve_sweep(act: Actuator, conds: Sequence[Condition], *, method: str = "rod
 
     A row without a solution yields its exception (:class:`NoSolutionError`,
     :class:`ConvergenceError`) in place of an :class:`Equilibrium`; the next row then continues
-    from the last state that existed.
+    from the last state that existed. With ``method="elliptic"``, a row the elliptic form cannot
+    represent (in-plane self-weight, a compliant clamp) yields a :class:`UsageError` saying so,
+    while the loading path goes on underneath on the rod.
     """
+    if method not in METHODS:
+        raise UsageError(f"unknown method {method!r} (choose from {', '.join(METHODS)})")
     results: list[Equilibrium | Exception] = []
     state: PathState | None = None
     for cond in conds:
-        check_method(act, cond, method)
+        try:
+            check_method(act, cond, method)
+            unsupported = None
+        except UsageError as exc:
+            unsupported = exc
         try:
             # a contact row whose tip is still free continues in free mode until it touches
             new = loading_path(act, cond, state)
             eq = equilibrium_from_state(act, cond, new)
-            if method == "elliptic":
+            if method == "elliptic" and unsupported is None:
                 from .elliptic import refine_elliptic
 
                 eq = refine_elliptic(act, cond, eq)
             state = new
-            results.append(eq)
+            results.append(eq if unsupported is None else unsupported)
         except NoSolutionError as exc:
             results.append(exc)
             state = _free_state_at(act, cond, state)
