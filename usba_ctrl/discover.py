@@ -222,6 +222,8 @@ def discover(act: Actuator, log: ExperimentLog, *, sigmas: Sigmas = Sigmas(),
             tip_shift=_tip_shift(res.actuator, name, log, res.predictions), sweeps_chi2=_sweep_chi2(res)))
     scored.sort(key=lambda c: -c.delta_bic)
     base_cv = cross_validate(base) if cross_validation else None
+    if base_cv is not None and not math.isfinite(base_cv):
+        base_cv = None  # a single sweep: nothing to hold out
     if base_cv is not None:
         scored = [replace(c, cv_m2ll=cross_validate(c.fit)) for c in scored]
     passing = [c for c in scored if c.significant(base_cv)]
