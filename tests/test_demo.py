@@ -1,0 +1,24 @@
+"""The main job: ``usba-ctrl demo`` runs end to end on the bundled sample and writes its outputs."""
+
+from __future__ import annotations
+
+import json
+
+from usba_ctrl.cli import main
+from usba_ctrl.recording import read_recording
+
+
+def test_demo_runs_end_to_end(tmp_path, capsys):
+    rc = main(["demo", "--report", str(tmp_path / "rep"), "--log", str(tmp_path / "demo.rrd"), "--json"])
+    assert rc == 0
+    out = json.loads(capsys.readouterr().out)
+    # the bundled sample hides a self-weight of 1.5 N/m (an independent solver made it)
+    assert out["discover"]["effect"] == "self_weight"
+    assert abs(out["discover"]["params"]["w_n_per_m"] - 1.5) < 0.1
+    assert out["discover"]["error_after_mm"] < 0.2 * out["discover"]["error_before_mm"]
+    assert abs(out["inverse"]["force_n"] - 1.0) < 1e-9
+    assert {"proposed", "pcc", "cbt"} <= set(out["compare"])
+    for name in ("demo.md", "discover.md", "actuator_augmented.toml", "residuals.png", "tip_paths.png"):
+        assert (tmp_path / "rep" / name).stat().st_size > 100
+    contents = read_recording(tmp_path / "demo.rrd")
+    assert {c.model for c in contents.curves} == {"base", "augmented"}
