@@ -39,7 +39,7 @@ import numpy as np
 from scipy.optimize import brentq
 
 from .actuator import Actuator
-from .equilibrium import Condition
+from .equilibrium import Condition, state_summary
 from .errors import ConvergenceError, NoSolutionError
 
 __all__ = ["BaselineResult", "cbt", "pcc", "BASELINES"]
@@ -102,19 +102,7 @@ class BaselineResult:
 
     def summary(self) -> dict[str, float | str | None]:
         """Public summary in the CLI's units (mm, deg, N), with the keys of ``solve --json``."""
-        out: dict[str, float | str | None] = {
-            "tip_x_mm": self.tip_x * 1e3,
-            "tip_y_mm": self.tip_y * 1e3,
-            "tip_angle_deg": math.degrees(self.tip_angle),
-            "length_mm": self.length * 1e3,
-            "shape_type": self.shape_type,
-        }
-        if self.force is not None:
-            out["force_n"] = self.force
-            out["contact_angle_deg"] = (
-                math.degrees(self.contact_angle) if self.contact_angle is not None else None
-            )
-        return out
+        return state_summary(self)
 
 
 # --------------------------------------------------------------------------------------------

@@ -88,14 +88,19 @@ class Equilibrium:
 
     def summary(self) -> dict[str, float | str | None]:
         """Public summary in the CLI's units (mm, deg, N), as ``solve --json`` prints it."""
-        out: dict[str, float | str | None] = {
-            "tip_x_mm": self.tip_x * 1e3,
-            "tip_y_mm": self.tip_y * 1e3,
-            "tip_angle_deg": math.degrees(self.tip_angle),
-            "length_mm": self.length * 1e3,
-            "shape_type": self.shape_type,
-        }
-        if self.force is not None:
-            out["force_n"] = self.force
-            out["contact_angle_deg"] = math.degrees(self.contact_angle) if self.contact_angle is not None else None
-        return out
+        return state_summary(self)
+
+
+def state_summary(state) -> dict[str, float | str | None]:
+    """The ``solve --json`` keys (mm, deg, N) of any state with tip, length, shape type and contact fields."""
+    out: dict[str, float | str | None] = {
+        "tip_x_mm": state.tip_x * 1e3,
+        "tip_y_mm": state.tip_y * 1e3,
+        "tip_angle_deg": math.degrees(state.tip_angle),
+        "length_mm": state.length * 1e3,
+        "shape_type": state.shape_type,
+    }
+    if state.force is not None:
+        out["force_n"] = state.force
+        out["contact_angle_deg"] = math.degrees(state.contact_angle) if state.contact_angle is not None else None
+    return out
