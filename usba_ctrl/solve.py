@@ -201,11 +201,4 @@ def shape_type(kappa: np.ndarray, loaded: bool) -> str:
     return "type2" if has_neg and has_pos else "type1"
 
 
-def require_solution(result: Equilibrium | Exception) -> Equilibrium:
-    """Return ``result`` or raise it."""
-    if isinstance(result, Exception):
-        raise result
-    return result
-
-
 __all__ = ["solve", "solve_condition", "solve_sweep", "Equilibrium", "Condition", "NoSolutionError", "ConvergenceError"]
