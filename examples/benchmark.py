@@ -1,6 +1,6 @@
 """Benchmark: usba-ctrl's solvers against the paper's PSO and scipy shooting, in one run.
 
-Usage: ``python examples/benchmark.py [--json] [--repeats N] [--quick]``
+Usage: ``python examples/benchmark.py [--json] [--repeats N]``
 
 Problems (the paper's): end-free states with 50 g and 100 g hanging, and contact states at
 Δy = 40 and 80 mm, at several pressures. Every time is a median over repeats; speed-ups are
@@ -8,7 +8,8 @@ ratios of times measured in this same run, so a noisy machine affects both sides
 
 * ``forward_warm_us``: one warm-started elliptic solve (one compiled CasADi call from Python,
   started from the state 0.1 kPa below).
-* ``forward_cold_ms``: a cold solve, the PSO start (space-filling swarm, loose tolerance) + IPOPT.
+* ``forward_cold_ms``: a cold solve of the tip state, the PSO start (space-filling swarm, loose
+  tolerance, coarse quadrature) + IPOPT + a Newton polish (``paper_solver.cold_solve``).
 * ``forward_error_mm``: worst tip error of those answers against a high-accuracy solution
   (scipy DOP853 shooting at rtol 1e-13).
 * ``pso_only_ms``, ``pso_only_error_mm``: the paper's PSO alone with its stopping rule (fitness
@@ -41,7 +42,7 @@ from scipy.optimize import fsolve
 from usba_ctrl.actuator import DEFAULT_ACTUATOR as ACT
 from usba_ctrl.elliptic import elliptic_params, warm_function, warm_solve
 from usba_ctrl.equilibrium import Condition
-from usba_ctrl.paper_solver import pso_start, solve_pso_ipopt
+from usba_ctrl.paper_solver import cold_solve, pso_start
 from usba_ctrl.solve import solve_condition
 
 W50, W100 = 0.05 * 9.81, 0.1 * 9.81
@@ -115,9 +116,9 @@ def bench_forward(repeats: int) -> dict[str, float]:
             raise RuntimeError(f"warm solve failed on {cond}")
         err = max(err, _tip_error_mm(sol.out[2], sol.out[3], ref))
 
-        t, eq = _timed(lambda: solve_pso_ipopt(ACT, cond), repeats)
+        t, (sol, _, _) = _timed(lambda: cold_solve(ACT, cond), repeats)
         cold_t.append(t)
-        err = max(err, _tip_error_mm(eq.tip_x, eq.tip_y, ref))
+        err = max(err, _tip_error_mm(sol.out[2], sol.out[3], ref))
 
         t, (res, br) = _timed(lambda: pso_start(ACT, cond), repeats)
         pso_t.append(t)

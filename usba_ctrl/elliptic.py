@@ -107,6 +107,15 @@ def _load(u, p, contact: bool):
     return ca.sqrt(fx**2 + (fy - R) ** 2), ca.atan2(fy - R, fx)
 
 
+def symbolic_state(u, p, contact: bool, base_sign: int, pure_contact: bool = False, nodes: int = NODES, frac=1.0):
+    """Symbolic ``(S, s, x, y, θ, valid, C)`` at fraction ``frac`` of the arc, for unknowns ``u``.
+
+    ``u = [θ_t]`` (free) or ``[θ_t, R]`` (contact); ``p`` as for :func:`elliptic_function`.
+    """
+    F, psi = (u[1], -math.pi / 2 + 0 * u[1]) if pure_contact else _load(u, p, contact)
+    return _pieces(u[0], F, psi, p[1], p[2], p[3], p[4], base_sign, frac, nodes)
+
+
 # p = [l0, fp, mp, ei, ea, |F_dead| (unused), fx, fy, dy]
 @functools.lru_cache(maxsize=None)
 def elliptic_function(contact: bool, base_sign: int, pure_contact: bool = False, nodes: int = NODES) -> ca.Function:
@@ -118,13 +127,8 @@ def elliptic_function(contact: bool, base_sign: int, pure_contact: bool = False,
     """
     u = ca.SX.sym("u", 2 if contact else 1)
     p = ca.SX.sym("p", 9)
-    l0, fp, mp, ei, ea = p[0], p[1], p[2], p[3], p[4]
-    if pure_contact:
-        F, psi = u[1], -math.pi / 2 + 0 * u[1]
-    else:
-        F, psi = _load(u, p, contact)
-    S, s, x, y, th, valid, C = _pieces(u[0], F, psi, fp, mp, ei, ea, base_sign, nodes=nodes)
-    r = ca.vertcat(S - l0, y - p[8]) if contact else S - l0
+    S, s, x, y, th, valid, C = symbolic_state(u, p, contact, base_sign, pure_contact, nodes)
+    r = ca.vertcat(S - p[0], y - p[8]) if contact else S - p[0]
     out = ca.vertcat(S, s, x, y, th, valid, C)
     return ca.Function("elliptic", [u, p], [r, ca.jacobian(r, u), out], ["u", "p"], ["r", "J", "out"])
 
@@ -135,12 +139,7 @@ def elliptic_curve_function(contact: bool, base_sign: int, pure_contact: bool = 
     u = ca.SX.sym("u", 2 if contact else 1)
     p = ca.SX.sym("p", 9)
     frac = ca.SX.sym("frac")
-    fp, mp, ei, ea = p[1], p[2], p[3], p[4]
-    if pure_contact:
-        F, psi = u[1], -math.pi / 2 + 0 * u[1]
-    else:
-        F, psi = _load(u, p, contact)
-    S, s, x, y, th, _, _ = _pieces(u[0], F, psi, fp, mp, ei, ea, base_sign, frac)
+    S, s, x, y, th, _, _ = symbolic_state(u, p, contact, base_sign, pure_contact, frac=frac)
     one = ca.Function("node", [u, p, frac], [ca.horzcat(S, s, x, y, th)])
     fr = np.linspace(0.0, 1.0, n)
     rows = [one(u, p, f) for f in fr]

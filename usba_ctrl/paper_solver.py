@@ -29,6 +29,8 @@ from .elliptic import (
     elliptic_params,
     equilibrium_from_elliptic,
     newton_elliptic,
+    symbolic_state,
+    warm_solve,
 )
 from .equilibrium import Condition, Equilibrium
 from .errors import ConvergenceError, NoSolutionError
@@ -37,39 +39,44 @@ from .solve import shape_type
 
 FREE_TOL, FREE_MAX_ITER = 1e-4, 10_000
 CONTACT_TOL, CONTACT_MAX_ITER = 1e-3, 1_000
-IPOPT_OPTIONS = {"ipopt.print_level": 0, "print_time": False, "ipopt.sb": "yes", "ipopt.tol": 1e-12,
-                 "ipopt.constr_viol_tol": 1e-13}
+# Newton polishes IPOPT's answer to round-off, so IPOPT stops at 1e-9 m. On a square system
+# the Hessian of the Lagrangian only shapes the multipliers: evaluated once.
+IPOPT_OPTIONS = {"ipopt.print_level": 0, "print_time": False, "ipopt.sb": "yes", "ipopt.tol": 1e-9,
+                 "ipopt.constr_viol_tol": 1e-9, "ipopt.hessian_constant": "yes"}
 
 
 @functools.lru_cache(maxsize=None)
-def _batched(contact: bool, base_sign: int, pure: bool, n: int, nodes: int) -> ca.Function:
-    fn = elliptic_function(contact, base_sign, pure, nodes)
-    u = ca.SX.sym("u", fn.size1_in(0))
+def fitness_function(contact: bool, pure: bool, n: int, nodes: int) -> ca.Function:
+    """``(U, p) → 2 × n``: the paper's fitness of ``n`` particles (columns of ``U``) on both branches.
+
+    Row 0 is the branch with a positive base curvature, row 1 the other; an inadmissible particle
+    (outside its shape family, or in contact behind the clamp) gets ``inf``, and so may a ``nan``
+    (the caller maps it to ``inf``). One call evaluates the whole swarm.
+    """
+    u = ca.SX.sym("u", 2 if contact else 1)
     p = ca.SX.sym("p", 9)
-    _, _, out = fn(u, p)
-    return ca.Function("elliptic_eval", [u, p], [out]).map(n)
+    rows = []
+    for sign in (1, -1):
+        S, _, x, y, _, valid, _ = symbolic_state(u, p, contact, sign, pure, nodes)
+        f = ca.fabs(S - p[0])
+        if contact:  # the tip presses on the plane from below, ahead of the clamp
+            f = ca.if_else(x > 0, f + ca.fabs(y - p[8]), ca.inf)
+        rows.append(ca.if_else(valid > 0.5, f, ca.inf))
+    one = ca.Function("fitness", [u, p], [ca.vertcat(*rows)])
+    U = ca.SX.sym("U", u.size1(), n)
+    return ca.Function("swarm_fitness", [U, p], [one.map(n)(U, p)])
 
 
 def swarm_fitness(act: Actuator, cond: Condition, n: int, nodes: int = NODES):
     """Vectorised fitness of ``n`` particles (rows ``[θ_t]`` or ``[θ_t, R]``) and the branch each took."""
     contact = cond.contact_dy is not None
-    pure = contact and cond.load == 0
+    fn = fitness_function(contact, contact and cond.load == 0, n, nodes)
     p = elliptic_params(act, cond)
-    fns = {b: _batched(contact, b, pure, n, nodes) for b in (1, -1)}
 
     def evaluate(X: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        best = np.full(X.shape[0], np.inf)
-        branch = np.ones(X.shape[0], dtype=int)
-        for b, fn in fns.items():
-            out = np.asarray(fn(X.T, p))
-            f = np.abs(out[0] - act.l0)
-            if contact:  # the tip presses on the plane from below, ahead of the clamp
-                f = np.where(out[2] > 0, f + np.abs(out[3] - cond.contact_dy), np.inf)
-            f = np.where((out[5] > 0.5) & np.isfinite(f), f, np.inf)
-            better = f < best
-            best = np.where(better, f, best)
-            branch = np.where(better, b, branch)
-        return best, branch
+        f = np.asarray(fn(X.T, p))
+        f = np.where(np.isnan(f), np.inf, f)
+        return f.min(axis=0), np.where(f[1] < f[0], -1, 1)
 
     return evaluate
 
@@ -94,12 +101,20 @@ def pso_start(act: Actuator, cond: Condition, *, seed: int = 0, tol: float | Non
         lower.append(0.0)
         upper.append(4 * m_p / act.l0 + 2 * cond.load + 1e-3)
     init = _grid(lower, upper, n_particles) if spread else None
-    res = pso_minimize(lambda X: evaluate(X)[0], lower, upper, n_particles=n_particles,
-                       max_iter=max_iter, tol=tol, seed=seed, init=init)
+    best = {"f": math.inf, "branch": 1}
+
+    def fitness(X: np.ndarray) -> np.ndarray:
+        f, branch = evaluate(X)
+        i = int(np.argmin(f))
+        if f[i] < best["f"]:  # the swarm's best is the best particle ever evaluated
+            best.update(f=f[i], branch=int(branch[i]))
+        return f
+
+    res = pso_minimize(fitness, lower, upper, n_particles=n_particles, max_iter=max_iter, tol=tol,
+                       seed=seed, init=init)
     if not np.isfinite(res.fitness):
         raise NoSolutionError("the particle swarm found no admissible state")
-    _, branch = evaluate(np.repeat(res.x[None, :], n_particles, axis=0))
-    return res, int(branch[0])
+    return res, best["branch"]
 
 
 def _grid(lower: list[float], upper: list[float], n: int) -> np.ndarray:
@@ -120,27 +135,36 @@ def _ipopt(contact: bool, base_sign: int, pure: bool) -> ca.Function:
 
 
 def ipopt_refine(act: Actuator, cond: Condition, u0, base_sign: int) -> EllipticSolution:
-    """IPOPT on the elliptic equations from ``u0``, polished by Newton to round-off."""
-    contact = cond.contact_dy is not None
-    pure = contact and cond.load == 0
-    solver = _ipopt(contact, base_sign, pure)
-    n = len(u0)
-    lbx = [-math.inf, 0.0][:n]
-    sol = solver(x0=np.array(u0, float), p=elliptic_params(act, cond), lbg=0, ubg=0, lbx=lbx)
+    """IPOPT on the elliptic equations from ``u0``, polished by Newton to round-off.
+
+    The system is square (as many equations as unknowns), so IPOPT takes Newton steps on it;
+    the plane's reaction is checked afterwards (it can only push) rather than bounded, which
+    would add a barrier and iterations.
+    """
+    solver = _ipopt(cond.contact_dy is not None, base_sign, cond.contact_dy is not None and cond.load == 0)
+    sol = solver(x0=np.array(u0, float), p=elliptic_params(act, cond), lbg=0, ubg=0)
     if not solver.stats()["success"]:
         raise ConvergenceError(f"IPOPT: {solver.stats()['return_status']}")
-    return newton_elliptic(act, cond, np.asarray(sol["x"]).ravel(), base_sign)
+    polished = newton_elliptic(act, cond, np.asarray(sol["x"]).ravel(), base_sign)
+    if cond.contact_dy is not None and polished.u[1] < 0:
+        raise NoSolutionError("the refined contact state would need the plane to pull on the tip")
+    return replace(polished, iterations=polished.iterations + int(solver.stats()["iter_count"]))
 
 
-START_TOL, START_TOL_CONTACT, START_MAX_ITER, START_PARTICLES, START_NODES = 1e-2, 1e-2, 300, 32, 12
+START_TOL, START_MAX_ITER, START_PARTICLES, START_NODES = 1e-2, 300, 32, 6
+
+
+def cold_solve(act: Actuator, cond: Condition, *, seed: int = 0) -> tuple[EllipticSolution, int, PSOResult]:
+    """The tip state from nothing: a PSO start (space-filling swarm, loose tolerance, coarse
+    quadrature), then IPOPT. Returns the root, its branch (±1) and the swarm's result."""
+    res, branch = pso_start(act, cond, seed=seed, tol=START_TOL, max_iter=START_MAX_ITER,
+                            n_particles=START_PARTICLES, spread=True, nodes=START_NODES)
+    return ipopt_refine(act, cond, tuple(res.x), branch), branch, res
 
 
 def solve_pso_ipopt(act: Actuator, cond: Condition, *, seed: int = 0) -> Equilibrium:
-    """Cold solve of the elliptic form: a PSO start (space-filling swarm, loose tolerance), then IPOPT."""
-    tol = START_TOL if cond.contact_dy is None else START_TOL_CONTACT
-    res, branch = pso_start(act, cond, seed=seed, tol=tol, max_iter=START_MAX_ITER,
-                            n_particles=START_PARTICLES, spread=True, nodes=START_NODES)
-    sol = ipopt_refine(act, cond, tuple(res.x), branch)
+    """Cold solve of the elliptic form (:func:`cold_solve`) and the equilibrium's shape."""
+    sol, branch, res = cold_solve(act, cond, seed=seed)
     eq = equilibrium_from_elliptic(act, cond, sol, branch, "type1")
     kappa = np.gradient(eq.theta, eq.s_ref)
     loaded = cond.load != 0 or eq.in_contact
