@@ -208,8 +208,27 @@ def test_the_proposed_model_is_the_most_accurate_on_a_synthetic_log(source: str,
     assert prop.ei == pytest.approx(TRUTH.ei, rel=0.03) and prop.ea == pytest.approx(TRUTH.ea, rel=0.1)
     assert prop.tip_error < 0.02 and prop.force_error < 0.05  # the truth model: noise-level errors
     assert prop.overall.failed_rows == 0 and prop.overall.force_rows > 0
+    # discovery ran and invented nothing: the proposed model is the bare one
+    assert result.discovery is not None and result.discovery.effect == "none", result.discovery.reason
+    assert dict(result.proposed_effects) == {} and result.effects_source == "none"
     with pytest.raises(FrozenInstanceError):
         result.identification_rows = 0  # type: ignore[misc]
+
+
+@pytest.mark.parametrize("effect,seed", [("base_compliance", 21), ("pressure_threshold", 22)])
+def test_with_a_hidden_effect_the_proposed_model_gets_it_and_stays_the_most_accurate(effect: str, seed: int) -> None:
+    """A log the bare model cannot explain: discovery names the effect and the proposed model wins."""
+    synthetic = pytest.importorskip("usba_ctrl.synthetic")
+    truth = synthetic.random_actuator(seed, effect, 1.0)
+    log = synthetic.make_log(truth, plan=synthetic.paper_plan(step_kpa=2.0), seed=seed + 1000).experiment_log()
+    result = compare_models(ACT, log)
+    assert result.effects_source == "discover" and set(result.proposed_effects) == {effect}
+    prop, others = result.models["proposed"], [result.models[m] for m in ("pcc", "cbt")]
+    assert all(prop.tip_error < m.tip_error for m in others)
+    assert all(prop.force_error < m.force_error for m in others)
+    bare = compare_models(ACT, log, models=("proposed",), discover_effects=False).models["proposed"]
+    assert prop.tip_error < bare.tip_error  # the gap the effect closes
+    assert result.public()["proposed_effects"][effect]  # public keys, e.g. k_base_nm_per_rad
 
 
 def test_a_tip_off_the_plane_counts_force_zero(tmp_path: Path) -> None:
@@ -220,7 +239,7 @@ def test_a_tip_off_the_plane_counts_force_zero(tmp_path: Path) -> None:
     rows += [_row(test="contact", pressure_kpa=1.0, contact_dy_mm=80.0, force_n=0.05),
              _row(test="contact", pressure_kpa=10.0, contact_dy_mm=80.0, force_n=1.0, contact_angle_deg=40.0)]
     write_log(tmp_path / "off.csv", rows)
-    result = compare_models(ACT, read_log(tmp_path / "off.csv"))
+    result = compare_models(ACT, read_log(tmp_path / "off.csv"), discover_effects=False)
     for name, m in result.models.items():
         off = m.predictions[3]
         assert m.overall.no_contact_rows == 1 and m.overall.failed_rows == 0, name
@@ -259,18 +278,26 @@ def test_cli_json_on_the_sample_log(capsys: pytest.CaptureFixture[str]) -> None:
         for s in m["sweeps"].values():
             assert ("tip_error_mm" in s) == (s["test"] == "free") and ("force_error_n" in s) == (s["test"] == "contact")
     prop = out["models"]["proposed"]
+    # the sample hides self-weight (1.5 N/m): discovery gives it to the proposed model, which is
+    # then the most accurate on tips and forces
+    assert out["effects_source"] == "discover" and out["discovery"]["effect"] == "self_weight"
+    assert out["proposed_effects"]["self_weight"]["w_n_per_m"] == pytest.approx(1.5, rel=0.1)
+    for measure in ("tip_error_mm", "force_error_n"):
+        assert prop[measure] < min(out["models"][m][measure] for m in ("pcc", "cbt")), measure
+    # gravity is out of the horizontal zero-load sweep: proposed and PCC are the same arc there
     assert prop["ei_nm2"] == pytest.approx(out["models"]["pcc"]["ei_nm2"], rel=TOL_SAME_FIT)
-    assert prop["tip_error_mm"] < min(out["models"][m]["tip_error_mm"] for m in ("pcc", "cbt"))
 
 
 def test_cli_human_table(capsys: pytest.CaptureFixture[str]) -> None:
-    assert main(["compare", str(SAMPLE)]) == 0
+    assert main(["compare", str(SAMPLE), "--no-discover"]) == 0
     captured = capsys.readouterr()
     lines = captured.out.splitlines()
     assert lines[0].split()[0] == "model"
     assert [ln.split()[0] for ln in lines[1:4]] == list(MODELS)
     assert "tip error" in captured.out and "force error" in captured.out
     assert "identifying" in captured.err  # progress goes to stderr
+    assert "proposed: the base model (no effect; discovery not run)" in captured.out
+    assert "discover:" not in captured.err
 
 
 @pytest.mark.parametrize(
@@ -318,6 +345,7 @@ def test_cli_report_and_recording(tmp_path: Path, capsys: pytest.CaptureFixture[
     assert len(contents.curves) == 3 * len(log.sweeps())
     assert sorted(round(v * 1e3, 6) for v in contents.planes.values()) == [40.0, 80.0]
     assert contents.properties["proposed_ei_nm2"] == pytest.approx(out["models"]["proposed"]["ei_nm2"])
+    assert "self_weight" in contents.properties["proposed_effects"] and "self_weight" in md
     # the shapes recorded are the models' shapes: PCC tips on a loaded sweep, in mm as float32
     sw = next(s for s in log.sweeps() if s.test == "free" and s.rows[0].load > 0)
     tips = contents.curve("pcc", sw.label).tips

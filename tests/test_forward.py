@@ -217,3 +217,20 @@ def test_fold_snaps_to_the_stable_state_and_keeps_it():
     assert solve(13e3, 1.5).tip_angle == pytest.approx(after.tip_angle, abs=1e-10)
     down = solve_sweep(ACT, up + [Condition(12.5e3, 1.5)])
     assert math.degrees(down[-1].tip_angle) > 180
+
+
+@pytest.mark.parametrize("w", [0.0, 1.5])
+def test_a_load_past_the_buckling_load_buckles_at_zero_pressure(w):
+    """5 N along −x exceeds the unpressurised cantilever's Euler load π²EI/(4 l0²) ≈ 1.2 N. The
+    perfect rod (w = 0) meets the bifurcation on the load ramp and buckles (to the side pressure
+    bends it); with self-weight the path is smooth. Either way the state is an equilibrium of the
+    independent shooting solver, and a stable one: not the straight rod."""
+    act = ACT.with_effect("self_weight", {"w": w}) if w else ACT
+    assert 5.0 > math.pi**2 * act.ei / (4 * act.l0**2)
+    eq = solve(5e3, load=5.0, load_dir=math.pi, gravity_dir=-math.pi / 2 if w else None, actuator=act)
+    assert eq.converged and abs(eq.tip_y) > 0.1
+    if w == 0:
+        assert any("snapped" in n for n in eq.notes) and eq.tip_y > 0
+    fx, fy = eq.condition.tip_force
+    ref, _ = free_state(-eq.base_moment, p=5e3, fx=fx, fy=fy, qy=-w, **GEOM)
+    assert math.hypot(eq.tip_x - ref["x"], eq.tip_y - ref["y"]) < 1e-7

@@ -2,8 +2,10 @@
 
 Three models are compared on one experiment log (DESIGN §6 ``compare``):
 
-- ``proposed``: the rod model of :mod:`usba_ctrl.solve` (the paper's model; the actuator's
-  effects, if it has any, are part of it), each sweep followed row by row (DESIGN §4);
+- ``proposed``: the rod model of :mod:`usba_ctrl.solve` (the paper's model), each sweep followed
+  row by row (DESIGN §4), with the physics the base model lacks on this log: the actuator's
+  effects if it has any, otherwise the effect the discrepancy workflow
+  (:func:`usba_ctrl.discover.discover`) names on the log, if any, at the value it fits;
 - ``pcc`` and ``cbt``: :func:`usba_ctrl.baselines.pcc` and :func:`usba_ctrl.baselines.cbt`, one
   call per row (each follows its own loading path from the unloaded state).
 
@@ -13,7 +15,9 @@ Fairness: every model identifies its own ``EI`` and ``EA`` from the log's zero-l
 trust-region reflective, in ``log EI``, ``log EA`` from ``EI = 0.08 N·m²``, ``EA = 300 N``) of the
 model's tip x, tip y, deformed length and tip angle against the measured tip x, y, length and
 bend angle, with ``σ = 1 mm, 1 mm, 1 mm, 0.5°``. The model runs at the logged pressures. With no
-load the proposed model and PCC are the same exact arc, so they identify the same stiffness.
+load the proposed model and PCC are the same exact arc, so they identify the same stiffness
+(unless an effect acts on the zero-load sweep). An effect's own parameters stay at the values
+discovery fitted; only EI and EA are identified again.
 
 Error measures (those of :mod:`usba_ctrl.predict`, DESIGN §6), per sweep and over the log:
 
@@ -33,7 +37,7 @@ from __future__ import annotations
 
 import math
 import os
-from dataclasses import dataclass, replace
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 from types import MappingProxyType
 from typing import Any, Callable, Mapping, Sequence
@@ -49,6 +53,7 @@ from .equilibrium import Condition, Equilibrium
 from .errors import ConvergenceError, NoSolutionError, UsageError
 from .logs import ExperimentLog, LogRow, Sweep, sweep_key
 from .predict import RowPrediction, angle_error, force_error, tip_distances, tip_error
+from .effects import to_public
 from .solve import solve_sweep
 
 __all__ = [
@@ -62,6 +67,7 @@ __all__ = [
     "identify_model_stiffness",
     "compare_models",
     "lowest",
+    "effects_note",
     "sweep_labels",
     "format_table",
     "report_markdown",
@@ -215,6 +221,20 @@ def _residual_vector(model: str, act: Actuator, groups: list[list[LogRow]]) -> t
     return np.asarray(res, dtype=float), failed, rms
 
 
+def _check_identifiable(rows: Sequence[LogRow], fix_ei: float | None, fix_ea: float | None) -> tuple[str, ...]:
+    """The stiffnesses to identify; a :class:`UsageError` if ``rows`` cannot identify them."""
+    n_meas = sum(getattr(r, a) is not None for r in rows for a, _, _ in _FIT_COLUMNS)
+    free = tuple(p for p, fixed in (("ei", fix_ei), ("ea", fix_ea)) if fixed is None)
+    if free and n_meas == 0:
+        raise UsageError(
+            "the log has no zero-load sweep in a horizontal plane with measured tips, lengths or "
+            "bend angles to identify EI and EA from (give --ei-nm2 and --ea-n to compare at a fixed stiffness)"
+        )
+    if free and n_meas < len(free):
+        raise UsageError(f"{n_meas} measurement(s) cannot identify {len(free)} parameters")
+    return free
+
+
 def fit_model_stiffness(
     model: str,
     act: Actuator,
@@ -241,15 +261,7 @@ def fit_model_stiffness(
     """
     _check_model(model)
     groups = _group(rows)
-    n_meas = sum(getattr(r, a) is not None for r in rows for a, _, _ in _FIT_COLUMNS)
-    free = tuple(p for p, fixed in (("ei", fix_ei), ("ea", fix_ea)) if fixed is None)
-    if free and n_meas == 0:
-        raise UsageError(
-            "the log has no zero-load sweep in a horizontal plane with measured tips, lengths or "
-            "bend angles to identify EI and EA from (give --ei-nm2 and --ea-n to compare at a fixed stiffness)"
-        )
-    if free and n_meas < len(free):
-        raise UsageError(f"{n_meas} measurement(s) cannot identify {len(free)} parameters")
+    free = _check_identifiable(rows, fix_ei, fix_ea)
     start = {"ei": START_EI, "ea": START_EA}
     bounds = {"ei": EI_BOUNDS, "ea": EA_BOUNDS}
 
@@ -422,15 +434,26 @@ class ComparisonResult:
     models: Mapping[str, ModelComparison]
     sweep_labels: tuple[str, ...]
     identification_rows: int
+    proposed_effects: Mapping[str, Mapping[str, float]] = field(default_factory=lambda: MappingProxyType({}))
+    effects_source: str = "none"
+    discovery: Any = None
 
     def public(self) -> dict[str, Any]:
         """As ``compare --json`` prints it."""
-        return {
+        out: dict[str, Any] = {
             "log": self.log.path,
             "rows": len(self.log),
             "identification_rows": self.identification_rows,
+            "proposed_effects": {n: to_public(n, dict(v)) for n, v in self.proposed_effects.items()},
+            "effects_source": self.effects_source,
             "models": {name: m.public() for name, m in self.models.items()},
         }
+        if self.discovery is not None:
+            d = self.discovery
+            out["discovery"] = {"effect": d.effect, "params": d.chosen.params_public if d.chosen else {},
+                                "error_before_mm": d.error_before * 1e3, "error_after_mm": d.error_after * 1e3,
+                                "reason": d.reason}
+        return out
 
     def sweeps(self) -> list[tuple[str, Sweep]]:
         """``(label, sweep)`` for every sweep of the log."""
@@ -485,6 +508,8 @@ def compare_models(
     fix_ei: float | None = None,
     fix_ea: float | None = None,
     progress: Callable[[str], None] | None = None,
+    discover_effects: bool = True,
+    discovery: Any = None,
 ) -> ComparisonResult:
     """Identify each model's stiffness from the log's zero-load sweep and run it on the whole log.
 
@@ -496,6 +521,10 @@ def compare_models(
     models : which of :data:`MODELS` to compare, in order
     fix_ei, fix_ea : hold that stiffness fixed for every model instead of identifying it
     progress : called with one-line progress messages
+    discover_effects : if ``act`` has no effects, run the discrepancy workflow on ``log`` first
+        and give ``proposed`` the effect it names (``False``: the bare model)
+    discovery : a :class:`usba_ctrl.discover.Discovery` already run on this log, used instead
+        of running it again
 
     Raises
     ------
@@ -512,14 +541,40 @@ def compare_models(
         raise UsageError(f"a model is listed twice: {', '.join(models)}")
     say = progress or (lambda _msg: None)
     rows = log.identification_rows()
+    _check_identifiable(rows, fix_ei, fix_ea)
     labels = sweep_labels(log)
+    proposed_act, source, found = act, ("actuator" if act.effects else "none"), None
+    if "proposed" in models and not act.effects and (discover_effects or discovery is not None):
+        found = discovery if discovery is not None else _discover(act, log, say)
+        if found is not None and found.effect != "none":
+            proposed_act = act.with_effect(found.effect, dict(found.augmented.effects[found.effect]))
+            source = "discover"
     out: dict[str, ModelComparison] = {}
     for name in models:
-        say(f"{name}: identifying EI, EA on {len(rows)} zero-load rows")
-        fit = fit_model_stiffness(name, act, rows, fix_ei=fix_ei, fix_ea=fix_ea)
+        model_act = proposed_act if name == "proposed" else act
+        extra = f" with {', '.join(model_act.effects)}" if model_act.effects else ""
+        say(f"{name}{extra}: identifying EI, EA on {len(rows)} zero-load rows")
+        fit = fit_model_stiffness(name, model_act, rows, fix_ei=fix_ei, fix_ea=fix_ea)
         say(f"{name}: EI = {fit.ei:.5g} N·m², EA = {fit.ea:.5g} N; running {len(log)} rows in {len(labels)} sweeps")
-        out[name] = _run_model(name, act, log, labels, fit)
-    return ComparisonResult(log, act, MappingProxyType(out), labels, len(rows))
+        out[name] = _run_model(name, model_act, log, labels, fit)
+    effects = MappingProxyType({n: MappingProxyType(dict(v)) for n, v in proposed_act.effects.items()}
+                               if "proposed" in models else {})
+    return ComparisonResult(log, act, MappingProxyType(out), labels, len(rows), effects,
+                            source if effects else "none", found)
+
+
+def _discover(act: Actuator, log: ExperimentLog, say: Callable[[str], None]) -> Any:
+    """The discrepancy workflow on ``log``, or ``None`` (said why) where the log cannot support it."""
+    from .discover import discover
+
+    say("proposed: looking for a missing effect (the discrepancy workflow; --no-discover skips it)")
+    try:
+        d = discover(act, log, progress=lambda m: say("  " + m))
+    except (UsageError, ConvergenceError, NoSolutionError) as exc:
+        say(f"proposed: discovery skipped ({' '.join(str(exc).split())}); the bare model is compared")
+        return None
+    say(f"proposed: effect {d.effect}" + (f" {d.chosen.params_public}" if d.chosen else ""))
+    return d
 
 
 # --------------------------------------------------------------------------------------------
@@ -595,8 +650,24 @@ def _ranking(result: ComparisonResult) -> str:
     return "lowest " + ", ".join(parts) if parts else ""
 
 
+def effects_note(result: ComparisonResult) -> str:
+    """One line on the physics the proposed model carries beyond the paper's base model."""
+    if "proposed" not in result.models:
+        return ""
+    if not result.proposed_effects:
+        d = result.discovery
+        return ("proposed: the base model (the discrepancy workflow names no missing effect on this log)"
+                if d is not None else "proposed: the base model (no effect; discovery not run)")
+    parts = ", ".join(f"{n} ({', '.join(f'{k} = {v:.4g}' for k, v in to_public(n, dict(p)).items())})"
+                      for n, p in result.proposed_effects.items())
+    where = "named by the discrepancy workflow on this log" if result.effects_source == "discover" else "from the actuator file"
+    return f"proposed: base model + {parts}, {where}"
+
+
 def _notes(result: ComparisonResult) -> list[str]:
     notes = [_ranking(result)] if len(result.models) > 1 and _ranking(result) else []
+    if effects_note(result):
+        notes.append(effects_note(result))
     for name, m in result.models.items():
         if m.fit.at_bound:
             which = " and ".join(p.upper() for p in m.fit.at_bound)
@@ -818,6 +889,8 @@ def write_comparison_recording(result: ComparisonResult, path: str | os.PathLike
                                                  pressure_pa=[r.pressure for r in rows], scalars=extra))
     props: dict[str, Any] = {"command": "compare", "log": str(result.log.path)}
     props.update({k: v for k, v in actuator_properties(result.actuator).items() if k not in ("ei_nm2", "ea_n")})
+    if result.proposed_effects:
+        props["proposed_effects"] = effects_note(result)
     for name, mc in result.models.items():
         props[f"{name}_ei_nm2"] = mc.ei
         props[f"{name}_ea_n"] = mc.ea

@@ -95,16 +95,45 @@ def _state(mode, c, u, J, out, it, r) -> PathState:
 
 
 def apply_loads(act: Actuator, cond: Condition) -> PathState:
-    """The free state at zero pressure with the dead loads ramped on from the straight rod."""
+    """The free state at zero pressure with the dead loads ramped on from the straight rod.
+
+    Where the ramp meets a fold (a compressive load past the unpressurised actuator's buckling
+    load), the step is refined and then the rod snaps to the nearest stable state.
+    """
     alpha = (cond.load * act.l0**2 + _w(act, cond) * act.l0**3) / act.ei
     n = max(1, int(math.ceil(alpha / 0.5)))
     state = newton("free", [0.0], _c(act, cond, 0.0, 0.0))
-    for k in range(1, n + 1):
-        nxt = newton("free", state.u, _c(act, cond, 0.0, k / n))
+    scale, step, buckled = 0.0, 1.0 / n, False
+    while scale < 1.0:
+        nxt_scale = min(1.0, scale + step)
+        nxt = newton("free", state.u, _c(act, cond, 0.0, nxt_scale))
+        if nxt is not None and nxt.jac <= 0 < state.jac:
+            nxt = None  # crossed a fold onto the unstable branch
+        if nxt is None and step > 1e-3 / n:
+            step /= 4
+            continue
         if nxt is None:
-            raise ConvergenceError(f"could not apply the load at zero pressure (step {k}/{n})")
-        state = nxt
-    return state
+            nxt, buckled = _buckle(act, cond, state, nxt_scale), True
+        state, scale, step = nxt, nxt_scale, 1.0 / n
+    return replace(state, snapped=buckled)
+
+
+def _buckle(act: Actuator, cond: Condition, state: PathState, load_scale: float) -> PathState:
+    """The stable state nearest ``state`` once the zero-pressure load ramp has lost stability.
+
+    Near a symmetric bifurcation the buckled roots sit too close to the straight one for the scan,
+    so Newton is also started off to either side; a tie goes to the side pressure bends towards.
+    """
+    c = _c(act, cond, 0.0, load_scale)
+    bound = moment_scale(act, cond)
+    found = free_roots(act, cond, 0.0, load_scale=load_scale)
+    found += [r for f in (0.02, 0.1, 0.3) for sign in (1, -1)
+              if (r := newton("free", [state.u[0] + sign * f * bound], c)) is not None]
+    stable = [r for r in found if r.jac > 0]
+    if not stable:
+        raise ConvergenceError(f"could not apply the load at zero pressure ({load_scale:.0%} of it)")
+    best = min(stable, key=lambda r: (round(abs(r.u[0] - state.u[0]) / bound, 6), -r.u[0]))
+    return replace(best, snapped=True)
 
 
 def _w(act: Actuator, cond: Condition) -> float:
@@ -210,11 +239,13 @@ def snap(act: Actuator, cond: Condition, state: PathState, pressure: float, tren
     return replace(best, snapped=True)
 
 
-def free_roots(act: Actuator, cond: Condition, pressure: float, n_grid: int = 160) -> list[PathState]:
-    """Every free equilibrium at ``pressure`` found by scanning the base moment ``μ(0)``."""
+def free_roots(act: Actuator, cond: Condition, pressure: float, n_grid: int = 160,
+               load_scale: float = 1.0) -> list[PathState]:
+    """Every free equilibrium at ``pressure`` (dead loads × ``load_scale``) found by scanning the
+    base moment ``μ(0)``."""
     bound = moment_scale(act, cond)
     grid = np.linspace(-bound, bound, n_grid)
-    c = param_vector(act, cond, pressure)
+    c = param_vector(act, cond, pressure, load_scale)
     fn = rod_function().map(n_grid)
     z = np.vstack([grid, np.zeros(n_grid)])
     mu_tip = np.asarray(fn(z, np.repeat(c[:, None], n_grid, axis=1)))[0]
@@ -239,10 +270,14 @@ def loading_path(act: Actuator, cond: Condition, start: PathState | None = None)
     """The state reached by the loading path for ``cond`` (from ``start`` along a sweep)."""
     if start is not None and start.mode == "contact" and cond.contact_dy is None:
         start = newton("free", start.u[:1], _c(act, cond, start.pressure))  # the plane is taken away
+    buckled = False
     if start is None:
         start = apply_loads(act, cond)
         check_plane(cond, start)
+        buckled = start.snapped
     state = follow(act, cond, start, cond.pressure)
+    if buckled:
+        state = replace(state, snapped=True)
     if cond.contact_dy is not None and state.mode != "contact":
         raise NoSolutionError(
             f"the tip does not reach the plane y = {cond.contact_dy * 1e3:.4g} mm at "

@@ -17,10 +17,14 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("log", metavar="LOG.csv", help="experiment log (DESIGN §5 format) with a zero-load horizontal sweep")
     p.add_argument("--report", metavar="DIR",
                    help="write fig13_endpoints.png, fig18_forces.png and compare.md into DIR (created if needed)")
+    p.add_argument("--no-discover", action="store_true",
+                   help="compare the bare proposed model: skip the discrepancy workflow that otherwise gives it "
+                        "the effect missing on this log (an --actuator with effects is always used as it is)")
     add_actuator_options(p)
     p.epilog = ("Each model identifies its own EI and EA from the log's zero-load sweep in a horizontal plane; "
                 "--ei-nm2 / --ea-n hold that stiffness fixed for all three models instead. "
-                "Geometry comes from --actuator (default: the paper's actuator).")
+                "Geometry comes from --actuator (default: the paper's actuator). The proposed model first gets "
+                "the effect `usba-ctrl discover` names on the log, if any (10-30 s).")
     add_log_option(p, "compare")
 
 
@@ -31,7 +35,7 @@ def run(args: argparse.Namespace) -> int:
         raise UsageError(f"--report {report_dir}: exists and is not a directory")
     log = read_log(args.log)
     progress(f"comparing proposed, pcc, cbt on {len(log)} rows in {len(log.sweeps())} sweeps", args.json)
-    result = compare_models(act, log, fix_ei=args.ei_nm2, fix_ea=args.ea_n,
+    result = compare_models(act, log, fix_ei=args.ei_nm2, fix_ea=args.ea_n, discover_effects=not args.no_discover,
                             progress=lambda msg: progress(msg, args.json))
     if report_dir is not None:
         try:

@@ -45,7 +45,7 @@ def _sweep_errors(log: ExperimentLog, preds) -> dict[str, float]:
 
 
 def run(args: argparse.Namespace) -> int:
-    from ..compare import compare_models
+    from ..compare import compare_models, effects_note, write_report
     from ..discover import discover, discovery_report
     from ..identify import fit, identify_paper
     from ..inverse import inverse_force
@@ -90,12 +90,14 @@ def run(args: argparse.Namespace) -> int:
                                          for k, v in discovery_json(d)["candidates"].items()}
 
     progress("[5/5] compare against classical beam theory and constant curvature", quiet)
-    cmp_base = compare_models(act, log)
-    cmp_aug = compare_models(d.augmented, log, models=("proposed",))
+    cmp = compare_models(act, log, discovery=d, progress=lambda m: progress("      " + m, quiet))
+    bare = compare_models(act, log, models=("proposed",), discover_effects=False)
     summary["compare"] = {name: {"tip_error_mm": m.tip_error * 1e3, "force_error_n": m.force_error}
-                          for name, m in cmp_base.models.items()}
-    summary["compare"][f"proposed+{d.effect}"] = {"tip_error_mm": cmp_aug.models["proposed"].tip_error * 1e3,
-                                                  "force_error_n": cmp_aug.models["proposed"].force_error}
+                          for name, m in cmp.models.items()}
+    if cmp.proposed_effects:
+        summary["compare"]["proposed (no effect)"] = {"tip_error_mm": bare.models["proposed"].tip_error * 1e3,
+                                                      "force_error_n": bare.models["proposed"].force_error}
+    summary["compare_note"] = effects_note(cmp)
 
     figures = []
     ident = plots.identification_figure(paper.curvature.x / 1e3, paper.curvature.y, paper.strain.y,
@@ -109,6 +111,7 @@ def run(args: argparse.Namespace) -> int:
         if fig is not None:
             plots.save_figure(fig, report / name)
             figures.append(name)
+    figures += [p.name for p in write_report(cmp, report) if p.suffix == ".png"]
     save_actuator(d.augmented, report / "actuator_augmented.toml", comment=f"usba-ctrl demo: effect {d.effect}")
     write_text_atomic(report / "discover.md", discovery_report(d, log, figures))
     if args.record:
@@ -145,6 +148,7 @@ def _table(s: dict, effect: str) -> str:
               f"force error {dd['force_error_before_n']:.4f} N -> {dd['force_error_after_n']:.4f} N"]
     lines += ["", "  compare (mean tip error mm, mean force error N):"]
     lines += [f"    {k:28s} {v['tip_error_mm']:9.2f} {v['force_error_n']:9.4f}" for k, v in s["compare"].items()]
+    lines += [f"    {s['compare_note']}"] if s.get("compare_note") else []
     lines += ["", f"  report {s['report']}" + (f", recording {s['recording']}" if "recording" in s else ""),
               f"  {s['elapsed_s']:.1f} s"]
     return "\n".join(lines)
