@@ -99,7 +99,7 @@ def _tip_error_mm(x: float, y: float, ref: dict[str, float]) -> float:
 
 
 def bench_forward(repeats: int) -> dict[str, float]:
-    warm_t, cold_t, pso_t, shoot_t = [], [], [], []
+    warm_t, cold_t, pso_t, shoot_t, cold_newton_t = [], [], [], [], []
     err, pso_err, shoot_fail = 0.0, 0.0, 0
     for cond in PROBLEMS:
         ref = reference(cond)
@@ -119,6 +119,9 @@ def bench_forward(repeats: int) -> dict[str, float]:
         t, (sol, _, _) = _timed(lambda: cold_solve(ACT, cond), repeats)
         cold_t.append(t)
         err = max(err, _tip_error_mm(sol.out[2], sol.out[3], ref))
+
+        t, _ = _timed(lambda: _pso_newton(cond), repeats)
+        cold_newton_t.append(t)
 
         t, (res, br) = _timed(lambda: pso_start(ACT, cond), repeats)
         pso_t.append(t)
@@ -146,7 +149,20 @@ def bench_forward(repeats: int) -> dict[str, float]:
         "shooting_ms": shoot * 1e3,
         "speedup_vs_shooting": shoot / cold,
         "_shooting_wrong_root": shoot_fail,
+        "_cold_pso_newton_ms": statistics.median(cold_newton_t) * 1e3,
     }
+
+
+def _pso_newton(cond: Condition):
+    """For comparison only: the same PSO start refined by one-call CasADi Newton, without IPOPT."""
+    from usba_ctrl import paper_solver as ps
+
+    res, branch = pso_start(ACT, cond, tol=ps.START_TOL, max_iter=ps.START_MAX_ITER,
+                            n_particles=ps.START_PARTICLES, spread=True, nodes=ps.START_NODES)
+    sol = warm_solve(ACT, cond, res.x, branch)
+    if sol is None:
+        raise RuntimeError(f"PSO + Newton failed on {cond}")
+    return sol
 
 
 def bench_inverse(repeats: int) -> float:

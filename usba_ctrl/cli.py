@@ -11,7 +11,7 @@ import argparse
 import importlib
 import sys
 
-from .errors import ConvergenceError, NoSolutionError, UsageError
+from .errors import BranchEndError, ConvergenceError, NoSolutionError, UsageError
 
 COMMANDS = ("solve", "predict", "inverse", "identify", "discover", "compare", "inspect", "demo")
 
@@ -52,7 +52,7 @@ def main(argv: list[str] | None = None) -> int:
     except (UsageError, ValueError) as exc:
         print(f"usba-ctrl {args.command}: error: {_one_line(exc)}", file=sys.stderr)
         return 2
-    except NoSolutionError as exc:
+    except (NoSolutionError, BranchEndError) as exc:
         print(f"usba-ctrl {args.command}: no solution: {_one_line(exc)}", file=sys.stderr)
         return 3
     except ConvergenceError as exc:

@@ -18,7 +18,7 @@ import numpy as np
 
 from .actuator import Actuator
 from .equilibrium import Condition
-from .errors import ConvergenceError, NoSolutionError, UsageError
+from .errors import BranchEndError, ConvergenceError, NoSolutionError, UsageError
 from .rod import moment_scale, param_vector, rod_function, rod_newton_function
 
 MAX_NEWTON = 12
@@ -160,7 +160,10 @@ def follow(act: Actuator, cond: Condition, state: PathState, target: float) -> P
                 step = max(step / 4, MIN_STEP)
                 continue
             if state.mode != "free":
-                raise ConvergenceError(f"contact branch ends near {p / 1e3:.4g} kPa")
+                raise BranchEndError(
+                    f"the contact state ends at a fold near {p / 1e3:.4g} kPa (tip angle "
+                    f"{math.degrees(state.out[3]):.0f} deg, force {state.u[1]:.3g} N): past it the finger would "
+                    "snap along the plane, which a frictionless point contact does not follow")
             trend = state.u[0] - prev.u[0] if prev is not None else 0.0
             nxt = snap(act, cond, state, p_next, trend)
             snapped = True

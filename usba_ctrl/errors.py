@@ -13,3 +13,11 @@ class NoSolutionError(RuntimeError):
 
 class ConvergenceError(RuntimeError):
     """A solver did not converge; an unconverged solve is an error, never an answer."""
+
+
+class BranchEndError(ConvergenceError):
+    """A contact branch ends at a fold: no state on the plane past it (exit 3, "no solution").
+
+    A :class:`ConvergenceError` for the code that follows sweeps (the row has no state on this
+    branch), reported to the user as what it is rather than as a solver failure.
+    """
