@@ -9,7 +9,8 @@ ratios of times measured in this same run, so a noisy machine affects both sides
 * ``forward_warm_us``: one warm-started elliptic solve (one compiled CasADi call from Python,
   started from the state 0.1 kPa below).
 * ``forward_cold_ms``: a cold solve of the tip state, the PSO start (space-filling swarm, loose
-  tolerance, coarse quadrature) + IPOPT + a Newton polish (``paper_solver.cold_solve``).
+  tolerance, coarse quadrature) + IPOPT + a Newton polish (``paper_solver.cold_solve``);
+  ``_cold_pso_newton_ms`` (stderr) is the same start refined by Newton alone, for comparison.
 * ``forward_error_mm``: worst tip error of those answers against a high-accuracy solution
   (scipy DOP853 shooting at rtol 1e-13).
 * ``pso_only_ms``, ``pso_only_error_mm``: the paper's PSO alone with its stopping rule (fitness
@@ -17,7 +18,8 @@ ratios of times measured in this same run, so a noisy machine affects both sides
   call per swarm update), 30 particles.
 * ``shooting_ms``: scipy ``solve_ivp`` (DOP853, rtol 1e-10) inside ``scipy.optimize.fsolve``
   from the straight rod, the way a Python user would write it.
-* ``inverse_force_ms``: the pressure for a grip force (``usba_ctrl.inverse.inverse_force``).
+* ``inverse_force_ms``: the pressure for a grip force (``usba_ctrl.inverse.inverse_force``) on a
+  plane whose pressure sweep is cached; ``_inverse_force_new_plane_ms`` (stderr) includes the sweep.
 * ``batch_solves_per_s``: a grid of ≥ 10 000 conditions solved by one mapped CasADi call.
 * ``discover_s``: the discrepancy workflow on a 70-row synthetic paper-like log.
 """
@@ -165,15 +167,21 @@ def _pso_newton(cond: Condition):
     return sol
 
 
-def bench_inverse(repeats: int) -> float:
+def bench_inverse(repeats: int) -> tuple[float, float]:
+    """Grip-force inverse solves on planes whose pressure sweep is cached (the control-loop case),
+    and, for the record, on planes seen for the first time (the sweep 0 → p_max included)."""
     from usba_ctrl.inverse import inverse_force
 
-    inverse_force(ACT, 0.8, 0.04)
+    new_plane = []
+    for dy in (0.04, 0.08, 0.06):
+        t = time.perf_counter()
+        inverse_force(ACT, 0.8, dy)
+        new_plane.append(time.perf_counter() - t)
     times = []
     for force, dy in ((0.5, 0.04), (1.0, 0.04), (0.7, 0.08), (1.2, 0.08)):
         t, _ = _timed(lambda: inverse_force(ACT, force, dy), repeats)
         times.append(t)
-    return statistics.median(times) * 1e3
+    return statistics.median(times) * 1e3, statistics.median(new_plane) * 1e3
 
 
 def bench_batch(n_p: int = 100, n_f: int = 101, jit: bool = True) -> tuple[float, int, int]:
@@ -218,14 +226,11 @@ def bench_batch(n_p: int = 100, n_f: int = 101, jit: bool = True) -> tuple[float
     return ok / t, P.size, ok
 
 
-def bench_discover() -> float | None:
-    try:
-        from usba_ctrl.discover import discover
-        from usba_ctrl.synthetic import make_log
-    except ImportError:
-        return None
-    syn = make_log(ACT.with_effect("self_weight", {"w": 1.5}), seed=3)
-    log = syn.experiment_log() if hasattr(syn, "experiment_log") else syn.log
+def bench_discover() -> float:
+    from usba_ctrl.discover import discover
+    from usba_ctrl.synthetic import make_log
+
+    log = make_log(ACT.with_effect("self_weight", {"w": 1.5}), seed=3).experiment_log()
     t = time.perf_counter()
     discover(ACT, log)
     return time.perf_counter() - t
@@ -240,10 +245,7 @@ def main(argv: list[str] | None = None) -> int:
     say("forward solves ...")
     res = bench_forward(args.repeats)
     say("inverse ...")
-    try:
-        res["inverse_force_ms"] = bench_inverse(args.repeats)
-    except ImportError:
-        res["inverse_force_ms"] = None
+    res["inverse_force_ms"], res["_inverse_force_new_plane_ms"] = bench_inverse(args.repeats)
     say("batch ...")
     rate, n, ok = bench_batch()
     res["batch_solves_per_s"] = rate

@@ -30,7 +30,6 @@ from .elliptic import (
     equilibrium_from_elliptic,
     newton_elliptic,
     symbolic_state,
-    warm_solve,
 )
 from .equilibrium import Condition, Equilibrium
 from .errors import ConvergenceError, NoSolutionError
