@@ -40,7 +40,7 @@ import os
 from dataclasses import dataclass, field, replace
 from pathlib import Path
 from types import MappingProxyType
-from typing import Any, Callable, Mapping, Sequence
+from typing import TYPE_CHECKING, Any, Callable, Mapping, Sequence
 
 import numpy as np
 from scipy.optimize import least_squares
@@ -52,9 +52,12 @@ from .baselines import BaselineResult, cbt, pcc
 from .equilibrium import Condition, Equilibrium
 from .errors import ConvergenceError, NoSolutionError, UsageError
 from .logs import ExperimentLog, LogRow, Sweep, sweep_key
-from .predict import RowPrediction, angle_error, force_error, tip_distances, tip_error
 from .effects import to_public
+from .predict import RowPrediction, angle_error, force_error, tip_distances, tip_error
 from .solve import solve_sweep
+
+if TYPE_CHECKING:
+    from .discover import Discovery
 
 __all__ = [
     "MODELS",
@@ -426,7 +429,9 @@ class ComparisonResult:
     """The comparison of :func:`compare_models`.
 
     ``models`` maps a model's name to its :class:`ModelComparison` (in the order asked for);
-    ``sweep_labels`` are the log's sweeps (``log.sweeps()`` order), labelled uniquely.
+    ``sweep_labels`` are the log's sweeps (``log.sweeps()`` order), labelled uniquely;
+    ``proposed_effects`` the effects the proposed model ran with (name → SI values), from the
+    actuator (``effects_source = "actuator"``) or named by ``discovery`` (``"discover"``).
     """
 
     log: ExperimentLog
@@ -436,7 +441,7 @@ class ComparisonResult:
     identification_rows: int
     proposed_effects: Mapping[str, Mapping[str, float]] = field(default_factory=lambda: MappingProxyType({}))
     effects_source: str = "none"
-    discovery: Any = None
+    discovery: "Discovery | None" = None
 
     def public(self) -> dict[str, Any]:
         """As ``compare --json`` prints it."""
@@ -509,7 +514,7 @@ def compare_models(
     fix_ea: float | None = None,
     progress: Callable[[str], None] | None = None,
     discover_effects: bool = True,
-    discovery: Any = None,
+    discovery: "Discovery | None" = None,
 ) -> ComparisonResult:
     """Identify each model's stiffness from the log's zero-load sweep and run it on the whole log.
 
@@ -563,7 +568,7 @@ def compare_models(
                             source if effects else "none", found)
 
 
-def _discover(act: Actuator, log: ExperimentLog, say: Callable[[str], None]) -> Any:
+def _discover(act: Actuator, log: ExperimentLog, say: Callable[[str], None]) -> "Discovery | None":
     """The discrepancy workflow on ``log``, or ``None`` (said why) where the log cannot support it."""
     from .discover import discover
 
