@@ -29,8 +29,8 @@ Error measures (those of :mod:`usba_ctrl.predict`, DESIGN §6), per sweep and ov
 - angle error: mean ``|model − measured|`` contact angle over the contact rows where the model is
   in contact and the angle was measured.
 
-The figures (like the paper's Figs. 13 and 18) and the markdown report are here for now; they
-are plain functions of a :class:`ComparisonResult`.
+The markdown report is here; the figures (like the paper's Figs. 13 and 18) are
+:func:`usba_ctrl.plots.comparison_endpoints_figure` and :func:`~usba_ctrl.plots.comparison_forces_figure`.
 """
 
 from __future__ import annotations
@@ -53,7 +53,7 @@ from .equilibrium import Condition, Equilibrium
 from .errors import ConvergenceError, NoSolutionError, UsageError
 from .logs import ExperimentLog, LogRow, Sweep, sweep_key
 from .effects import to_public
-from .predict import RowPrediction, angle_error, force_error, tip_distances, tip_error
+from .predict import RowPrediction, angle_error, force_error, tip_error
 from .solve import solve_sweep
 
 if TYPE_CHECKING:
@@ -74,8 +74,6 @@ __all__ = [
     "sweep_labels",
     "format_table",
     "report_markdown",
-    "figure_endpoints",
-    "figure_forces",
     "write_report",
     "write_comparison_recording",
 ]
@@ -736,111 +734,6 @@ def report_markdown(result: ComparisonResult, figures: Sequence[str] = ()) -> st
     return "\n".join(out)
 
 
-# --------------------------------------------------------------------------------------------
-# figures (Figs. 13 and 18)
-# --------------------------------------------------------------------------------------------
-
-_COLOURS = {"proposed": "#d62728", "pcc": "#2ca02c", "cbt": "#9467bd", "measured": "black"}
-_LINESTYLES = ("-", "--", ":", "-.")
-
-
-def _endpoint_sweeps(result: ComparisonResult) -> list[tuple[str, Sweep]]:
-    """The free sweeps with a measured tip of Fig. 13: the loaded ones (all free ones if none is loaded)."""
-    free = [(label, sw) for label, sw in result.sweeps() if sw.test == "free" and any(r.has_tip for r in sw.rows)]
-    loaded = [(label, sw) for label, sw in free if sw.rows[0].load > 0 or sw.rows[0].gravity_dir is not None]
-    return loaded or free
-
-
-def _contact_sweeps(result: ComparisonResult) -> list[tuple[str, Sweep]]:
-    return [(label, sw) for label, sw in result.sweeps() if sw.test == "contact" and any(r.force is not None for r in sw.rows)]
-
-
-def _prediction(result: ComparisonResult, name: str, row: LogRow) -> RowPrediction:
-    return result.models[name].predictions[row.index]
-
-
-def _new_figure(n_panels: int, width: float = 4.6, height: float = 4.0) -> tuple[Any, list[Any]]:
-    from matplotlib.backends.backend_agg import FigureCanvasAgg
-    from matplotlib.figure import Figure
-
-    ncols = min(n_panels, 3)
-    nrows = math.ceil(n_panels / ncols)
-    fig = Figure(figsize=(width * ncols, height * nrows), layout="constrained")
-    FigureCanvasAgg(fig)
-    axes = [fig.add_subplot(nrows, ncols, k + 1) for k in range(n_panels)]
-    return fig, axes
-
-
-def _short_label(sw: Sweep) -> str:
-    r = sw.rows[0]
-    return f"{r.load:.4g} N" if r.load > 0 else sw.label
-
-
-def figure_endpoints(result: ComparisonResult) -> Any | None:
-    """Fig. 13: end-point coordinates of each model vs measured per free loaded sweep, and the tip
-    error vs pressure. A ``matplotlib.figure.Figure`` (Agg), or ``None`` without such sweeps."""
-    sweeps = _endpoint_sweeps(result)
-    if not sweeps:
-        return None
-    fig, axes = _new_figure(len(sweeps) + 1)
-    letters = "abcdefghijklmnopqrstuvwxyz"
-    for k, (label, sw) in enumerate(sweeps):
-        ax = axes[k]
-        rows = [r for r in sw.rows if r.has_tip]
-        ax.plot([r.tip_x * 1e3 for r in rows], [r.tip_y * 1e3 for r in rows], "o", color=_COLOURS["measured"],
-                mfc="none", label="measured")
-        for name in result.models:
-            pts = [(p.result.tip_x * 1e3, p.result.tip_y * 1e3) if p.ok else (math.nan, math.nan)
-                   for p in (_prediction(result, name, r) for r in sw.rows)]
-            xy = np.array(pts, dtype=float).reshape(-1, 2)
-            ax.plot(xy[:, 0], xy[:, 1], ".-", color=_COLOURS.get(name), label=name)
-        ax.set_title(f"({letters[k % 26]}) {label}", fontsize=9)
-        ax.set_xlabel("tip x [mm]")
-        ax.set_ylabel("tip y [mm]")
-        ax.set_aspect("equal", adjustable="datalim")
-        ax.grid(True, alpha=0.3)
-        ax.legend(fontsize=8)
-    ax = axes[-1]
-    for j, (label, sw) in enumerate(sweeps):
-        rows = [r for r in sw.rows if r.has_tip]
-        p_kpa = [r.pressure / 1e3 for r in rows]
-        for name in result.models:
-            d = tip_distances([_prediction(result, name, r) for r in rows]) * 1e3
-            ax.plot(p_kpa, d, marker=".", ls=_LINESTYLES[j % len(_LINESTYLES)], color=_COLOURS.get(name),
-                    label=f"{name} — {_short_label(sw)}")
-    ax.set_title(f"({letters[len(sweeps) % 26]}) tip error", fontsize=9)
-    ax.set_xlabel("logged pressure [kPa]")
-    ax.set_ylabel("tip error [mm]")
-    ax.grid(True, alpha=0.3)
-    ax.legend(fontsize=6)
-    return fig
-
-
-def figure_forces(result: ComparisonResult) -> Any | None:
-    """Fig. 18: contact force vs pressure per model vs measured, one panel per contact sweep (a model
-    off the plane is drawn at 0 N, as it is scored). A ``Figure`` (Agg), or ``None`` without contact rows."""
-    sweeps = _contact_sweeps(result)
-    if not sweeps:
-        return None
-    fig, axes = _new_figure(len(sweeps))
-    letters = "abcdefghijklmnopqrstuvwxyz"
-    for k, (label, sw) in enumerate(sweeps):
-        ax = axes[k]
-        rows = [r for r in sw.rows if r.force is not None]
-        p_kpa = np.array([r.pressure / 1e3 for r in rows])
-        ax.plot(p_kpa, [r.force for r in rows], "o", color=_COLOURS["measured"], mfc="none", label="measured")
-        for name in result.models:
-            preds = [_prediction(result, name, r) for r in rows]
-            f = np.array([p.result.force if p.ok and p.result.force is not None else 0.0 for p in preds])
-            ax.plot(p_kpa, f, ".-", color=_COLOURS.get(name), label=name)
-        ax.set_title(f"({letters[k % 26]}) {label}", fontsize=9)
-        ax.set_xlabel("logged pressure [kPa]")
-        ax.set_ylabel("contact force [N]")
-        ax.grid(True, alpha=0.3)
-        ax.legend(fontsize=8)
-    return fig
-
-
 def write_report(result: ComparisonResult, directory: str | os.PathLike[str]) -> list[Path]:
     """Write ``fig13_endpoints.png``, ``fig18_forces.png`` (where the log has such sweeps) and
     ``compare.md`` into ``directory`` (created if needed), each atomically. Returns the paths."""
@@ -849,7 +742,10 @@ def write_report(result: ComparisonResult, directory: str | os.PathLike[str]) ->
         raise UsageError(f"{d}: exists and is not a directory")
     d.mkdir(parents=True, exist_ok=True)
     written: list[Path] = []
-    for fname, make in (("fig13_endpoints.png", figure_endpoints), ("fig18_forces.png", figure_forces)):
+    from .plots import comparison_endpoints_figure, comparison_forces_figure
+
+    for fname, make in (("fig13_endpoints.png", comparison_endpoints_figure),
+                        ("fig18_forces.png", comparison_forces_figure)):
         fig = make(result)
         if fig is not None:
             written.append(save_figure(fig, d / fname))

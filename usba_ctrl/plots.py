@@ -11,6 +11,8 @@ touches no matplotlib cache.
   ``identify --plot`` writes; :func:`save_figure` writes one atomically.
 - :func:`residuals_figure`, :func:`tip_paths_figure` — what ``discover`` shows: residuals against
   pressure per sweep before and after, and tip paths measured, base and augmented.
+- :func:`comparison_endpoints_figure`, :func:`comparison_forces_figure` — what ``compare``
+  shows (paper Figs. 13 and 18): every model's end points and contact forces against the log.
 """
 
 from __future__ import annotations
@@ -27,8 +29,9 @@ if TYPE_CHECKING:  # pragma: no cover
     from matplotlib.axes import Axes
     from matplotlib.figure import Figure
 
+    from .compare import ComparisonResult
     from .discover import Discovery
-    from .logs import ExperimentLog
+    from .logs import ExperimentLog, Sweep
     from .predict import RowPrediction
 
 
@@ -196,4 +199,99 @@ def tip_paths_figure(log: "ExperimentLog", models: Sequence[tuple[str, Sequence[
     ax.grid(True, alpha=0.3)
     ax.legend(fontsize="x-small")
     ax.set_title("tip paths: measured and models")
+    return fig
+
+
+# ---------------------------------------------------------------- compare (paper Figs. 13 and 18)
+
+_MODEL_COLOURS = {"proposed": "#d62728", "pcc": "#2ca02c", "cbt": "#9467bd", "measured": "black"}
+_LINESTYLES = ("-", "--", ":", "-.")
+_LETTERS = "abcdefghijklmnopqrstuvwxyz"
+
+
+def _model_label(result: "ComparisonResult", name: str) -> str:
+    if name == "proposed" and result.proposed_effects:
+        return "proposed + " + " + ".join(result.proposed_effects)
+    return name
+
+
+def _comparison_axes(n_panels: int) -> tuple["Figure", list["Axes"]]:
+    ncols = min(n_panels, 3)
+    nrows = -(-n_panels // ncols)
+    fig, axes = new_figure(ncols, nrows, size=(4.6 * ncols, 4.0 * nrows))
+    for ax in axes[n_panels:]:
+        ax.set_visible(False)
+    return fig, axes[:n_panels]
+
+
+def _endpoint_sweeps(result: "ComparisonResult") -> list[tuple[str, "Sweep"]]:
+    """The free sweeps with a measured tip: the loaded ones (all free ones if none is loaded)."""
+    free = [(label, sw) for label, sw in result.sweeps() if sw.test == "free" and any(r.has_tip for r in sw.rows)]
+    loaded = [(label, sw) for label, sw in free if sw.rows[0].load > 0 or sw.rows[0].gravity_dir is not None]
+    return loaded or free
+
+
+def comparison_endpoints_figure(result: "ComparisonResult") -> "Figure | None":
+    """Fig. 13: each model's end points against the measured ones per free loaded sweep, and the
+    tip error against pressure; ``None`` without such sweeps."""
+    from .predict import tip_distances
+
+    sweeps = _endpoint_sweeps(result)
+    if not sweeps:
+        return None
+    fig, axes = _comparison_axes(len(sweeps) + 1)
+    for k, (label, sw) in enumerate(sweeps):
+        ax = axes[k]
+        rows = [r for r in sw.rows if r.has_tip]
+        ax.plot([r.tip_x * 1e3 for r in rows], [r.tip_y * 1e3 for r in rows], "o",
+                color=_MODEL_COLOURS["measured"], mfc="none", label="measured")
+        for name, m in result.models.items():
+            preds = [m.predictions[r.index] for r in sw.rows]
+            xy = np.array([(p.result.tip_x * 1e3, p.result.tip_y * 1e3) if p.ok else (np.nan, np.nan)
+                           for p in preds], dtype=float).reshape(-1, 2)
+            ax.plot(xy[:, 0], xy[:, 1], ".-", color=_MODEL_COLOURS.get(name), label=_model_label(result, name))
+        ax.set_title(f"({_LETTERS[k % 26]}) {label}", fontsize=9)
+        ax.set_xlabel("tip x [mm]")
+        ax.set_ylabel("tip y [mm]")
+        ax.set_aspect("equal", adjustable="datalim")
+        ax.grid(True, alpha=0.3)
+        ax.legend(fontsize=8)
+    ax = axes[-1]
+    for j, (label, sw) in enumerate(sweeps):
+        rows = [r for r in sw.rows if r.has_tip]
+        short = f"{sw.rows[0].load:.4g} N" if sw.rows[0].load > 0 else label
+        for name, m in result.models.items():
+            d = tip_distances([m.predictions[r.index] for r in rows]) * 1e3
+            ax.plot([r.pressure / 1e3 for r in rows], d, marker=".", ls=_LINESTYLES[j % len(_LINESTYLES)],
+                    color=_MODEL_COLOURS.get(name), label=f"{_model_label(result, name)} — {short}")
+    ax.set_title(f"({_LETTERS[len(sweeps) % 26]}) tip error", fontsize=9)
+    ax.set_xlabel("logged pressure [kPa]")
+    ax.set_ylabel("tip error [mm]")
+    ax.grid(True, alpha=0.3)
+    ax.legend(fontsize=6)
+    return fig
+
+
+def comparison_forces_figure(result: "ComparisonResult") -> "Figure | None":
+    """Fig. 18: contact force against pressure per model and measured, a panel per contact sweep
+    (a model off the plane is drawn at 0 N, as it is scored); ``None`` without contact rows."""
+    sweeps = [(label, sw) for label, sw in result.sweeps()
+              if sw.test == "contact" and any(r.force is not None for r in sw.rows)]
+    if not sweeps:
+        return None
+    fig, axes = _comparison_axes(len(sweeps))
+    for k, (label, sw) in enumerate(sweeps):
+        ax = axes[k]
+        rows = [r for r in sw.rows if r.force is not None]
+        p_kpa = np.array([r.pressure / 1e3 for r in rows])
+        ax.plot(p_kpa, [r.force for r in rows], "o", color=_MODEL_COLOURS["measured"], mfc="none", label="measured")
+        for name, m in result.models.items():
+            preds = [m.predictions[r.index] for r in rows]
+            f = np.array([p.result.force if p.ok and p.result.force is not None else 0.0 for p in preds])
+            ax.plot(p_kpa, f, ".-", color=_MODEL_COLOURS.get(name), label=_model_label(result, name))
+        ax.set_title(f"({_LETTERS[k % 26]}) {label}", fontsize=9)
+        ax.set_xlabel("logged pressure [kPa]")
+        ax.set_ylabel("contact force [N]")
+        ax.grid(True, alpha=0.3)
+        ax.legend(fontsize=8)
     return fig
