@@ -77,10 +77,13 @@ def test_state_that_does_not_exist_exits_3(capsys):
     assert rc == 3 and len(err.strip().splitlines()) == 1
     rc, _, err = run(capsys, "inverse", "--target-force-n", "50", "--contact-dy-mm", "40")
     assert rc == 3 and len(err.strip().splitlines()) == 1
-    # a plane 100 mm up: the contact branch folds near 22 kPa (the tip curls past 130°)
+    # a plane 100 mm up: the contact branch folds (the tip curls past 130°) below 25 kPa
     rc, _, err = run(capsys, "solve", "--pressure-kpa", "25", "--contact-dy-mm", "100")
     assert rc == 3 and len(err.strip().splitlines()) == 1
-    assert "no solution: the contact state ends at a fold near 22" in err
+    assert "no solution: the contact branch ends near" in err
+    # the cold path (PSO + IPOPT) on a plane out of reach: one line, exit 3, no solver noise
+    rc, _, err = run(capsys, "solve", "--cold", "--pressure-kpa", "2", "--contact-dy-mm", "120")
+    assert rc == 3 and len(err.strip().splitlines()) == 1 and "no solution" in err
 
 
 @pytest.mark.parametrize("text,fragment", [

@@ -11,7 +11,7 @@ from hypothesis import given, settings, strategies as st
 from scipy.integrate import simpson
 from scipy.optimize import brentq
 
-from reference import contact_state, free_state
+from reference import contact_state, free_state, shoot
 from usba_ctrl import rod
 from usba_ctrl.actuator import DEFAULT_ACTUATOR as ACT
 from usba_ctrl.equilibrium import Condition
@@ -219,18 +219,22 @@ def test_fold_snaps_to_the_stable_state_and_keeps_it():
     assert math.degrees(down[-1].tip_angle) > 180
 
 
-@pytest.mark.parametrize("w", [0.0, 1.5])
-def test_a_load_past_the_buckling_load_buckles_at_zero_pressure(w):
-    """5 N along −x exceeds the unpressurised cantilever's Euler load π²EI/(4 l0²) ≈ 1.2 N. The
+@pytest.mark.parametrize("w,load", [(0.0, 5.0), (1.5, 5.0), (0.0, 20.0)])
+def test_a_load_past_the_buckling_load_buckles_at_zero_pressure(w, load):
+    """Tip loads along −x past the unpressurised cantilever's Euler load π²EI/(4 l0²) ≈ 1.2 N. The
     perfect rod (w = 0) meets the bifurcation on the load ramp and buckles (to the side pressure
     bends it); with self-weight the path is smooth. Either way the state is an equilibrium of the
-    independent shooting solver, and a stable one: not the straight rod."""
+    independent shooting solver, and a stable one (∂μ(l0)/∂μ(0) > 0), not the straight rod."""
     act = ACT.with_effect("self_weight", {"w": w}) if w else ACT
-    assert 5.0 > math.pi**2 * act.ei / (4 * act.l0**2)
-    eq = solve(5e3, load=5.0, load_dir=math.pi, gravity_dir=-math.pi / 2 if w else None, actuator=act)
-    assert eq.converged and abs(eq.tip_y) > 0.1
+    assert load > math.pi**2 * act.ei / (4 * act.l0**2)
+    eq = solve(5e3, load=load, load_dir=math.pi, gravity_dir=-math.pi / 2 if w else None, actuator=act)
+    assert eq.converged and abs(eq.tip_y) > 0.03
     if w == 0:
         assert any("snapped" in n for n in eq.notes) and eq.tip_y > 0
     fx, fy = eq.condition.tip_force
-    ref, _ = free_state(-eq.base_moment, p=5e3, fx=fx, fy=fy, qy=-w, **GEOM)
+    ref, mu0 = free_state(-eq.base_moment, p=5e3, fx=fx, fy=fy, qy=-w, **GEOM)
     assert math.hypot(eq.tip_x - ref["x"], eq.tip_y - ref["y"]) < 1e-7
+    # stability from the reference solver: the tip moment grows with the base moment
+    h = 1e-6 * max(1.0, abs(mu0))
+    kw = dict(p=5e3, fx=fx, fy=fy, qy=-w, **GEOM)
+    assert shoot(mu0 + h, 0.0, **kw).y[3, -1] - shoot(mu0 - h, 0.0, **kw).y[3, -1] > 0

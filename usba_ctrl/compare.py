@@ -17,7 +17,10 @@ model's tip x, tip y, deformed length and tip angle against the measured tip x, 
 bend angle, with ``σ = 1 mm, 1 mm, 1 mm, 0.5°``. The model runs at the logged pressures. With no
 load the proposed model and PCC are the same exact arc, so they identify the same stiffness
 (unless an effect acts on the zero-load sweep). An effect's own parameters stay at the values
-discovery fitted; only EI and EA are identified again.
+discovery fitted; only EI and EA are identified again. Those values are fitted on the whole
+log, the data every model is scored on (in-sample); discovery names an effect only on clear
+evidence, held-out sweeps included (:mod:`usba_ctrl.discover`), and ``discover_effects=False``
+(``--no-discover``) compares the paper's model exactly as CBT and PCC are compared.
 
 Error measures (those of :mod:`usba_ctrl.predict`, DESIGN §6), per sweep and over the log:
 
@@ -525,9 +528,11 @@ def compare_models(
     fix_ei, fix_ea : hold that stiffness fixed for every model instead of identifying it
     progress : called with one-line progress messages
     discover_effects : if ``act`` has no effects, run the discrepancy workflow on ``log`` first
-        and give ``proposed`` the effect it names (``False``: the bare model)
+        and give ``proposed`` the effect it names (``False``: the bare model). Discovery fits its
+        own EI and EA, also when ``fix_ei``/``fix_ea`` are given.
     discovery : a :class:`usba_ctrl.discover.Discovery` already run on this log, used instead
-        of running it again
+        of running it again (only where discovery would run: ``discover_effects`` and an
+        actuator without effects)
 
     Raises
     ------
@@ -547,7 +552,7 @@ def compare_models(
     _check_identifiable(rows, fix_ei, fix_ea)
     labels = sweep_labels(log)
     proposed_act, source, found = act, ("actuator" if act.effects else "none"), None
-    if "proposed" in models and not act.effects and (discover_effects or discovery is not None):
+    if "proposed" in models and not act.effects and discover_effects:
         found = discovery if discovery is not None else _discover(act, log, say)
         if found is not None and found.effect != "none":
             proposed_act = act.with_effect(found.effect, dict(found.augmented.effects[found.effect]))
@@ -663,7 +668,7 @@ def effects_note(result: ComparisonResult) -> str:
                 if d is not None else "proposed: the base model (no effect; discovery not run)")
     parts = ", ".join(f"{n} ({', '.join(f'{k} = {v:.4g}' for k, v in to_public(n, dict(p)).items())})"
                       for n, p in result.proposed_effects.items())
-    where = "named by the discrepancy workflow on this log" if result.effects_source == "discover" else "from the actuator file"
+    where = "named by the discrepancy workflow on this log" if result.effects_source == "discover" else "given with the actuator"
     return f"proposed: base model + {parts}, {where}"
 
 
@@ -702,7 +707,9 @@ def report_markdown(result: ComparisonResult, figures: Sequence[str] = ()) -> st
         f"Log: `{result.log.path}` ({len(result.log)} rows, {len(result.sweep_labels)} sweeps). "
         f"Each model identifies its own EI and EA on the {result.identification_rows} zero-load rows in a horizontal "
         "plane by weighted least squares (tip x, y, length: σ = 1 mm; bend angle: σ = 0.5°), then runs at the "
-        "logged pressures.",
+        "logged pressures." + (" The proposed model also carries the effect named by the discrepancy workflow, at "
+                               "the value it fits on this whole log (in-sample)." if result.effects_source == "discover"
+                               else ""),
         "",
         "Tip error: mean distance between measured and model tip over the free rows with a measured tip. "
         "Force error: mean |model − measured| force over the contact rows with a measured force; a model "

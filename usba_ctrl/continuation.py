@@ -97,8 +97,9 @@ def _state(mode, c, u, J, out, it, r) -> PathState:
 def apply_loads(act: Actuator, cond: Condition) -> PathState:
     """The free state at zero pressure with the dead loads ramped on from the straight rod.
 
-    Where the ramp meets a fold (a compressive load past the unpressurised actuator's buckling
-    load), the step is refined and then the rod snaps to the nearest stable state.
+    Where the ramp meets a fold or a bifurcation (a compressive load past the unpressurised
+    actuator's buckling load), the step is refined; if the state ahead is still lost, the rod
+    buckles (snaps) to the nearest stable state one full step on.
     """
     alpha = (cond.load * act.l0**2 + _w(act, cond) * act.l0**3) / act.ei
     n = max(1, int(math.ceil(alpha / 0.5)))
@@ -112,7 +113,8 @@ def apply_loads(act: Actuator, cond: Condition) -> PathState:
         if nxt is None and step > 1e-3 / n:
             step /= 4
             continue
-        if nxt is None:
+        if nxt is None:  # the straight-ahead state is lost: buckle, a full step on
+            nxt_scale = min(1.0, scale + 1.0 / n)
             nxt, buckled = _buckle(act, cond, state, nxt_scale), True
         state, scale, step = nxt, nxt_scale, 1.0 / n
     return replace(state, snapped=buckled)
@@ -121,13 +123,14 @@ def apply_loads(act: Actuator, cond: Condition) -> PathState:
 def _buckle(act: Actuator, cond: Condition, state: PathState, load_scale: float) -> PathState:
     """The stable state nearest ``state`` once the zero-pressure load ramp has lost stability.
 
-    Near a symmetric bifurcation the buckled roots sit too close to the straight one for the scan,
-    so Newton is also started off to either side; a tie goes to the side pressure bends towards.
+    Near a symmetric bifurcation the buckled roots can sit too close to the straight one for the
+    scan, so Newton is also started off to either side; a tie goes to the side pressure bends
+    towards.
     """
     c = _c(act, cond, 0.0, load_scale)
     bound = moment_scale(act, cond)
     found = free_roots(act, cond, 0.0, load_scale=load_scale)
-    found += [r for f in (0.02, 0.1, 0.3) for sign in (1, -1)
+    found += [r for f in (0.003, 0.01, 0.03, 0.1, 0.3) for sign in (1, -1)
               if (r := newton("free", [state.u[0] + sign * f * bound], c)) is not None]
     stable = [r for r in found if r.jac > 0]
     if not stable:
@@ -161,9 +164,9 @@ def follow(act: Actuator, cond: Condition, state: PathState, target: float) -> P
                 continue
             if state.mode != "free":
                 raise BranchEndError(
-                    f"the contact state ends at a fold near {p / 1e3:.4g} kPa (tip angle "
-                    f"{math.degrees(state.out[3]):.0f} deg, force {state.u[1]:.3g} N): past it the finger would "
-                    "snap along the plane, which a frictionless point contact does not follow")
+                    f"the contact branch ends near {p / 1e3:.4g} kPa (tip angle {math.degrees(state.out[3]):.0f} deg, "
+                    f"force {state.u[1]:.3g} N): no state on the plane was found past it (a fold, where the finger "
+                    "would snap along the plane, beyond a frictionless point contact)")
             trend = state.u[0] - prev.u[0] if prev is not None else 0.0
             nxt = snap(act, cond, state, p_next, trend)
             snapped = True

@@ -41,7 +41,8 @@ CONTACT_TOL, CONTACT_MAX_ITER = 1e-3, 1_000
 # Newton polishes IPOPT's answer to round-off, so IPOPT stops at 1e-9 m. On a square system
 # the Hessian of the Lagrangian only shapes the multipliers: evaluated once.
 IPOPT_OPTIONS = {"ipopt.print_level": 0, "print_time": False, "ipopt.sb": "yes", "ipopt.tol": 1e-9,
-                 "ipopt.constr_viol_tol": 1e-9, "ipopt.hessian_constant": "yes"}
+                 "ipopt.constr_viol_tol": 1e-9, "ipopt.hessian_constant": "yes", "ipopt.max_iter": 200,
+                 "show_eval_warnings": False}
 
 
 @functools.lru_cache(maxsize=None)
@@ -137,11 +138,12 @@ def ipopt_refine(act: Actuator, cond: Condition, u0, base_sign: int) -> Elliptic
     """IPOPT on the elliptic equations from ``u0``, polished by Newton to round-off.
 
     The system is square (as many equations as unknowns), so IPOPT takes Newton steps on it;
-    the plane's reaction is checked afterwards (it can only push) rather than bounded, which
-    would add a barrier and iterations.
+    the plane's reaction is bounded below by zero (it can only push), which also keeps IPOPT out
+    of the region where the elliptic functions are not defined when the plane is out of reach.
     """
     solver = _ipopt(cond.contact_dy is not None, base_sign, cond.contact_dy is not None and cond.load == 0)
-    sol = solver(x0=np.array(u0, float), p=elliptic_params(act, cond), lbg=0, ubg=0)
+    lbx = [-math.inf, 0.0][: len(u0)]
+    sol = solver(x0=np.array(u0, float), p=elliptic_params(act, cond), lbg=0, ubg=0, lbx=lbx)
     if not solver.stats()["success"]:
         raise ConvergenceError(f"IPOPT: {solver.stats()['return_status']}")
     polished = newton_elliptic(act, cond, np.asarray(sol["x"]).ravel(), base_sign)
@@ -158,7 +160,14 @@ def cold_solve(act: Actuator, cond: Condition, *, seed: int = 0) -> tuple[Ellipt
     quadrature), then IPOPT. Returns the root, its branch (±1) and the swarm's result."""
     res, branch = pso_start(act, cond, seed=seed, tol=START_TOL, max_iter=START_MAX_ITER,
                             n_particles=START_PARTICLES, spread=True, nodes=START_NODES)
-    return ipopt_refine(act, cond, tuple(res.x), branch), branch, res
+    try:
+        return ipopt_refine(act, cond, tuple(res.x), branch), branch, res
+    except ConvergenceError as exc:
+        if res.converged:
+            raise
+        status = str(exc).removeprefix("IPOPT: ")
+        raise NoSolutionError(f"the cold solve finds no state: after {res.iterations} iterations the swarm's best "
+                              f"misses the equations by {res.fitness * 1e3:.3g} mm, and IPOPT stops with {status}") from None
 
 
 def solve_pso_ipopt(act: Actuator, cond: Condition, *, seed: int = 0) -> Equilibrium:

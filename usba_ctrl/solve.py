@@ -165,7 +165,8 @@ def equilibrium_from_state(act: Actuator, cond: Condition, state: PathState) -> 
     gx, gy = (math.cos(cond.gravity_dir), math.sin(cond.gravity_dir)) if cond.gravity_dir is not None else (0.0, 0.0)
     total = (fx + w * gx * act.l0, fy - reaction + w * gy * act.l0)
     loaded = cond.load != 0 or w != 0 or reaction != 0
-    notes = ("snapped through a fold on the loading path",) if state.snapped else ()
+    notes = ("snapped to another stable state on the loading path (past a fold or a buckling point)",) \
+        if state.snapped else ()
     return Equilibrium(
         condition=cond,
         tip_x=float(x[-1]),

@@ -91,10 +91,10 @@ def run(args: argparse.Namespace) -> int:
 
     progress("[5/5] compare against classical beam theory and constant curvature", quiet)
     cmp = compare_models(act, log, discovery=d, progress=lambda m: progress("      " + m, quiet))
-    bare = compare_models(act, log, models=("proposed",), discover_effects=False)
     summary["compare"] = {name: {"tip_error_mm": m.tip_error * 1e3, "force_error_n": m.force_error}
                           for name, m in cmp.models.items()}
     if cmp.proposed_effects:
+        bare = compare_models(act, log, models=("proposed",), discover_effects=False)
         summary["compare"]["proposed (no effect)"] = {"tip_error_mm": bare.models["proposed"].tip_error * 1e3,
                                                       "force_error_n": bare.models["proposed"].force_error}
     summary["compare_note"] = effects_note(cmp)
