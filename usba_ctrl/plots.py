@@ -49,6 +49,17 @@ def save_figure(fig: "Figure", path: str | os.PathLike[str], dpi: int = 120) -> 
     return write_atomically(path, lambda tmp: fig.savefig(tmp, dpi=dpi, format="png"))
 
 
+def _finish_axes(ax: "Axes", xlabel: str, ylabel: str, title: str | None = None, *,
+                 legend_size: str | float | None = None, title_size: float | None = None) -> None:
+    """Labels, optional title, the light grid and the legend every figure here uses."""
+    ax.set_xlabel(xlabel)
+    ax.set_ylabel(ylabel)
+    if title:
+        ax.set_title(title, **({} if title_size is None else {"fontsize": title_size}))
+    ax.grid(True, alpha=0.3)
+    ax.legend(**({} if legend_size is None else {"fontsize": legend_size}))
+
+
 def fit_line_axes(ax: "Axes", x: np.ndarray, y: np.ndarray, lines: Sequence[tuple[str, float]],
                   xlabel: str, ylabel: str, title: str | None = None, points_label: str = "measured") -> None:
     """Points ``(x, y)`` and straight lines ``y = slope·x`` over their range, one per ``(label, slope)``."""
@@ -56,12 +67,7 @@ def fit_line_axes(ax: "Axes", x: np.ndarray, y: np.ndarray, lines: Sequence[tupl
     xs = np.linspace(0.0, float(np.max(x)) if np.size(x) else 1.0, 50)
     for k, (label, slope) in enumerate(lines):
         ax.plot(xs, slope * xs, ("-", "--", ":", "-.")[k % 4], label=label)
-    ax.set_xlabel(xlabel)
-    ax.set_ylabel(ylabel)
-    if title:
-        ax.set_title(title)
-    ax.grid(True, alpha=0.3)
-    ax.legend()
+    _finish_axes(ax, xlabel, ylabel, title)
 
 
 def endpoints_axes(ax: "Axes", groups: Sequence[tuple[str, np.ndarray, np.ndarray]], title: str | None = None) -> None:
@@ -72,13 +78,8 @@ def endpoints_axes(ax: "Axes", groups: Sequence[tuple[str, np.ndarray, np.ndarra
             ax.plot(meas[:, 0], meas[:, 1], "o", color=color, mfc="none", label=f"{label} measured")
         if len(model):
             ax.plot(model[:, 0], model[:, 1], "x-", color=color, lw=0.8, label=f"{label} model")
-    ax.set_xlabel("x [mm]")
-    ax.set_ylabel("y [mm]")
     ax.set_aspect("equal", adjustable="datalim")
-    if title:
-        ax.set_title(title)
-    ax.grid(True, alpha=0.3)
-    ax.legend(fontsize="small")
+    _finish_axes(ax, "x [mm]", "y [mm]", title, legend_size="small")
 
 
 def series_axes(ax: "Axes", groups: Sequence[tuple[str, np.ndarray, np.ndarray, np.ndarray]],
@@ -88,12 +89,7 @@ def series_axes(ax: "Axes", groups: Sequence[tuple[str, np.ndarray, np.ndarray, 
         color = f"C{k % 10}"
         ax.plot(x, meas, "o", color=color, mfc="none", label=f"{label} measured")
         ax.plot(x, model, "-", color=color, label=f"{label} model")
-    ax.set_xlabel(xlabel)
-    ax.set_ylabel(ylabel)
-    if title:
-        ax.set_title(title)
-    ax.grid(True, alpha=0.3)
-    ax.legend(fontsize="small")
+    _finish_axes(ax, xlabel, ylabel, title, legend_size="small")
 
 
 def identification_figure(p_kpa: np.ndarray, curvature: np.ndarray, strain: np.ndarray,
@@ -168,11 +164,8 @@ def residuals_figure(d: "Discovery", log: "ExperimentLog") -> "Figure":
                 ax.plot([r.pressure / 1e3 for r in res], [r.normalized for r in res], "o", ms=3.5,
                         color=f"C{k % 10}", label=label)
         ax.axhspan(-2, 2, color="0.85", zorder=0, label="±2σ (noise)")
-        ax.set_xlabel("pressure [kPa]")
-        ax.set_ylabel("residual / effective σ")
-        ax.set_title(f"{title}: χ² = {fit.chi2:.4g} on {fit.dof} dof")
-        ax.grid(True, alpha=0.3)
-        ax.legend(fontsize="x-small")
+        _finish_axes(ax, "pressure [kPa]", "residual / effective σ", f"{title}: χ² = {fit.chi2:.4g} on {fit.dof} dof",
+                     legend_size="x-small")
     return fig
 
 
@@ -193,11 +186,8 @@ def tip_paths_figure(log: "ExperimentLog", models: Sequence[tuple[str, Sequence[
             pts = np.array([(by_index[r.index].result.tip_x * 1e3, by_index[r.index].result.tip_y * 1e3)
                             for r in rows if by_index[r.index].ok]).reshape(-1, 2)
             ax.plot(pts[:, 0], pts[:, 1], styles[j % 4], color=color, lw=1.2, label=f"{sweep.label} {name}")
-    ax.set_xlabel("x [mm]")
-    ax.set_ylabel("y [mm]")
     ax.set_aspect("equal", adjustable="datalim")
-    ax.grid(True, alpha=0.3)
-    ax.legend(fontsize="x-small")
+    _finish_axes(ax, "x [mm]", "y [mm]", legend_size="x-small")
     ax.set_title("tip paths: measured and models")
     return fig
 
@@ -250,12 +240,8 @@ def comparison_endpoints_figure(result: "ComparisonResult") -> "Figure | None":
             xy = np.array([(p.result.tip_x * 1e3, p.result.tip_y * 1e3) if p.ok else (np.nan, np.nan)
                            for p in preds], dtype=float).reshape(-1, 2)
             ax.plot(xy[:, 0], xy[:, 1], ".-", color=_MODEL_COLOURS.get(name), label=_model_label(result, name))
-        ax.set_title(f"({_LETTERS[k % 26]}) {label}", fontsize=9)
-        ax.set_xlabel("tip x [mm]")
-        ax.set_ylabel("tip y [mm]")
         ax.set_aspect("equal", adjustable="datalim")
-        ax.grid(True, alpha=0.3)
-        ax.legend(fontsize=8)
+        _finish_axes(ax, "tip x [mm]", "tip y [mm]", f"({_LETTERS[k % 26]}) {label}", legend_size=8, title_size=9)
     ax = axes[-1]
     for j, (label, sw) in enumerate(sweeps):
         rows = [r for r in sw.rows if r.has_tip]
@@ -264,11 +250,8 @@ def comparison_endpoints_figure(result: "ComparisonResult") -> "Figure | None":
             d = tip_distances([m.predictions[r.index] for r in rows]) * 1e3
             ax.plot([r.pressure / 1e3 for r in rows], d, marker=".", ls=_LINESTYLES[j % len(_LINESTYLES)],
                     color=_MODEL_COLOURS.get(name), label=f"{_model_label(result, name)} — {short}")
-    ax.set_title(f"({_LETTERS[len(sweeps) % 26]}) tip error", fontsize=9)
-    ax.set_xlabel("logged pressure [kPa]")
-    ax.set_ylabel("tip error [mm]")
-    ax.grid(True, alpha=0.3)
-    ax.legend(fontsize=6)
+    _finish_axes(ax, "logged pressure [kPa]", "tip error [mm]", f"({_LETTERS[len(sweeps) % 26]}) tip error",
+                 legend_size=6, title_size=9)
     return fig
 
 
@@ -289,9 +272,6 @@ def comparison_forces_figure(result: "ComparisonResult") -> "Figure | None":
             preds = [m.predictions[r.index] for r in rows]
             f = np.array([p.result.force if p.ok and p.result.force is not None else 0.0 for p in preds])
             ax.plot(p_kpa, f, ".-", color=_MODEL_COLOURS.get(name), label=_model_label(result, name))
-        ax.set_title(f"({_LETTERS[k % 26]}) {label}", fontsize=9)
-        ax.set_xlabel("logged pressure [kPa]")
-        ax.set_ylabel("contact force [N]")
-        ax.grid(True, alpha=0.3)
-        ax.legend(fontsize=8)
+        _finish_axes(ax, "logged pressure [kPa]", "contact force [N]", f"({_LETTERS[k % 26]}) {label}",
+                     legend_size=8, title_size=9)
     return fig
