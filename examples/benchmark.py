@@ -44,7 +44,7 @@ from scipy.optimize import fsolve
 from usba_ctrl.actuator import DEFAULT_ACTUATOR as ACT
 from usba_ctrl.elliptic import elliptic_params, warm_function, warm_solve
 from usba_ctrl.equilibrium import Condition
-from usba_ctrl.paper_solver import cold_solve, pso_start
+from usba_ctrl.paper_solver import cold_solve, cold_start, pso_start
 from usba_ctrl.solve import solve_condition
 
 W50, W100 = 0.05 * 9.81, 0.1 * 9.81
@@ -157,10 +157,7 @@ def bench_forward(repeats: int) -> dict[str, float]:
 
 def _pso_newton(cond: Condition):
     """For comparison only: the same PSO start refined by one-call CasADi Newton, without IPOPT."""
-    from usba_ctrl import paper_solver as ps
-
-    res, branch = pso_start(ACT, cond, tol=ps.START_TOL, max_iter=ps.START_MAX_ITER,
-                            n_particles=ps.START_PARTICLES, spread=True, nodes=ps.START_NODES)
+    res, branch = cold_start(ACT, cond)
     sol = warm_solve(ACT, cond, res.x, branch)
     if sol is None:
         raise RuntimeError(f"PSO + Newton failed on {cond}")

@@ -455,10 +455,10 @@ class ComparisonResult:
             "models": {name: m.public() for name, m in self.models.items()},
         }
         if self.discovery is not None:
-            d = self.discovery
-            out["discovery"] = {"effect": d.effect, "params": d.chosen.params_public if d.chosen else {},
-                                "error_before_mm": d.error_before * 1e3, "error_after_mm": d.error_after * 1e3,
-                                "reason": d.reason}
+            from .discover import discovery_json
+
+            full = discovery_json(self.discovery)
+            out["discovery"] = {k: full[k] for k in ("effect", "params", "error_before_mm", "error_after_mm", "reason")}
         return out
 
     def sweeps(self) -> list[tuple[str, Sweep]]:
@@ -673,9 +673,10 @@ def effects_note(result: ComparisonResult) -> str:
 
 
 def _notes(result: ComparisonResult) -> list[str]:
-    notes = [_ranking(result)] if len(result.models) > 1 and _ranking(result) else []
-    if effects_note(result):
-        notes.append(effects_note(result))
+    ranking, effects = _ranking(result), effects_note(result)
+    notes = [ranking] if len(result.models) > 1 and ranking else []
+    if effects:
+        notes.append(effects)
     for name, m in result.models.items():
         if m.fit.at_bound:
             which = " and ".join(p.upper() for p in m.fit.at_bound)

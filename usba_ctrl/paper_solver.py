@@ -144,22 +144,28 @@ def ipopt_refine(act: Actuator, cond: Condition, u0, base_sign: int) -> Elliptic
     solver = _ipopt(cond.contact_dy is not None, base_sign, cond.contact_dy is not None and cond.load == 0)
     lbx = [-math.inf, 0.0][: len(u0)]
     sol = solver(x0=np.array(u0, float), p=elliptic_params(act, cond), lbg=0, ubg=0, lbx=lbx)
-    if not solver.stats()["success"]:
-        raise ConvergenceError(f"IPOPT: {solver.stats()['return_status']}")
+    stats = solver.stats()
+    if not stats["success"]:
+        raise ConvergenceError(f"IPOPT: {stats['return_status']}")
     polished = newton_elliptic(act, cond, np.asarray(sol["x"]).ravel(), base_sign)
     if cond.contact_dy is not None and polished.u[1] < 0:
         raise NoSolutionError("the refined contact state would need the plane to pull on the tip")
-    return replace(polished, iterations=polished.iterations + int(solver.stats()["iter_count"]))
+    return replace(polished, iterations=polished.iterations + int(stats["iter_count"]))
 
 
 START_TOL, START_MAX_ITER, START_PARTICLES, START_NODES = 1e-2, 300, 32, 6
 
 
+def cold_start(act: Actuator, cond: Condition, *, seed: int = 0) -> tuple[PSOResult, int]:
+    """The global start of :func:`cold_solve`: a space-filling swarm, loose tolerance, coarse quadrature."""
+    return pso_start(act, cond, seed=seed, tol=START_TOL, max_iter=START_MAX_ITER,
+                     n_particles=START_PARTICLES, spread=True, nodes=START_NODES)
+
+
 def cold_solve(act: Actuator, cond: Condition, *, seed: int = 0) -> tuple[EllipticSolution, int, PSOResult]:
-    """The tip state from nothing: a PSO start (space-filling swarm, loose tolerance, coarse
-    quadrature), then IPOPT. Returns the root, its branch (±1) and the swarm's result."""
-    res, branch = pso_start(act, cond, seed=seed, tol=START_TOL, max_iter=START_MAX_ITER,
-                            n_particles=START_PARTICLES, spread=True, nodes=START_NODES)
+    """The tip state from nothing: :func:`cold_start`, then IPOPT. Returns the root, its branch
+    (±1) and the swarm's result."""
+    res, branch = cold_start(act, cond, seed=seed)
     try:
         return ipopt_refine(act, cond, tuple(res.x), branch), branch, res
     except ConvergenceError as exc:

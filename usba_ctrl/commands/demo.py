@@ -85,9 +85,10 @@ def run(args: argparse.Namespace) -> int:
     d = discover(act, log, progress=lambda m: progress("      " + m, quiet))
     from ..discover import discovery_json
 
-    summary["discover"] = {k: v for k, v in discovery_json(d).items() if k not in ("candidates", "sweeps", "reason")}
+    found = discovery_json(d)
+    summary["discover"] = {k: v for k, v in found.items() if k not in ("candidates", "sweeps", "reason")}
     summary["discover"]["candidates"] = {k: {"delta_bic": v["delta_bic"], "error_mm": v["error_mm"]}
-                                         for k, v in discovery_json(d)["candidates"].items()}
+                                         for k, v in found["candidates"].items()}
 
     progress("[5/5] compare against classical beam theory and constant curvature", quiet)
     cmp = compare_models(act, log, discovery=d, progress=lambda m: progress("      " + m, quiet))
