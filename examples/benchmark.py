@@ -18,7 +18,7 @@ ratios of times measured in this same run, so a noisy machine affects both sides
   call per swarm update), 30 particles.
 * ``shooting_ms``: scipy ``solve_ivp`` (DOP853, rtol 1e-10) inside ``scipy.optimize.fsolve``
   from the straight rod, the way a Python user would write it.
-* ``inverse_force_ms``: the pressure for a grip force (``usba_ctrl.inverse.inverse_force``) on a
+* ``inverse_force_ms``: the pressure for a grip force (``usba_ctrl.tasks.inverse.inverse_force``) on a
   plane whose pressure sweep is cached; ``_inverse_force_new_plane_ms`` (stderr) includes the sweep.
 * ``batch_solves_per_s``: a grid of ≥ 10 000 conditions solved by one mapped CasADi call.
 * ``discover_s``: the discrepancy workflow on a 70-row synthetic paper-like log.
@@ -41,11 +41,11 @@ import numpy as np
 from scipy.integrate import solve_ivp
 from scipy.optimize import fsolve
 
-from usba_ctrl.actuator import DEFAULT_ACTUATOR as ACT
-from usba_ctrl.elliptic import elliptic_params, warm_function, warm_solve
-from usba_ctrl.equilibrium import Condition
-from usba_ctrl.paper_solver import cold_solve, cold_start, pso_start
-from usba_ctrl.solve import solve_condition
+from usba_ctrl.model.actuator import DEFAULT_ACTUATOR as ACT
+from usba_ctrl.model.elliptic import elliptic_params, warm_function, warm_solve
+from usba_ctrl.model.equilibrium import Condition
+from usba_ctrl.solvers.paper_solver import cold_solve, cold_start, pso_start
+from usba_ctrl.solvers.solve import solve_condition
 
 W50, W100 = 0.05 * 9.81, 0.1 * 9.81
 PROBLEMS = [Condition(p * 1e3, W50) for p in (4, 8, 12)] + [Condition(p * 1e3, W100) for p in (4, 8, 12)] + [
@@ -127,7 +127,7 @@ def bench_forward(repeats: int) -> dict[str, float]:
 
         t, (res, br) = _timed(lambda: pso_start(ACT, cond), repeats)
         pso_t.append(t)
-        from usba_ctrl.elliptic import elliptic_function
+        from usba_ctrl.model.elliptic import elliptic_function
 
         out = np.asarray(elliptic_function(cond.contact_dy is not None, br, cond.contact_dy is not None and cond.load == 0)(res.x, p)[2]).ravel()
         pso_err = max(pso_err, _tip_error_mm(out[2], out[3], ref))
@@ -167,7 +167,7 @@ def _pso_newton(cond: Condition):
 def bench_inverse(repeats: int) -> tuple[float, float]:
     """Grip-force inverse solves on planes whose pressure sweep is cached (the control-loop case),
     and, for the record, on planes seen for the first time (the sweep 0 → p_max included)."""
-    from usba_ctrl.inverse import inverse_force
+    from usba_ctrl.tasks.inverse import inverse_force
 
     new_plane = []
     for dy in (0.04, 0.08, 0.06):
@@ -224,8 +224,8 @@ def bench_batch(n_p: int = 100, n_f: int = 101, jit: bool = True) -> tuple[float
 
 
 def bench_discover() -> float:
-    from usba_ctrl.discover import discover
-    from usba_ctrl.synthetic import make_log
+    from usba_ctrl.experiments.discover import discover
+    from usba_ctrl.experiments.synthetic import make_log
 
     log = make_log(ACT.with_effect("self_weight", {"w": 1.5}), seed=3).experiment_log()
     t = time.perf_counter()

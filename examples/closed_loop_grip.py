@@ -1,7 +1,7 @@
 """Closed-loop control of the soft bending actuator: a grip-force step and a tip-height step.
 
 Two cases, each designed on the nominal model and simulated on the nonlinear rod plus the
-pressure dynamics (``usba_ctrl.control``):
+pressure dynamics (``usba_ctrl.control.loop``):
 
 - ``grip_force``: the tip presses on a plane at Δy = 40 mm; the force steps 0 → 1.0 N
   (0 N is the pressure at which the free tip just reaches the plane).
@@ -30,8 +30,8 @@ from pathlib import Path
 
 import numpy as np
 
-from usba_ctrl import control as uc
-from usba_ctrl.actuator import DEFAULT_ACTUATOR, load_actuator
+from usba_ctrl.control import loop as uc
+from usba_ctrl.model.actuator import DEFAULT_ACTUATOR, load_actuator
 
 G = 9.81
 RUNS = ("closed_loop", "two_dof", "feedforward_only")

@@ -9,8 +9,14 @@ import sys
 
 import pytest
 
-from usba_ctrl.actuator import DEFAULT_ACTUATOR, Actuator, actuator_to_toml, load_actuator, save_actuator
 from usba_ctrl.cli import COMMANDS, main
+from usba_ctrl.model.actuator import (
+    DEFAULT_ACTUATOR,
+    Actuator,
+    actuator_to_toml,
+    load_actuator,
+    save_actuator,
+)
 
 SAMPLE = "usba_ctrl/data/sample_log.csv"
 
@@ -148,8 +154,8 @@ def test_console_script_runs_without_traceback(tmp_path):
 
 
 def test_elliptic_predict_flags_rows_it_cannot_represent():
-    from usba_ctrl.logs import read_log
-    from usba_ctrl.predict import force_error, predict_log
+    from usba_ctrl.experiments.logs import read_log
+    from usba_ctrl.experiments.predict import force_error, predict_log
 
     act = DEFAULT_ACTUATOR.with_effect("self_weight", {"w": 1.5})
     log = read_log(SAMPLE)

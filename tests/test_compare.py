@@ -1,4 +1,4 @@
-"""Tests of ``usba_ctrl.compare`` and ``usba-ctrl compare`` (paper §6.2–6.3, Figs. 13 and 18).
+"""Tests of ``usba_ctrl.tasks.compare`` and ``usba-ctrl compare`` (paper §6.2–6.3, Figs. 13 and 18).
 
 References: the analytic limits of the baselines against the proposed rod model (CBT is its
 first order in small loads; PCC is exact without external load), identification on noise-free
@@ -16,10 +16,15 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from usba_ctrl.actuator import DEFAULT_ACTUATOR, Actuator
-from usba_ctrl.baselines import cbt, pcc
 from usba_ctrl.cli import main
-from usba_ctrl.compare import (
+from usba_ctrl.errors import ConvergenceError, NoSolutionError, UsageError
+from usba_ctrl.experiments.logs import HEADER, ExperimentLog, read_log, write_log
+from usba_ctrl.model.actuator import DEFAULT_ACTUATOR, Actuator
+from usba_ctrl.model.equilibrium import Condition
+from usba_ctrl.output.recording import read_recording
+from usba_ctrl.solvers.solve import solve_condition, solve_sweep
+from usba_ctrl.tasks.baselines import cbt, pcc
+from usba_ctrl.tasks.compare import (
     MODELS,
     ComparisonResult,
     compare_models,
@@ -27,11 +32,6 @@ from usba_ctrl.compare import (
     identify_model_stiffness,
     lowest,
 )
-from usba_ctrl.equilibrium import Condition
-from usba_ctrl.errors import ConvergenceError, NoSolutionError, UsageError
-from usba_ctrl.logs import HEADER, ExperimentLog, read_log, write_log
-from usba_ctrl.recording import read_recording
-from usba_ctrl.solve import solve_condition, solve_sweep
 
 ACT = DEFAULT_ACTUATOR
 SAMPLE = Path("/work/shared/data/sample_self_weight/experiments.csv")
@@ -49,7 +49,7 @@ TRUTH = replace(ACT, ei=0.092, ea=355.0)  # a stiffness away from the fit's star
 
 
 def _fallback_log(truth: Actuator, seed: int, path: Path) -> Path:
-    """A paper-like log from the proposed model with seeded noise (without ``usba_ctrl.synthetic``).
+    """A paper-like log from the proposed model with seeded noise (without ``usba_ctrl.experiments.synthetic``).
 
     Identification P = 1..14 kPa (horizontal), 50 g and 100 g hanging P = 0..14 kPa, contact with
     Δy = 40, 80 mm at P = 0..16 kPa where the tip touches; noise σ 1 mm, 0.5°, 0.01 N; the logged

@@ -16,10 +16,10 @@ import numpy as np
 import pytest
 from scipy.optimize import brentq
 
-from usba_ctrl import control as uc
-from usba_ctrl.actuator import DEFAULT_ACTUATOR as ACT
-from usba_ctrl.equilibrium import Condition
-from usba_ctrl.solve import solve_condition
+from usba_ctrl.control import loop as uc
+from usba_ctrl.model.actuator import DEFAULT_ACTUATOR as ACT
+from usba_ctrl.model.equilibrium import Condition
+from usba_ctrl.solvers.solve import solve_condition
 
 TAU = ACT.pressure_tau_or_default
 DELAY = 0.1  # s, the transport delay of the examples

@@ -5,7 +5,7 @@ from __future__ import annotations
 import json
 
 from usba_ctrl.cli import main
-from usba_ctrl.recording import read_recording
+from usba_ctrl.output.recording import read_recording
 
 
 def test_demo_runs_end_to_end(tmp_path, capsys):

@@ -13,11 +13,11 @@ from dataclasses import replace
 
 import pytest
 
-from usba_ctrl.actuator import DEFAULT_ACTUATOR, load_actuator
 from usba_ctrl.cli import main
-from usba_ctrl.discover import discover
-from usba_ctrl.predict import predict_log, tip_error
-from usba_ctrl.synthetic import make_log, paper_plan, random_actuator
+from usba_ctrl.experiments.discover import discover
+from usba_ctrl.experiments.predict import predict_log, tip_error
+from usba_ctrl.experiments.synthetic import make_log, paper_plan, random_actuator
+from usba_ctrl.model.actuator import DEFAULT_ACTUATOR, load_actuator
 
 PLAN = paper_plan(step_kpa=2.0)
 START = DEFAULT_ACTUATOR.without_effects()

@@ -11,7 +11,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 from scipy import special
 
-from usba_ctrl.elliptic_integrals import (
+from usba_ctrl.model.elliptic_integrals import (
     ellipd,
     ellipe,
     ellipf,

@@ -7,16 +7,17 @@ from dataclasses import replace
 
 import numpy as np
 import pytest
-from hypothesis import given, settings, strategies as st
+from hypothesis import given, settings
+from hypothesis import strategies as st
+from reference import contact_state, free_state, shoot
 from scipy.integrate import simpson
 from scipy.optimize import brentq
 
-from reference import contact_state, free_state, shoot
-from usba_ctrl import rod
-from usba_ctrl.actuator import DEFAULT_ACTUATOR as ACT
-from usba_ctrl.equilibrium import Condition
 from usba_ctrl.errors import NoSolutionError
-from usba_ctrl.solve import solve
+from usba_ctrl.model import rod
+from usba_ctrl.model.actuator import DEFAULT_ACTUATOR as ACT
+from usba_ctrl.model.equilibrium import Condition
+from usba_ctrl.solvers.solve import solve
 
 INEXTENSIBLE = replace(ACT, ea=1e13)
 GEOM = dict(l0=ACT.l0, e0=ACT.e0, a_in=ACT.a_in, ei=ACT.ei, ea=ACT.ea)
@@ -198,8 +199,8 @@ def test_continuity_in_pressure_and_load(P, F):
 
 def test_fold_snaps_to_the_stable_state_and_keeps_it():
     """A 1.5 N weight swings over near 12.5–13 kPa: the loading path ends at a fold and snaps."""
-    from usba_ctrl.continuation import free_roots
-    from usba_ctrl.solve import solve_sweep
+    from usba_ctrl.solvers.continuation import free_roots
+    from usba_ctrl.solvers.solve import solve_sweep
 
     up = [Condition(p, 1.5) for p in np.arange(11e3, 13.01e3, 500.0)]
     res = solve_sweep(ACT, up)

@@ -1,6 +1,6 @@
 """Identification: the paper's straight lines, the full least-squares fit, its intervals, the CLI.
 
-Synthetic logs come from the project's own simulator (:mod:`usba_ctrl.synthetic`) with the paper's
+Synthetic logs come from the project's own simulator (:mod:`usba_ctrl.experiments.synthetic`) with the paper's
 noise including the ±0.25 kPa gauge error, at several stiffness values and seeds.
 """
 
@@ -16,10 +16,26 @@ import pytest
 from scipy import stats
 
 from usba_ctrl import cli
-from usba_ctrl.actuator import DEFAULT_ACTUATOR, Actuator, load_actuator
-from usba_ctrl.identify import KINDS, FitResult, Sigmas, fit, fit_report, gauge_moments, identify_paper, paper_report
-from usba_ctrl.logs import ExperimentLog, parse_log, read_log
-from usba_ctrl.synthetic import NO_NOISE, PAPER_PLAN, effect_values, make_log, paper_plan, random_actuator
+from usba_ctrl.experiments.identify import (
+    KINDS,
+    FitResult,
+    Sigmas,
+    fit,
+    fit_report,
+    gauge_moments,
+    identify_paper,
+    paper_report,
+)
+from usba_ctrl.experiments.logs import ExperimentLog, parse_log, read_log
+from usba_ctrl.experiments.synthetic import (
+    NO_NOISE,
+    PAPER_PLAN,
+    effect_values,
+    make_log,
+    paper_plan,
+    random_actuator,
+)
+from usba_ctrl.model.actuator import DEFAULT_ACTUATOR, Actuator, load_actuator
 
 SAMPLE_DIR = Path("/work/shared/data/sample_self_weight")
 GEOMETRY = DEFAULT_ACTUATOR  # the synthetic truths share the paper's geometry

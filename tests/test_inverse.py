@@ -12,12 +12,13 @@ import math
 import numpy as np
 import pytest
 
-from usba_ctrl import inverse as inv
-from usba_ctrl.actuator import DEFAULT_ACTUATOR as ACT, Actuator
 from usba_ctrl.cli import main
-from usba_ctrl.equilibrium import Condition
 from usba_ctrl.errors import NoSolutionError, UsageError
-from usba_ctrl.solve import solve, solve_sweep
+from usba_ctrl.model.actuator import DEFAULT_ACTUATOR as ACT
+from usba_ctrl.model.actuator import Actuator
+from usba_ctrl.model.equilibrium import Condition
+from usba_ctrl.solvers.solve import solve, solve_sweep
+from usba_ctrl.tasks import inverse as inv
 
 TOL_TIP = 1e-9  # m
 TOL_ANGLE = 1e-9  # rad

@@ -10,8 +10,18 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from usba_ctrl.equilibrium import Condition
-from usba_ctrl.logs import HEADER, ExperimentLog, LogError, LogRow, Sweep, format_log, parse_log, read_log, write_log
+from usba_ctrl.experiments.logs import (
+    HEADER,
+    ExperimentLog,
+    LogError,
+    LogRow,
+    Sweep,
+    format_log,
+    parse_log,
+    read_log,
+    write_log,
+)
+from usba_ctrl.model.equilibrium import Condition
 
 SAMPLE = Path(__file__).resolve().parents[2] / "shared" / "data" / "sample_self_weight" / "experiments.csv"
 if not SAMPLE.exists():  # the shared folder beside the repository

@@ -5,11 +5,11 @@ from __future__ import annotations
 import math
 
 import pytest
-
 from reference import contact_state, free_state
-from usba_ctrl.actuator import DEFAULT_ACTUATOR as ACT
-from usba_ctrl.equilibrium import Condition
-from usba_ctrl.paper_solver import pso_start, solve_pso_ipopt
+
+from usba_ctrl.model.actuator import DEFAULT_ACTUATOR as ACT
+from usba_ctrl.model.equilibrium import Condition
+from usba_ctrl.solvers.paper_solver import pso_start, solve_pso_ipopt
 
 GEOM = dict(l0=ACT.l0, e0=ACT.e0, a_in=ACT.a_in, ei=ACT.ei, ea=ACT.ea)
 

@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from usba_ctrl.pso import PSOResult, pso_minimize
+from usba_ctrl.solvers.pso import PSOResult, pso_minimize
 
 
 def parabola(x: np.ndarray) -> np.ndarray:

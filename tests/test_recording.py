@@ -16,9 +16,9 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from usba_ctrl import recording as rec
 from usba_ctrl.cli import main
-from usba_ctrl.equilibrium import Condition, Equilibrium
+from usba_ctrl.model.equilibrium import Condition, Equilibrium
+from usba_ctrl.output import recording as rec
 
 LOG_HEADER_5 = (
     "test,pressure_kpa,load_n,load_dir_deg,gravity_dir_deg,tip_x_mm,tip_y_mm,length_mm,"
@@ -345,7 +345,7 @@ def _equilibrium(p: float, contact_dy: float | None = None, force: float | None 
 def test_log_predictions_records_measurements_and_models(tmp_path: Path) -> None:
     from types import SimpleNamespace
 
-    from usba_ctrl.logs import ExperimentLog, LogRow, parse_log
+    from usba_ctrl.experiments.logs import ExperimentLog, LogRow, parse_log
 
     rows = [LogRow(i, i + 2, "free", p, tip_x=arc(p)[-1, 0] + 1e-3, tip_y=arc(p)[-1, 1], bend_angle=0.1 * i)
             for i, p in enumerate((2e3, 4e3, 6e3))]

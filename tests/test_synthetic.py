@@ -8,11 +8,20 @@ import math
 import numpy as np
 import pytest
 
-from usba_ctrl.actuator import DEFAULT_ACTUATOR, load_actuator
-from usba_ctrl.effects import REGISTRY
-from usba_ctrl.logs import parse_log, read_log
-from usba_ctrl.synthetic import (NO_NOISE, PAPER_NOISE, PAPER_PLAN, Noise, SweepPlan, effect_values, make_log,
-                                 paper_plan, random_actuator)
+from usba_ctrl.experiments.logs import parse_log, read_log
+from usba_ctrl.experiments.synthetic import (
+    NO_NOISE,
+    PAPER_NOISE,
+    PAPER_PLAN,
+    Noise,
+    SweepPlan,
+    effect_values,
+    make_log,
+    paper_plan,
+    random_actuator,
+)
+from usba_ctrl.model.actuator import DEFAULT_ACTUATOR, load_actuator
+from usba_ctrl.model.effects import REGISTRY
 
 TRUTH = random_actuator(11)
 SMALL = paper_plan(step_kpa=3.0, weights_n=(0.981,), contacts_mm=(40.0,))

@@ -11,10 +11,10 @@ Data flows one way (each step a module): ``logs`` (read an experiment) → ``ide
 0.2785
 """
 
-from .actuator import DEFAULT_ACTUATOR, Actuator, load_actuator, save_actuator
-from .equilibrium import Condition, Equilibrium
 from .errors import ConvergenceError, NoSolutionError, UsageError
-from .solve import solve
+from .model.actuator import DEFAULT_ACTUATOR, Actuator, load_actuator, save_actuator
+from .model.equilibrium import Condition, Equilibrium
+from .solvers.solve import solve
 
 __version__ = "0.1.0"
 

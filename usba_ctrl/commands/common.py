@@ -11,8 +11,8 @@ from dataclasses import replace
 from pathlib import Path
 from typing import Any
 
-from ..actuator import DEFAULT_ACTUATOR, Actuator, load_actuator
 from ..errors import UsageError
+from ..model.actuator import DEFAULT_ACTUATOR, Actuator, load_actuator
 
 
 def finite_float(text: str) -> float:

@@ -5,10 +5,22 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
-from ..compare import compare_models, format_table, write_comparison_recording, write_report
 from ..errors import UsageError
-from ..logs import read_log
-from .common import actuator_from_args, add_actuator_options, add_log_option, emit_json, log_path, progress
+from ..experiments.logs import read_log
+from ..tasks.compare import (
+    compare_models,
+    format_table,
+    write_comparison_recording,
+    write_report,
+)
+from .common import (
+    actuator_from_args,
+    add_actuator_options,
+    add_log_option,
+    emit_json,
+    log_path,
+    progress,
+)
 
 HELP = "compare the proposed model with classical beam theory (CBT) and constant curvature (PCC) on a log"
 

@@ -7,9 +7,9 @@ import time
 from importlib import resources
 from pathlib import Path
 
-from ..actuator import load_actuator, save_actuator
-from ..atomic import write_text_atomic
-from ..logs import ExperimentLog, read_log
+from ..experiments.logs import ExperimentLog, read_log
+from ..model.actuator import load_actuator, save_actuator
+from ..output.atomic import write_text_atomic
 from .common import emit_json, progress
 
 HELP = "run the paper's study end to end on the bundled sample log (identify, predict, inverse, discover, compare)"
@@ -34,7 +34,7 @@ def _sample() -> tuple[Path, Path]:
 
 
 def _sweep_errors(log: ExperimentLog, preds) -> dict[str, float]:
-    from ..predict import force_error, tip_error
+    from ..experiments.predict import force_error, tip_error
 
     by_index = {p.row.index: p for p in preds}
     out = {}
@@ -45,11 +45,11 @@ def _sweep_errors(log: ExperimentLog, preds) -> dict[str, float]:
 
 
 def run(args: argparse.Namespace) -> int:
-    from ..compare import compare_models, effects_note, write_report
-    from ..discover import discover, discovery_report
-    from ..identify import fit, identify_paper
-    from ..inverse import inverse_force
-    from .. import plots
+    from ..experiments.discover import discover, discovery_report
+    from ..experiments.identify import fit, identify_paper
+    from ..output import plots
+    from ..tasks.compare import compare_models, effects_note, write_report
+    from ..tasks.inverse import inverse_force
 
     t0 = time.perf_counter()
     quiet = args.json
@@ -83,7 +83,7 @@ def run(args: argparse.Namespace) -> int:
 
     progress("[4/5] discover: which effect is missing", quiet)
     d = discover(act, log, progress=lambda m: progress("      " + m, quiet))
-    from ..discover import discovery_json
+    from ..experiments.discover import discovery_json
 
     found = discovery_json(d)
     summary["discover"] = {k: v for k, v in found.items() if k not in ("candidates", "sweeps", "reason")}
@@ -116,7 +116,7 @@ def run(args: argparse.Namespace) -> int:
     save_actuator(d.augmented, report / "actuator_augmented.toml", comment=f"usba-ctrl demo: effect {d.effect}")
     write_text_atomic(report / "discover.md", discovery_report(d, log, figures))
     if args.record:
-        from ..recording import log_predictions
+        from ..output.recording import log_predictions
 
         log_predictions(Path(args.record), "demo", log,
                         {"base": d.predictions_before, "augmented": d.predictions_after}, d.augmented)

@@ -6,13 +6,21 @@ import argparse
 import math
 from pathlib import Path
 
-from ..actuator import save_actuator
-from ..discover import discover, discovery_json, discovery_report
-from ..effects import EFFECT_NAMES
-from ..identify import Sigmas
-from ..logs import read_log
-from .common import (actuator_from_args, add_actuator_options, add_log_option, emit_json, log_path,
-                     nonnegative_float, positive_float, progress)
+from ..experiments.discover import discover, discovery_json, discovery_report
+from ..experiments.identify import Sigmas
+from ..experiments.logs import read_log
+from ..model.actuator import save_actuator
+from ..model.effects import EFFECT_NAMES
+from .common import (
+    actuator_from_args,
+    add_actuator_options,
+    add_log_option,
+    emit_json,
+    log_path,
+    nonnegative_float,
+    positive_float,
+    progress,
+)
 
 HELP = "find where model and log disagree, name the missing effect, add it and show the gap shrink"
 
@@ -57,7 +65,7 @@ def run(args: argparse.Namespace) -> int:
     progress(f"discover: done in {d.elapsed:.1f} s", False)
     written: list[str] = []
     if report_dir is not None:
-        from .. import plots
+        from ..output import plots
 
         report_dir.mkdir(parents=True, exist_ok=True)
         for name, fig in (("residuals.png", plots.residuals_figure(d, log)),
@@ -68,12 +76,12 @@ def run(args: argparse.Namespace) -> int:
                 written.append(name)
         out = Path(args.out) if args.out else report_dir / "actuator_augmented.toml"
         save_actuator(d.augmented, out, comment=f"identified by usba-ctrl discover from {args.log}; effect: {d.effect}")
-        from ..atomic import write_text_atomic
+        from ..output.atomic import write_text_atomic
 
         write_text_atomic(report_dir / "discover.md", discovery_report(d, log, written))
     path = log_path(args, "discover")
     if path is not None:
-        from ..recording import log_predictions
+        from ..output.recording import log_predictions
 
         log_predictions(path, "discover", log, {"base": d.predictions_before, "augmented": d.predictions_after}, d.augmented)
     if args.json:

@@ -6,15 +6,33 @@ import argparse
 import math
 from pathlib import Path
 
-from ..actuator import save_actuator
-from ..effects import EFFECT_NAMES, get_effect, to_public
 from ..errors import UsageError
-from ..identify import (FitResult, PaperResult, Sigmas, fit, fit_report, identify_paper, paper_estimate,
-                        paper_report, paper_rows, sweep_errors)
-from ..logs import ExperimentLog, read_log
-from ..predict import angle_error, force_error, tip_error
-from .common import (actuator_from_args, add_actuator_options, add_log_option, emit_json, log_path, nonnegative_float,
-                     positive_float, progress)
+from ..experiments.identify import (
+    FitResult,
+    PaperResult,
+    Sigmas,
+    fit,
+    fit_report,
+    identify_paper,
+    paper_estimate,
+    paper_report,
+    paper_rows,
+    sweep_errors,
+)
+from ..experiments.logs import ExperimentLog, read_log
+from ..experiments.predict import angle_error, force_error, tip_error
+from ..model.actuator import save_actuator
+from ..model.effects import EFFECT_NAMES, get_effect, to_public
+from .common import (
+    actuator_from_args,
+    add_actuator_options,
+    add_log_option,
+    emit_json,
+    log_path,
+    nonnegative_float,
+    positive_float,
+    progress,
+)
 
 HELP = "identify EI and EA, with 95-percent intervals, from an experiment log"
 
@@ -112,7 +130,7 @@ def _full_json(r: FitResult, log: ExperimentLog, start: dict[str, float] | None)
 
 def _plots(directory: str, log: ExperimentLog, act, paper: PaperResult | None, full: FitResult | None,
            quiet: bool) -> list[str]:
-    from .. import plots
+    from ..output import plots
 
     d = Path(directory)
     try:
@@ -176,7 +194,7 @@ def run(args: argparse.Namespace) -> int:
         result["plots"] = _plots(args.plot, log, act, paper, full, args.json)
     path = log_path(args, "identify")
     if path is not None:
-        from ..recording import log_predictions
+        from ..output.recording import log_predictions
 
         log_predictions(path, "identify", log, {"identified": (full or paper).predictions}, fitted)
         result["recording"] = str(path)

@@ -5,7 +5,7 @@ from __future__ import annotations
 import argparse
 
 from ..errors import UsageError
-from ..recording import RecordingContents, export_csv, read_recording
+from ..output.recording import RecordingContents, export_csv, read_recording
 from .common import emit_json, progress
 
 HELP = "report the entities, archetypes, row counts and timeline ranges of a rerun recording (.rrd)"

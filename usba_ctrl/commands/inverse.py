@@ -15,12 +15,27 @@ import math
 
 import numpy as np
 
-from ..actuator import write_text_atomic
 from ..errors import NoSolutionError, UsageError
-from ..inverse import (InverseResult, contact_onset, grasp_table, inverse_force, inverse_tip_angle,
-                       inverse_tip_xy, inverse_tip_y, table_csv)
-from .common import (actuator_from_args, add_actuator_options, add_log_option, emit_json, finite_float,
-                     log_path, positive_float)
+from ..model.actuator import write_text_atomic
+from ..tasks.inverse import (
+    InverseResult,
+    contact_onset,
+    grasp_table,
+    inverse_force,
+    inverse_tip_angle,
+    inverse_tip_xy,
+    inverse_tip_y,
+    table_csv,
+)
+from .common import (
+    actuator_from_args,
+    add_actuator_options,
+    add_log_option,
+    emit_json,
+    finite_float,
+    log_path,
+    positive_float,
+)
 from .solve import add_condition_options, condition_from_args
 
 HELP = "the smallest pressure reaching a target tip height, angle, position or grip force (or a grasp table)"
@@ -90,7 +105,7 @@ def run(args: argparse.Namespace) -> int:
         res = inverse_force(act, args.target_force_n, cond.contact_dy, **kw)
     path = log_path(args, "inverse")
     if path is not None:
-        from ..recording import log_equilibria
+        from ..output.recording import log_equilibria
 
         log_equilibria(path, "inverse", {"model": [res.achieved]})
     if args.json:

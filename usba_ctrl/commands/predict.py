@@ -5,10 +5,17 @@ from __future__ import annotations
 import argparse
 import math
 
-from ..logs import read_log, write_log
-from ..predict import force_error, predict_log, prediction_rows, tip_error
-from ..solve import METHODS
-from .common import actuator_from_args, add_actuator_options, add_log_option, emit_json, log_path, progress
+from ..experiments.logs import read_log, write_log
+from ..experiments.predict import force_error, predict_log, prediction_rows, tip_error
+from ..solvers.solve import METHODS
+from .common import (
+    actuator_from_args,
+    add_actuator_options,
+    add_log_option,
+    emit_json,
+    log_path,
+    progress,
+)
 
 HELP = "predict every row of an experiment log (sweeps followed row by row)"
 
@@ -30,7 +37,7 @@ def run(args: argparse.Namespace) -> int:
         write_log(args.out, prediction_rows(preds))
     path = log_path(args, "predict")
     if path is not None:
-        from ..recording import log_predictions
+        from ..output.recording import log_predictions
 
         log_predictions(path, "predict", log, {"model": preds}, act)
     if args.json:

@@ -5,10 +5,18 @@ from __future__ import annotations
 import argparse
 import math
 
-from ..actuator import Actuator
-from ..equilibrium import Condition, Equilibrium
-from ..solve import METHODS, solve_condition
-from .common import actuator_from_args, add_actuator_options, add_log_option, emit_json, finite_float, log_path, nonnegative_float
+from ..model.actuator import Actuator
+from ..model.equilibrium import Condition, Equilibrium
+from ..solvers.solve import METHODS, solve_condition
+from .common import (
+    actuator_from_args,
+    add_actuator_options,
+    add_log_option,
+    emit_json,
+    finite_float,
+    log_path,
+    nonnegative_float,
+)
 
 HELP = "solve the shape, tip pose and contact force at one pressure"
 
@@ -74,8 +82,8 @@ def run(args: argparse.Namespace) -> int:
     act = actuator_from_args(args)
     cond = condition_from_args(args, args.pressure_kpa * 1e3, args.contact_dy_mm)
     if args.cold:
-        from ..paper_solver import solve_pso_ipopt
-        from ..solve import check_method
+        from ..solvers.paper_solver import solve_pso_ipopt
+        from ..solvers.solve import check_method
 
         check_method(act, cond, "elliptic")
         eq = solve_pso_ipopt(act, cond)
@@ -83,7 +91,7 @@ def run(args: argparse.Namespace) -> int:
         eq = solve_condition(act, cond, method=args.method)
     path = log_path(args, "solve")
     if path is not None:
-        from ..recording import log_equilibria
+        from ..output.recording import log_equilibria
 
         log_equilibria(path, "solve", {"model": [eq]})
     if args.json:

@@ -10,7 +10,7 @@ every sample. The branch is a list of smooth pieces separated by events, each lo
   ``y_tip(P) = Δy``); the next piece is in contact, starting with ``R = 0``;
 * ``lift`` — the plane's reaction falls to zero; the next piece is free;
 * ``fold`` — a free branch ends at a limit point (``∂μ(l0)/∂μ(0) = 0``) and the actuator snaps
-  (:func:`usba_ctrl.continuation.snap`) to the stable state ahead;
+  (:func:`usba_ctrl.solvers.continuation.snap`) to the stable state ahead;
 * ``branch_end`` — a contact branch ends at a limit point: above it the forward model has no
   state (the tip would slide off), so the reachable range ends there.
 
@@ -50,13 +50,21 @@ import casadi as ca
 import numpy as np
 from scipy.optimize import brentq
 
-from .actuator import Actuator
-from .continuation import TOL_MU, TOL_Y, PathState, apply_loads, check_plane, follow, snap
-from .equilibrium import HANGING, Condition, Equilibrium
-from .errors import ConvergenceError, NoSolutionError, UsageError
-from .rod import N_PARAMS, PARAM_NAMES, moment_scale, param_vector, rod_function
-from .sensitivity import OUTPUTS, param_index, sensitivities
-from .solve import equilibrium_from_state
+from ..errors import ConvergenceError, NoSolutionError, UsageError
+from ..model.actuator import Actuator
+from ..model.equilibrium import HANGING, Condition, Equilibrium
+from ..model.rod import N_PARAMS, PARAM_NAMES, moment_scale, param_vector, rod_function
+from ..solvers.continuation import (
+    TOL_MU,
+    TOL_Y,
+    PathState,
+    apply_loads,
+    check_plane,
+    follow,
+    snap,
+)
+from ..solvers.sensitivity import OUTPUTS, param_index, sensitivities
+from ..solvers.solve import equilibrium_from_state
 
 TARGETS = ("tip_y", "tip_angle", "tip_xy", "force")
 SWEEP_STEP = 500.0  # Pa: the coarse sweep of the loading path

@@ -25,9 +25,9 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-from .atomic import write_text_atomic
-from .equilibrium import HANGING, Condition
-from .errors import UsageError
+from ..errors import UsageError
+from ..model.equilibrium import HANGING, Condition
+from ..output.atomic import write_text_atomic
 
 HEADER: tuple[str, ...] = (
     "test",
@@ -159,7 +159,7 @@ class LogRow:
         return self.tip_x is not None and self.tip_y is not None
 
     def condition(self) -> Condition:
-        """The :class:`~usba_ctrl.equilibrium.Condition` this row was measured under."""
+        """The :class:`~usba_ctrl.model.equilibrium.Condition` this row was measured under."""
         return Condition(
             pressure=self.pressure,
             load=self.load,

@@ -16,10 +16,10 @@ from dataclasses import dataclass, replace
 
 import numpy as np
 
-from .actuator import Actuator
-from .equilibrium import Condition
-from .errors import BranchEndError, ConvergenceError, NoSolutionError, UsageError
-from .rod import moment_scale, param_vector, rod_function, rod_newton_function
+from ..errors import BranchEndError, ConvergenceError, NoSolutionError, UsageError
+from ..model.actuator import Actuator
+from ..model.equilibrium import Condition
+from ..model.rod import moment_scale, param_vector, rod_function, rod_newton_function
 
 MAX_NEWTON = 12
 TOL_MU = 1e-13  # N·m

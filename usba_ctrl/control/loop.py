@@ -11,7 +11,7 @@ One loop per *task*: the tip height of a free actuator (optionally holding a loa
             └──── y = g(P) ◄──────────────────────────────── P ◄── 1/(τ s + 1) ◄── e^{−sT} ◄───┘
 
 - :func:`linearise` gives the exact static gains ``d(tip_x, tip_y, tip_angle, length, force)/dP``
-  of the rod at an operating point (implicit function theorem, :mod:`usba_ctrl.sensitivity`).
+  of the rod at an operating point (implicit function theorem, :mod:`usba_ctrl.solvers.sensitivity`).
 - :func:`pressure_plant` is the pump/valve → chamber model: a first-order lag with the actuator's
   ``pressure_tau`` (default 0.5 s) behind an optional transport delay (``control.pade``).
 - :func:`design_controller` chooses PI (or PID) gains with python-control so that the loop
@@ -47,11 +47,11 @@ import control as ct
 import numpy as np
 from scipy.optimize import brentq
 
-from .actuator import Actuator
-from .equilibrium import HANGING, Condition, Equilibrium
-from .errors import NoSolutionError, UsageError
-from .sensitivity import OUTPUTS, param_index, sensitivities
-from .solve import resolve, solve_condition
+from ..errors import NoSolutionError, UsageError
+from ..model.actuator import Actuator
+from ..model.equilibrium import HANGING, Condition, Equilibrium
+from ..solvers.sensitivity import OUTPUTS, param_index, sensitivities
+from ..solvers.solve import resolve, solve_condition
 
 DEFAULT_PHASE_MARGIN_DEG = 60.0
 DEFAULT_PADE_ORDER = 3
@@ -106,8 +106,8 @@ class TipHeight:
         return eq.tip_y
 
     def feedforward(self, act: Actuator, target: float, p_max: float | None = None):
-        """The static inverse: ``usba_ctrl.inverse.inverse_tip_y`` (an ``InverseResult``)."""
-        from .inverse import inverse_tip_y
+        """The static inverse: ``usba_ctrl.tasks.inverse.inverse_tip_y`` (an ``InverseResult``)."""
+        from ..tasks.inverse import inverse_tip_y
 
         return inverse_tip_y(act, target, load=self.load, load_dir=self.load_dir,
                              gravity_dir=self.gravity_dir, p_max=p_max)
@@ -148,8 +148,8 @@ class GripForce:
         return float(eq.force) if eq.force is not None else 0.0
 
     def feedforward(self, act: Actuator, target: float, p_max: float | None = None):
-        """The static inverse: ``usba_ctrl.inverse.inverse_force`` (an ``InverseResult``)."""
-        from .inverse import inverse_force
+        """The static inverse: ``usba_ctrl.tasks.inverse.inverse_force`` (an ``InverseResult``)."""
+        from ..tasks.inverse import inverse_force
 
         return inverse_force(act, target, self.contact_dy, load=self.load, load_dir=self.load_dir,
                              gravity_dir=self.gravity_dir, p_max=p_max)
@@ -162,7 +162,7 @@ class GripForce:
 class Linearisation:
     """The static map linearised in pressure at one equilibrium.
 
-    ``values`` are the outputs :data:`usba_ctrl.sensitivity.OUTPUTS` (SI) and ``gains`` their
+    ``values`` are the outputs :data:`usba_ctrl.solvers.sensitivity.OUTPUTS` (SI) and ``gains`` their
     exact derivatives with respect to the pressure [unit/Pa] (``force`` is 0 for a free tip).
     """
 
@@ -436,7 +436,7 @@ def plant_margins(design: LoopDesign, plant_actuator: Actuator) -> tuple[Margins
 class StaticMap:
     """``y = g(P)``: the task's output of the rod at pressure ``P``, by warm-started re-solves.
 
-    Each evaluation starts Newton from the previous equilibrium (:func:`usba_ctrl.solve.resolve`),
+    Each evaluation starts Newton from the previous equilibrium (:func:`usba_ctrl.solvers.solve.resolve`),
     which falls back to the full loading path when the mode changes; a grip task whose tip has
     lifted off the plane measures 0 N. The last evaluation is kept, so repeated calls at the same
     pressure (python-control evaluates every block's output several times per step) are free.

@@ -38,9 +38,9 @@ from typing import Callable, Mapping
 import numpy as np
 from scipy.optimize import brentq
 
-from .actuator import Actuator
-from .equilibrium import Condition, state_summary
-from .errors import ConvergenceError, NoSolutionError
+from ..errors import ConvergenceError, NoSolutionError
+from ..model.actuator import Actuator
+from ..model.equilibrium import Condition, state_summary
 
 __all__ = ["BaselineResult", "cbt", "pcc", "BASELINES"]
 

@@ -1,6 +1,6 @@
 """The discrepancy workflow: where model and measurements disagree, which effect is missing.
 
-1. Fit the base model (EI, EA) to the whole log (:func:`usba_ctrl.identify.fit`), with the
+1. Fit the base model (EI, EA) to the whole log (:func:`usba_ctrl.experiments.identify.fit`), with the
    effective variance of each residual: sensor noise plus the gauge's ±0.25 kPa carried through
    ``∂output/∂P``. A correct model then leaves χ² ≈ its degrees of freedom.
 2. Break the whitened residuals down by sweep (test kind, load, plane) and pressure: χ² per sweep
@@ -25,8 +25,8 @@ from typing import Callable, Sequence
 import numpy as np
 from scipy import stats
 
-from .actuator import Actuator
-from .effects import EFFECT_NAMES, get_effect, to_public
+from ..model.actuator import Actuator
+from ..model.effects import EFFECT_NAMES, get_effect, to_public
 from .identify import FitResult, Sigmas, fit
 from .logs import ExperimentLog
 from .predict import RowPrediction, force_error, predict_log, tip_error

@@ -13,10 +13,10 @@ import functools
 import casadi as ca
 import numpy as np
 
-from .actuator import Actuator
-from .effects import REGISTRY
-from .equilibrium import Condition, Equilibrium
-from .rod import N_PARAMS, PARAM_NAMES, param_vector, rod_function
+from ..model.actuator import Actuator
+from ..model.effects import REGISTRY
+from ..model.equilibrium import Condition, Equilibrium
+from ..model.rod import N_PARAMS, PARAM_NAMES, param_vector, rod_function
 
 OUTPUTS = ("tip_x", "tip_y", "tip_angle", "length", "force")
 

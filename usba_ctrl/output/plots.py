@@ -29,10 +29,10 @@ if TYPE_CHECKING:  # pragma: no cover
     from matplotlib.axes import Axes
     from matplotlib.figure import Figure
 
-    from .compare import ComparisonResult
-    from .discover import Discovery
-    from .logs import ExperimentLog, Sweep
-    from .predict import RowPrediction
+    from ..experiments.discover import Discovery
+    from ..experiments.logs import ExperimentLog, Sweep
+    from ..experiments.predict import RowPrediction
+    from ..tasks.compare import ComparisonResult
 
 
 def new_figure(ncols: int = 1, nrows: int = 1, size: tuple[float, float] | None = None) -> tuple["Figure", list["Axes"]]:
@@ -224,7 +224,7 @@ def _endpoint_sweeps(result: "ComparisonResult") -> list[tuple[str, "Sweep"]]:
 def comparison_endpoints_figure(result: "ComparisonResult") -> "Figure | None":
     """Fig. 13: each model's end points against the measured ones per free loaded sweep, and the
     tip error against pressure; ``None`` without such sweeps."""
-    from .predict import tip_distances
+    from ..experiments.predict import tip_distances
 
     sweeps = _endpoint_sweeps(result)
     if not sweeps:

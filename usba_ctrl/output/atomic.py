@@ -7,7 +7,7 @@ import tempfile
 from pathlib import Path
 from typing import Callable
 
-from .errors import UsageError
+from ..errors import UsageError
 
 
 def write_atomically(path: str | os.PathLike[str], write: Callable[[Path], None],

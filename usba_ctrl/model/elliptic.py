@@ -16,7 +16,7 @@ With a resultant tip force ``F`` at direction ``ψ`` and ``κ_t = M_p/EI``, the 
 
 The unknown tip angle solves ``S(θ_t) = l0``; contact adds the plane's reaction ``R`` and
 ``y_t = Δy``. The elliptic integrals are Gauss–Legendre quadratures
-(:mod:`usba_ctrl.elliptic_integrals`).
+(:mod:`usba_ctrl.model.elliptic_integrals`).
 """
 
 from __future__ import annotations
@@ -28,10 +28,10 @@ from dataclasses import dataclass
 import casadi as ca
 import numpy as np
 
+from ..errors import ConvergenceError
 from .actuator import Actuator
 from .elliptic_integrals import NODES, integrals
 from .equilibrium import Condition, Equilibrium
-from .errors import ConvergenceError
 
 N_CURVE = 101
 

@@ -2,15 +2,15 @@
 
 Three models are compared on one experiment log (DESIGN §6 ``compare``):
 
-- ``proposed``: the rod model of :mod:`usba_ctrl.solve` (the paper's model), each sweep followed
+- ``proposed``: the rod model of :mod:`usba_ctrl.solvers.solve` (the paper's model), each sweep followed
   row by row (DESIGN §4), with the physics the base model lacks on this log: the actuator's
   effects if it has any, otherwise the effect the discrepancy workflow
-  (:func:`usba_ctrl.discover.discover`) names on the log, if any, at the value it fits;
-- ``pcc`` and ``cbt``: :func:`usba_ctrl.baselines.pcc` and :func:`usba_ctrl.baselines.cbt`, one
+  (:func:`usba_ctrl.experiments.discover.discover`) names on the log, if any, at the value it fits;
+- ``pcc`` and ``cbt``: :func:`usba_ctrl.tasks.baselines.pcc` and :func:`usba_ctrl.tasks.baselines.cbt`, one
   call per row (each follows its own loading path from the unloaded state).
 
 Fairness: every model identifies its own ``EI`` and ``EA`` from the log's zero-load sweep
-(:meth:`usba_ctrl.logs.ExperimentLog.identification_rows`) by the same procedure,
+(:meth:`usba_ctrl.experiments.logs.ExperimentLog.identification_rows`) by the same procedure,
 :func:`fit_model_stiffness`: weighted nonlinear least squares (``scipy.optimize.least_squares``,
 trust-region reflective, in ``log EI``, ``log EA`` from ``EI = 0.08 N·m²``, ``EA = 300 N``) of the
 model's tip x, tip y, deformed length and tip angle against the measured tip x, y, length and
@@ -19,10 +19,10 @@ load the proposed model and PCC are the same exact arc, so they identify the sam
 (unless an effect acts on the zero-load sweep). An effect's own parameters stay at the values
 discovery fitted; only EI and EA are identified again. Those values are fitted on the whole
 log, the data every model is scored on (in-sample); discovery names an effect only on clear
-evidence, held-out sweeps included (:mod:`usba_ctrl.discover`), and ``discover_effects=False``
+evidence, held-out sweeps included (:mod:`usba_ctrl.experiments.discover`), and ``discover_effects=False``
 (``--no-discover``) compares the paper's model exactly as CBT and PCC are compared.
 
-Error measures (those of :mod:`usba_ctrl.predict`, DESIGN §6), per sweep and over the log:
+Error measures (those of :mod:`usba_ctrl.experiments.predict`, DESIGN §6), per sweep and over the log:
 
 - tip error: mean distance between measured and model tip over the ``free`` rows with a measured
   tip;
@@ -33,7 +33,7 @@ Error measures (those of :mod:`usba_ctrl.predict`, DESIGN §6), per sweep and ov
   in contact and the angle was measured.
 
 The markdown report is here; the figures (like the paper's Figs. 13 and 18) are
-:func:`usba_ctrl.plots.comparison_endpoints_figure` and :func:`~usba_ctrl.plots.comparison_forces_figure`.
+:func:`usba_ctrl.output.plots.comparison_endpoints_figure` and :func:`~usba_ctrl.output.plots.comparison_forces_figure`.
 """
 
 from __future__ import annotations
@@ -48,19 +48,19 @@ from typing import TYPE_CHECKING, Any, Callable, Mapping, Sequence
 import numpy as np
 from scipy.optimize import least_squares
 
-from .actuator import Actuator
-from .atomic import write_text_atomic
-from .plots import save_figure
+from ..errors import ConvergenceError, NoSolutionError, UsageError
+from ..experiments.logs import ExperimentLog, LogRow, Sweep, sweep_key
+from ..experiments.predict import RowPrediction, angle_error, force_error, tip_error
+from ..model.actuator import Actuator
+from ..model.effects import to_public
+from ..model.equilibrium import Condition, Equilibrium
+from ..output.atomic import write_text_atomic
+from ..output.plots import save_figure
+from ..solvers.solve import solve_sweep
 from .baselines import BaselineResult, cbt, pcc
-from .equilibrium import Condition, Equilibrium
-from .errors import ConvergenceError, NoSolutionError, UsageError
-from .logs import ExperimentLog, LogRow, Sweep, sweep_key
-from .effects import to_public
-from .predict import RowPrediction, angle_error, force_error, tip_error
-from .solve import solve_sweep
 
 if TYPE_CHECKING:
-    from .discover import Discovery
+    from ..experiments.discover import Discovery
 
 __all__ = [
     "MODELS",
@@ -118,7 +118,7 @@ def _check_model(model: str) -> None:
 def model_states(model: str, act: Actuator, conds: Sequence[Condition]) -> list[State | Exception]:
     """Run ``model`` along one sweep: one state per condition, or the exception of a row without one.
 
-    ``proposed`` follows the sweep row by row (:func:`usba_ctrl.solve.solve_sweep`); its
+    ``proposed`` follows the sweep row by row (:func:`usba_ctrl.solvers.solve.solve_sweep`); its
     :class:`NoSolutionError` on a contact row means the tip does not reach the plane. The
     baselines are called per row (each follows its own loading path) and return the free state,
     with ``force = None``, where the tip does not reach the plane; an exception from them is a
@@ -367,7 +367,7 @@ def _errors(label: str, test: str, preds: Sequence[RowPrediction], no_contact: s
 class ModelComparison:
     """One model on the log: its identified stiffness, its predictions and its errors.
 
-    ``predictions`` are in file order (:class:`usba_ctrl.predict.RowPrediction`, ``result`` an
+    ``predictions`` are in file order (:class:`usba_ctrl.experiments.predict.RowPrediction`, ``result`` an
     ``Equilibrium`` for ``proposed``, a ``BaselineResult`` for the baselines, ``None`` without a
     solution). ``overall`` is :class:`SweepErrors` over the whole log; ``sweeps`` maps each
     sweep's label (:attr:`ComparisonResult.sweep_labels`) to its errors.
@@ -455,7 +455,7 @@ class ComparisonResult:
             "models": {name: m.public() for name, m in self.models.items()},
         }
         if self.discovery is not None:
-            from .discover import discovery_json
+            from ..experiments.discover import discovery_json
 
             full = discovery_json(self.discovery)
             out["discovery"] = {k: full[k] for k in ("effect", "params", "error_before_mm", "error_after_mm", "reason")}
@@ -530,7 +530,7 @@ def compare_models(
     discover_effects : if ``act`` has no effects, run the discrepancy workflow on ``log`` first
         and give ``proposed`` the effect it names (``False``: the bare model). Discovery fits its
         own EI and EA, also when ``fix_ei``/``fix_ea`` are given.
-    discovery : a :class:`usba_ctrl.discover.Discovery` already run on this log, used instead
+    discovery : a :class:`usba_ctrl.experiments.discover.Discovery` already run on this log, used instead
         of running it again (only where discovery would run: ``discover_effects`` and an
         actuator without effects)
 
@@ -573,7 +573,7 @@ def compare_models(
 
 def _discover(act: Actuator, log: ExperimentLog, say: Callable[[str], None]) -> "Discovery | None":
     """The discrepancy workflow on ``log``, or ``None`` (said why) where the log cannot support it."""
-    from .discover import discover
+    from ..experiments.discover import discover
 
     say("proposed: looking for a missing effect (the discrepancy workflow; --no-discover skips it)")
     try:
@@ -750,7 +750,7 @@ def write_report(result: ComparisonResult, directory: str | os.PathLike[str]) ->
         raise UsageError(f"{d}: exists and is not a directory")
     d.mkdir(parents=True, exist_ok=True)
     written: list[Path] = []
-    from .plots import comparison_endpoints_figure, comparison_forces_figure
+    from ..output.plots import comparison_endpoints_figure, comparison_forces_figure
 
     for fname, make in (("fig13_endpoints.png", comparison_endpoints_figure),
                         ("fig18_forces.png", comparison_forces_figure)):
@@ -771,8 +771,15 @@ def write_report(result: ComparisonResult, directory: str | os.PathLike[str]) ->
 def write_comparison_recording(result: ComparisonResult, path: str | os.PathLike[str], run: str = "compare") -> Path:
     """A rerun recording of every model's shapes side by side (``/<run>/<model>/...``), with the
     measured values and the contact planes: one ``CurveSet`` per (model, sweep)."""
-    from .recording import (CurveSet, MeasuredSet, actuator_properties, curves_from_equilibria,
-                            measured_from_rows, sweep_conditions, write_recording)
+    from ..output.recording import (
+        CurveSet,
+        MeasuredSet,
+        actuator_properties,
+        curves_from_equilibria,
+        measured_from_rows,
+        sweep_conditions,
+        write_recording,
+    )
 
     curves: list[CurveSet] = []
     measured: list[MeasuredSet] = []

@@ -8,7 +8,7 @@ Two methods (DESIGN §3):
 - :func:`fit` — nonlinear least squares of the rod model itself over every row of a log at once
   (free tips, lengths, bend angles, contact forces and angles), optionally with the parameters
   of one effect free. ``scipy.optimize.least_squares`` with CasADi's exact Jacobians
-  (:mod:`usba_ctrl.sensitivity`). Every evaluation follows each sweep's loading path at the trial
+  (:mod:`usba_ctrl.solvers.sensitivity`). Every evaluation follows each sweep's loading path at the trial
   parameters, each row warm-started from the previous row's state (DESIGN §4), so the model is a
   function of the parameters alone. Parameters are optimised in scaled form (``log EI``,
   ``log EA``, effect parameters scaled to their typical size or in log for wide positive ranges).
@@ -43,15 +43,22 @@ from typing import Callable, NamedTuple, Sequence
 import numpy as np
 from scipy import linalg, optimize, stats
 
-from .actuator import Actuator
-from .effects import get_effect
-from .equilibrium import Condition
-from .errors import ConvergenceError, NoSolutionError, UsageError
+from ..errors import ConvergenceError, NoSolutionError, UsageError
+from ..model.actuator import Actuator
+from ..model.effects import get_effect
+from ..model.equilibrium import Condition
+from ..model.rod import param_vector
+from ..solvers.continuation import PathState, loading_path
+from ..solvers.sensitivity import sensitivity_columns_function
 from .logs import ExperimentLog, LogRow
-from .predict import RowPrediction, angle_error, force_error, predict_log, tip_distances, tip_error
-from .continuation import PathState, loading_path
-from .rod import param_vector
-from .sensitivity import sensitivity_columns_function
+from .predict import (
+    RowPrediction,
+    angle_error,
+    force_error,
+    predict_log,
+    tip_distances,
+    tip_error,
+)
 
 KINDS: tuple[str, ...] = ("tip_x", "tip_y", "length", "bend_angle", "force", "contact_angle")
 """Residual kinds; each is the :class:`LogRow` attribute of the same name."""
@@ -422,13 +429,13 @@ def _sweep_states(act: Actuator, conds: Sequence[Condition]) -> list[tuple[Condi
 
 
 def _state_outputs(cond: Condition, state: PathState) -> np.ndarray:
-    """Outputs :data:`usba_ctrl.sensitivity.OUTPUTS` of a rod state, without derivatives."""
+    """Outputs :data:`usba_ctrl.solvers.sensitivity.OUTPUTS` of a rod state, without derivatives."""
     force = state.u[1] if state.mode == "contact" else 0.0
     return np.array([state.out[1], state.out[2], state.out[3], state.out[4], force])
 
 
 def _outputs(act: Actuator, cond: Condition, state: PathState, columns: tuple[str, ...]) -> tuple[np.ndarray, np.ndarray]:
-    """Outputs :data:`usba_ctrl.sensitivity.OUTPUTS` of a rod state and their Jacobian in ``columns``."""
+    """Outputs :data:`usba_ctrl.solvers.sensitivity.OUTPUTS` of a rod state and their Jacobian in ``columns``."""
     c = param_vector(act, cond)
     if state.mode == "contact":
         y, jac = sensitivity_columns_function(True, columns)(np.array(state.u[:2]), c, cond.contact_dy)
@@ -591,7 +598,7 @@ def fit(
     act : geometry, the starting EI/EA, and effects held fixed (an effect named ``free_effect`` is
         freed, starting from its value in ``act``)
     log : the experiment log; every measured cell of every row is a residual
-    free_effect : an effect name from :data:`usba_ctrl.effects.REGISTRY` whose parameters are also
+    free_effect : an effect name from :data:`usba_ctrl.model.effects.REGISTRY` whose parameters are also
         fitted, or ``None``
     sigmas : sensor noise and gauge half-width
     start : starting values (SI, by name: ``"ei"``, ``"ea"``, effect symbols) overriding ``act``;

@@ -1,7 +1,7 @@
 """Free and contact equilibria: the public ``solve`` and ``solve_sweep``.
 
-``method="rod"`` follows the loading path on the rod ODE (:mod:`usba_ctrl.continuation`).
-``method="elliptic"`` solves the paper's elliptic-integral equations (:mod:`usba_ctrl.elliptic`)
+``method="rod"`` follows the loading path on the rod ODE (:mod:`usba_ctrl.solvers.continuation`).
+``method="elliptic"`` solves the paper's elliptic-integral equations (:mod:`usba_ctrl.model.elliptic`)
 for the same branch: the rod's loading path picks the branch and shape type, then Newton on the
 elliptic unknowns (tip angle, and contact force) converges to the elliptic form's own root. It
 applies to tip loads only (no ``self_weight`` in plane, no ``base_compliance``).
@@ -15,11 +15,11 @@ from typing import Sequence
 
 import numpy as np
 
-from .actuator import DEFAULT_ACTUATOR, Actuator
+from ..errors import ConvergenceError, NoSolutionError, UsageError
+from ..model.actuator import DEFAULT_ACTUATOR, Actuator
+from ..model.equilibrium import HANGING, Condition, Equilibrium
+from ..model.rod import param_vector, rod_curve_function
 from .continuation import PathState, loading_path
-from .equilibrium import HANGING, Condition, Equilibrium
-from .errors import ConvergenceError, NoSolutionError, UsageError
-from .rod import param_vector, rod_curve_function
 
 METHODS = ("rod", "elliptic")
 
@@ -61,7 +61,7 @@ def solve_condition(act: Actuator, cond: Condition, *, method: str = "rod", star
     state = loading_path(act, cond, start)
     eq = equilibrium_from_state(act, cond, state)
     if method == "elliptic":
-        from .elliptic import refine_elliptic
+        from ..model.elliptic import refine_elliptic
 
         eq = refine_elliptic(act, cond, eq)
     return eq
@@ -91,7 +91,7 @@ def solve_sweep(act: Actuator, conds: Sequence[Condition], *, method: str = "rod
             new = loading_path(act, cond, state)
             eq = equilibrium_from_state(act, cond, new)
             if method == "elliptic" and unsupported is None:
-                from .elliptic import refine_elliptic
+                from ..model.elliptic import refine_elliptic
 
                 eq = refine_elliptic(act, cond, eq)
             state = new
@@ -111,8 +111,8 @@ def resolve(act: Actuator, cond: Condition, previous: Equilibrium) -> Equilibriu
     the previous solution. Falls back to the full loading path if Newton fails, the state changes
     mode (contact made or lost) or the root lost stability.
     """
+    from ..model.rod import param_vector
     from .continuation import newton
-    from .rod import param_vector
 
     if previous.in_contact and cond.contact_dy is None:
         return solve_condition(act, cond)

@@ -21,9 +21,9 @@ from dataclasses import replace
 import casadi as ca
 import numpy as np
 
-from .actuator import Actuator
-from .elliptic_integrals import NODES
-from .elliptic import (
+from ..errors import ConvergenceError, NoSolutionError
+from ..model.actuator import Actuator
+from ..model.elliptic import (
     EllipticSolution,
     elliptic_function,
     elliptic_params,
@@ -31,8 +31,8 @@ from .elliptic import (
     newton_elliptic,
     symbolic_state,
 )
-from .equilibrium import Condition, Equilibrium
-from .errors import ConvergenceError, NoSolutionError
+from ..model.elliptic_integrals import NODES
+from ..model.equilibrium import Condition, Equilibrium
 from .pso import PSOResult, pso_minimize
 from .solve import shape_type
 

@@ -1,6 +1,6 @@
 """Paper-like synthetic experiment logs with a known truth.
 
-The logs come from the project's own rod model (:func:`usba_ctrl.solve.solve_sweep`), run at the
+The logs come from the project's own rod model (:func:`usba_ctrl.solvers.solve.solve_sweep`), run at the
 *true* pressure of every row, with one hidden effect (DESIGN §4) or none, and the noise of the
 paper's bench (§6): a camera (Gaussian position, length and angle errors), a force sensor and a
 pressure gauge whose reading is the round set point while the true pressure is
@@ -26,12 +26,17 @@ from typing import Any, Sequence
 
 import numpy as np
 
-from .actuator import DEFAULT_ACTUATOR, Actuator, actuator_to_toml, write_text_atomic
-from .effects import get_effect, to_public
-from .equilibrium import Condition, Equilibrium
-from .errors import ConvergenceError, NoSolutionError
+from ..errors import ConvergenceError, NoSolutionError
+from ..model.actuator import (
+    DEFAULT_ACTUATOR,
+    Actuator,
+    actuator_to_toml,
+    write_text_atomic,
+)
+from ..model.effects import get_effect, to_public
+from ..model.equilibrium import Condition, Equilibrium
+from ..solvers.solve import solve_sweep
 from .logs import ExperimentLog, format_log, parse_log, write_log
-from .solve import solve_sweep
 
 MEASURED_COLUMNS = ("tip_x_mm", "tip_y_mm", "length_mm", "bend_angle_deg", "force_n", "contact_angle_deg")
 
@@ -160,7 +165,7 @@ NO_NOISE = Noise(0.0, 0.0, 0.0, 0.0, 0.0)
 
 @dataclass(frozen=True)
 class SyntheticLog:
-    """A synthetic log: ``rows`` in public units (for :func:`usba_ctrl.logs.write_log`) and ``truth``.
+    """A synthetic log: ``rows`` in public units (for :func:`usba_ctrl.experiments.logs.write_log`) and ``truth``.
 
     ``truth`` is JSON-ready: ``ei_nm2``, ``ea_n``, ``effect`` (name or ``"none"``), ``params``
     (public keys), ``params_si`` (symbols), ``seed``, ``noise``, and ``rows`` (one per logged row:
@@ -176,7 +181,7 @@ class SyntheticLog:
         return format_log(self.rows)
 
     def experiment_log(self, name: str = "<synthetic>") -> ExperimentLog:
-        """The log as an :class:`~usba_ctrl.logs.ExperimentLog` (SI), as :func:`~usba_ctrl.logs.read_log` reads it."""
+        """The log as an :class:`~usba_ctrl.experiments.logs.ExperimentLog` (SI), as :func:`~usba_ctrl.experiments.logs.read_log` reads it."""
         return parse_log(self.csv_text(), name)
 
     def write(self, directory: str | os.PathLike[str]) -> Path:

@@ -8,11 +8,11 @@ from typing import Sequence
 
 import numpy as np
 
-from .actuator import Actuator
-from .equilibrium import Equilibrium
-from .errors import NoSolutionError
+from ..errors import NoSolutionError
+from ..model.actuator import Actuator
+from ..model.equilibrium import Equilibrium
+from ..solvers.solve import solve_sweep
 from .logs import ExperimentLog, LogRow
-from .solve import solve_sweep
 
 
 @dataclass(frozen=True)

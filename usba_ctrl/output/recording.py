@@ -64,11 +64,11 @@ from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
+from ..experiments.logs import HEADER as LOG_HEADER
 from .atomic import write_atomically
-from .logs import HEADER as LOG_HEADER
 
 if TYPE_CHECKING:
-    from .equilibrium import Condition, Equilibrium
+    from ..model.equilibrium import Condition, Equilibrium
 
 APPLICATION_ID = "usba-ctrl"
 TIMELINES: tuple[str, ...] = ("row", "pressure_pa")

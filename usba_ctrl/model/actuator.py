@@ -14,7 +14,7 @@ from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any
 
-from .atomic import write_text_atomic
+from ..output.atomic import write_text_atomic
 from .effects import EFFECT_NAMES, from_public, get_effect, to_public
 
 DEFAULT_P_MAX = 30e3

@@ -1,0 +1,1 @@
+"""Working with experiments: logs, synthetic logs with a known truth, identification, prediction and discovery."""

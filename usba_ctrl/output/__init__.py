@@ -1,0 +1,1 @@
+"""What the tool writes: rerun recordings, figures and atomic file writes."""
