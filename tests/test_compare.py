@@ -30,8 +30,8 @@ from usba_ctrl.tasks.compare import (
     compare_models,
     fit_model_stiffness,
     identify_model_stiffness,
-    lowest,
 )
+from usba_ctrl.tasks.compare_report import lowest
 
 ACT = DEFAULT_ACTUATOR
 SAMPLE = Path("/work/shared/data/sample_self_weight/experiments.csv")

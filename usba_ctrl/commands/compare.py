@@ -7,8 +7,8 @@ from pathlib import Path
 
 from ..errors import UsageError
 from ..experiments.logs import read_log
-from ..tasks.compare import (
-    compare_models,
+from ..tasks.compare import compare_models
+from ..tasks.compare_report import (
     format_table,
     write_comparison_recording,
     write_report,

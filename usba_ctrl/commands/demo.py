@@ -48,7 +48,8 @@ def run(args: argparse.Namespace) -> int:
     from ..experiments.discover import discover, discovery_report
     from ..experiments.identify import fit, identify_paper
     from ..output import plots
-    from ..tasks.compare import compare_models, effects_note, write_report
+    from ..tasks.compare import compare_models
+    from ..tasks.compare_report import effects_note, write_report
     from ..tasks.inverse import inverse_force
 
     t0 = time.perf_counter()

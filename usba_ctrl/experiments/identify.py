@@ -620,7 +620,26 @@ def fit(
     if free_effect is not None:
         get_effect(free_effect)
     params = _params(free_effect)
-    start = dict(start or {})
+    t, bounds = _start_coordinates(act, log, free_effect, params, start, start_from_paper)
+    rows = _fit_rows(log, sigmas)
+    if not rows:
+        raise UsageError(f"{log.path}: no measured cell to fit (every row has empty measurement columns)")
+    model = _Model(act, log, rows, params, free_effect, sigmas.gauge)
+    say(f"fit: {len(rows)} rows, {sum(len(r.kinds) for r in rows)} residuals, "
+        f"parameters {', '.join(p.name for p in params)}")
+    notes: list[str] = []
+    rows, model = _drop_unsolvable(model, rows, t, notes, log)
+    passes = _reweighted_passes(model, rows, t, bounds, max_outer, max_nfev, notes, say)
+    result = _result_at(model, rows, passes, bounds, log, sigmas, notes)
+    elapsed = time.perf_counter() - t0
+    say(f"fit: done in {elapsed:.1f} s ({model.nfev} model evaluations)")
+    return replace(result, nfev=model.nfev, elapsed=elapsed)
+
+
+def _start_coordinates(act: Actuator, log: ExperimentLog, free_effect: str | None, params: list[_Param],
+                       start: dict[str, float] | None, start_from_paper: bool
+                       ) -> tuple[np.ndarray, tuple[np.ndarray, np.ndarray]]:
+    """The fit's starting point in scaled coordinates (inside the bounds) and those bounds."""
     init = {"ei": act.ei, "ea": act.ea}
     if start_from_paper and len(paper_rows(log)) >= 2:
         kfit, efit = paper_estimate(act, log)
@@ -630,32 +649,49 @@ def fit(
         given = act.effects.get(free_effect, {})
         for p in get_effect(free_effect).params:
             init[p.symbol] = given.get(p.symbol, p.typical)
-    for k, v in start.items():
+    for k, v in (start or {}).items():
         if k not in init:
             raise UsageError(f"unknown start parameter {k!r} (fitted: {', '.join(init)})")
         init[k] = float(v)
     t = np.array([p.coord(min(max(init[p.name], p.lower), p.upper)) for p in params])
     lo, hi = np.array([p.bounds() for p in params]).T
-    t = np.clip(t, lo + 1e-9 * (hi - lo), hi - 1e-9 * (hi - lo))
+    return np.clip(t, lo + 1e-9 * (hi - lo), hi - 1e-9 * (hi - lo)), (lo, hi)
 
-    rows = _fit_rows(log, sigmas)
-    if not rows:
-        raise UsageError(f"{log.path}: no measured cell to fit (every row has empty measurement columns)")
-    model = _Model(act, log, rows, params, free_effect, sigmas.gauge)
-    say(f"fit: {len(rows)} rows, {sum(len(r.kinds) for r in rows)} residuals, "
-        f"parameters {', '.join(p.name for p in params)}")
-    notes: list[str] = []
-    first = model.evaluate(t)
-    bad = [fr for fr, ev in zip(rows, first) if ev is None]
-    if bad:
-        if len(bad) == len(rows):
-            raise ConvergenceError(f"the model has no solution on any row of {log.path} at the starting point")
-        notes.append(f"{len(bad)} rows without a solution at the starting point were left out (lines "
-                     + ", ".join(str(fr.row.line) for fr in bad) + ")")
-        rows = [fr for fr in rows if fr not in bad]
-        model = _Model(act, log, rows, params, free_effect, sigmas.gauge)
 
-    n_par = len(params)
+def _drop_unsolvable(model: "_Model", rows: list[_FitRow], t: np.ndarray, notes: list[str],
+                     log: ExperimentLog) -> tuple[list[_FitRow], "_Model"]:
+    """Leave out the rows without a solution at the start (noted); all of them is an error."""
+    bad = [fr for fr, ev in zip(rows, model.evaluate(t)) if ev is None]
+    if not bad:
+        return rows, model
+    if len(bad) == len(rows):
+        raise ConvergenceError(f"the model has no solution on any row of {log.path} at the starting point")
+    notes.append(f"{len(bad)} rows without a solution at the starting point were left out (lines "
+                 + ", ".join(str(fr.row.line) for fr in bad) + ")")
+    rows = [fr for fr in rows if fr not in bad]
+    return rows, _Model(model.act, log, rows, model.params, model.free_effect, model.gauge)
+
+
+class _Pass(NamedTuple):
+    """One reweighting pass: its score (−2 log L), the estimate, the weights there, and how it ended."""
+
+    score: float
+    t: np.ndarray
+    weights: tuple
+    success: bool
+    message: str
+    n_outer: int
+
+
+def _reweighted_passes(model: "_Model", rows: list[_FitRow], t: np.ndarray, bounds, max_outer: int,
+                       max_nfev: int, notes: list[str], say: Callable[[str], None]) -> _Pass:
+    """Least squares under fixed effective-variance weights, reweighted until the estimate settles.
+
+    Returns the settled pass, or else the pass with the highest likelihood (noted).
+    """
+    lo, hi = bounds
+    n_par = len(model.params)
+    params = model.params
 
     def weights_at(x):
         return _weights(rows, model.evaluate(x), model.gauge_spread(x) if _GAUGE_NODES else None)
@@ -665,10 +701,8 @@ def fit(
         r = _whitened(rows, model.evaluate(x), w, n_par)[0]
         return float(r @ r) + 2 * sum(float(np.sum(np.log(np.diag(L)))) for L in w[0])
 
-    success, message, n_outer = False, "", 0
     weights = weights_at(t)
-    passes: list[tuple[float, np.ndarray, tuple, bool, str]] = []  # (score, t, weights, success, message)
-    converged = False
+    passes: list[_Pass] = []
     for n_outer in range(1, max_outer + 1):
         w_pass = weights
 
@@ -685,27 +719,30 @@ def fit(
         moved = float(np.max(np.abs(sol.x - t) / sd))
         t = sol.x
         weights = weights_at(t)  # reweight at the new estimate (also the next pass's weights)
-        passes.append((score(t, weights), t.copy(), weights, bool(sol.success), str(sol.message)))
-        say(f"fit: pass {n_outer}: chi2 {2 * sol.cost:.6g}, score {passes[-1][0]:.6g}, "
+        passes.append(_Pass(score(t, weights), t.copy(), weights, bool(sol.success), str(sol.message), n_outer))
+        say(f"fit: pass {n_outer}: chi2 {2 * sol.cost:.6g}, score {passes[-1].score:.6g}, "
             + ", ".join(f"{p.name} = {p.value(float(x)):.6g}" for p, x in zip(params, t))
             + f" (moved {moved:.3g} σ)")
         if moved < _SETTLED:
-            converged = True
-            break
-        if len(passes) > 1 and passes[-1][0] > min(p[0] for p in passes[:-1]) + 1.0:
+            return passes[-1]
+        if len(passes) > 1 and passes[-1].score > min(p.score for p in passes[:-1]) + 1.0:
             break  # reweighting made the likelihood worse (the model may not fit): keep the best pass
         if 2 * sol.cost > _MISFIT * max(len(sol.fun) - n_par, 1):
             notes.append(f"reduced chi-square above {_MISFIT:g} after pass {n_outer}: the model clearly does not "
                          "fit, so the effective-variance weights were not refined further")
             break
-    if converged:
-        _, t, weights, success, message = passes[-1]
-    else:
-        _, t, weights, success, message = min(passes, key=lambda p: p[0])
-        notes.append(f"the effective-variance weights did not settle in {n_outer} passes (the model may not "
-                     "fit the data); the pass with the highest likelihood is reported")
+    notes.append(f"the effective-variance weights did not settle in {len(passes)} passes (the model may not "
+                 "fit the data); the pass with the highest likelihood is reported")
+    best = min(passes, key=lambda p: p.score)
+    return best._replace(n_outer=len(passes))
 
-    # intervals at the optimum, with the weights taken there
+
+def _result_at(model: "_Model", rows: list[_FitRow], best: _Pass, bounds, log: ExperimentLog, sigmas: Sigmas,
+               notes: list[str]) -> FitResult:
+    """Intervals, scores and predictions at the optimum, with the weights taken there."""
+    params, t, weights = model.params, best.t, best.weights
+    lo, hi = bounds
+    n_par = len(params)
     evals = model.evaluate(t)
     chol = weights[0]
     r, J = _whitened(rows, evals, weights, n_par)
@@ -739,20 +776,17 @@ def fit(
             notes.append(f"{p.name} is at its bound ({p.value(float(x)):.6g}); its interval is not meaningful")
     fitted = model.actuator(t)
     logdet = 2 * sum(float(np.sum(np.log(np.diag(L)))) for L in chol) + n_data * math.log(2 * math.pi)
-
     residuals = _residuals(rows, evals, weights)
     blocks = tuple((fr.sweep, len(fr.kinds), 2 * float(np.sum(np.log(np.diag(L)))) + len(fr.kinds) * math.log(2 * math.pi))
                    for fr, L in zip(rows, chol))
     preds = tuple(predict_log(fitted, log))
-    elapsed = time.perf_counter() - t0
-    say(f"fit: done in {elapsed:.1f} s ({model.nfev} model evaluations)")
     return FitResult(
         names=names, values=values, stderr=dict(zip(names, map(float, sd))),
         ci95={n: (values[n] - z * s, values[n] + z * s) for n, s in zip(names, map(float, sd))},
         covariance=cov, correlation=corr, chi2=chi2, dof=dof, reduced_chi2=red, p_value=p_value,
         inflation=inflation, neg2_log_likelihood=chi2 + logdet, n_data=n_data, n_rows=len(rows),
-        residuals=tuple(residuals), actuator=fitted, predictions=preds, free_effect=free_effect,
-        success=success, message=message, nfev=model.nfev, n_outer=n_outer, elapsed=elapsed,
+        residuals=tuple(residuals), actuator=fitted, predictions=preds, free_effect=model.free_effect,
+        success=best.success, message=best.message, nfev=model.nfev, n_outer=best.n_outer, elapsed=0.0,
         sigmas=sigmas, notes=tuple(notes), whitened=r, whitened_jacobian=J, blocks=blocks,
     )
 

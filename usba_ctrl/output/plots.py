@@ -11,8 +11,6 @@ touches no matplotlib cache.
   ``identify --plot`` writes; :func:`save_figure` writes one atomically.
 - :func:`residuals_figure`, :func:`tip_paths_figure` — what ``discover`` shows: residuals against
   pressure per sweep before and after, and tip paths measured, base and augmented.
-- :func:`comparison_endpoints_figure`, :func:`comparison_forces_figure` — what ``compare``
-  shows (paper Figs. 13 and 18): every model's end points and contact forces against the log.
 """
 
 from __future__ import annotations
@@ -30,9 +28,8 @@ if TYPE_CHECKING:  # pragma: no cover
     from matplotlib.figure import Figure
 
     from ..experiments.discover import Discovery
-    from ..experiments.logs import ExperimentLog, Sweep
+    from ..experiments.logs import ExperimentLog
     from ..experiments.predict import RowPrediction
-    from ..tasks.compare import ComparisonResult
 
 
 def new_figure(ncols: int = 1, nrows: int = 1, size: tuple[float, float] | None = None) -> tuple["Figure", list["Axes"]]:
@@ -49,7 +46,7 @@ def save_figure(fig: "Figure", path: str | os.PathLike[str], dpi: int = 120) -> 
     return write_atomically(path, lambda tmp: fig.savefig(tmp, dpi=dpi, format="png"))
 
 
-def _finish_axes(ax: "Axes", xlabel: str, ylabel: str, title: str | None = None, *,
+def finish_axes(ax: "Axes", xlabel: str, ylabel: str, title: str | None = None, *,
                  legend_size: str | float | None = None, title_size: float | None = None) -> None:
     """Labels, optional title, the light grid and the legend every figure here uses."""
     ax.set_xlabel(xlabel)
@@ -67,7 +64,7 @@ def fit_line_axes(ax: "Axes", x: np.ndarray, y: np.ndarray, lines: Sequence[tupl
     xs = np.linspace(0.0, float(np.max(x)) if np.size(x) else 1.0, 50)
     for k, (label, slope) in enumerate(lines):
         ax.plot(xs, slope * xs, ("-", "--", ":", "-.")[k % 4], label=label)
-    _finish_axes(ax, xlabel, ylabel, title)
+    finish_axes(ax, xlabel, ylabel, title)
 
 
 def endpoints_axes(ax: "Axes", groups: Sequence[tuple[str, np.ndarray, np.ndarray]], title: str | None = None) -> None:
@@ -79,7 +76,7 @@ def endpoints_axes(ax: "Axes", groups: Sequence[tuple[str, np.ndarray, np.ndarra
         if len(model):
             ax.plot(model[:, 0], model[:, 1], "x-", color=color, lw=0.8, label=f"{label} model")
     ax.set_aspect("equal", adjustable="datalim")
-    _finish_axes(ax, "x [mm]", "y [mm]", title, legend_size="small")
+    finish_axes(ax, "x [mm]", "y [mm]", title, legend_size="small")
 
 
 def series_axes(ax: "Axes", groups: Sequence[tuple[str, np.ndarray, np.ndarray, np.ndarray]],
@@ -89,7 +86,7 @@ def series_axes(ax: "Axes", groups: Sequence[tuple[str, np.ndarray, np.ndarray, 
         color = f"C{k % 10}"
         ax.plot(x, meas, "o", color=color, mfc="none", label=f"{label} measured")
         ax.plot(x, model, "-", color=color, label=f"{label} model")
-    _finish_axes(ax, xlabel, ylabel, title, legend_size="small")
+    finish_axes(ax, xlabel, ylabel, title, legend_size="small")
 
 
 def identification_figure(p_kpa: np.ndarray, curvature: np.ndarray, strain: np.ndarray,
@@ -164,7 +161,7 @@ def residuals_figure(d: "Discovery", log: "ExperimentLog") -> "Figure":
                 ax.plot([r.pressure / 1e3 for r in res], [r.normalized for r in res], "o", ms=3.5,
                         color=f"C{k % 10}", label=label)
         ax.axhspan(-2, 2, color="0.85", zorder=0, label="±2σ (noise)")
-        _finish_axes(ax, "pressure [kPa]", "residual / effective σ", f"{title}: χ² = {fit.chi2:.4g} on {fit.dof} dof",
+        finish_axes(ax, "pressure [kPa]", "residual / effective σ", f"{title}: χ² = {fit.chi2:.4g} on {fit.dof} dof",
                      legend_size="x-small")
     return fig
 
@@ -187,91 +184,7 @@ def tip_paths_figure(log: "ExperimentLog", models: Sequence[tuple[str, Sequence[
                             for r in rows if by_index[r.index].ok]).reshape(-1, 2)
             ax.plot(pts[:, 0], pts[:, 1], styles[j % 4], color=color, lw=1.2, label=f"{sweep.label} {name}")
     ax.set_aspect("equal", adjustable="datalim")
-    _finish_axes(ax, "x [mm]", "y [mm]", legend_size="x-small")
+    finish_axes(ax, "x [mm]", "y [mm]", legend_size="x-small")
     ax.set_title("tip paths: measured and models")
     return fig
 
-
-# ---------------------------------------------------------------- compare (paper Figs. 13 and 18)
-
-_MODEL_COLOURS = {"proposed": "#d62728", "pcc": "#2ca02c", "cbt": "#9467bd", "measured": "black"}
-_LINESTYLES = ("-", "--", ":", "-.")
-_LETTERS = "abcdefghijklmnopqrstuvwxyz"
-
-
-def _model_label(result: "ComparisonResult", name: str) -> str:
-    if name == "proposed" and result.proposed_effects:
-        return "proposed + " + " + ".join(result.proposed_effects)
-    return name
-
-
-def _comparison_axes(n_panels: int) -> tuple["Figure", list["Axes"]]:
-    ncols = min(n_panels, 3)
-    nrows = -(-n_panels // ncols)
-    fig, axes = new_figure(ncols, nrows, size=(4.6 * ncols, 4.0 * nrows))
-    for ax in axes[n_panels:]:
-        ax.set_visible(False)
-    return fig, axes[:n_panels]
-
-
-def _endpoint_sweeps(result: "ComparisonResult") -> list[tuple[str, "Sweep"]]:
-    """The free sweeps with a measured tip: the loaded ones (all free ones if none is loaded)."""
-    free = [(label, sw) for label, sw in result.sweeps() if sw.test == "free" and any(r.has_tip for r in sw.rows)]
-    loaded = [(label, sw) for label, sw in free if sw.rows[0].load > 0 or sw.rows[0].gravity_dir is not None]
-    return loaded or free
-
-
-def comparison_endpoints_figure(result: "ComparisonResult") -> "Figure | None":
-    """Fig. 13: each model's end points against the measured ones per free loaded sweep, and the
-    tip error against pressure; ``None`` without such sweeps."""
-    from ..experiments.predict import tip_distances
-
-    sweeps = _endpoint_sweeps(result)
-    if not sweeps:
-        return None
-    fig, axes = _comparison_axes(len(sweeps) + 1)
-    for k, (label, sw) in enumerate(sweeps):
-        ax = axes[k]
-        rows = [r for r in sw.rows if r.has_tip]
-        ax.plot([r.tip_x * 1e3 for r in rows], [r.tip_y * 1e3 for r in rows], "o",
-                color=_MODEL_COLOURS["measured"], mfc="none", label="measured")
-        for name, m in result.models.items():
-            preds = [m.predictions[r.index] for r in sw.rows]
-            xy = np.array([(p.result.tip_x * 1e3, p.result.tip_y * 1e3) if p.ok else (np.nan, np.nan)
-                           for p in preds], dtype=float).reshape(-1, 2)
-            ax.plot(xy[:, 0], xy[:, 1], ".-", color=_MODEL_COLOURS.get(name), label=_model_label(result, name))
-        ax.set_aspect("equal", adjustable="datalim")
-        _finish_axes(ax, "tip x [mm]", "tip y [mm]", f"({_LETTERS[k % 26]}) {label}", legend_size=8, title_size=9)
-    ax = axes[-1]
-    for j, (label, sw) in enumerate(sweeps):
-        rows = [r for r in sw.rows if r.has_tip]
-        short = f"{sw.rows[0].load:.4g} N" if sw.rows[0].load > 0 else label
-        for name, m in result.models.items():
-            d = tip_distances([m.predictions[r.index] for r in rows]) * 1e3
-            ax.plot([r.pressure / 1e3 for r in rows], d, marker=".", ls=_LINESTYLES[j % len(_LINESTYLES)],
-                    color=_MODEL_COLOURS.get(name), label=f"{_model_label(result, name)} — {short}")
-    _finish_axes(ax, "logged pressure [kPa]", "tip error [mm]", f"({_LETTERS[len(sweeps) % 26]}) tip error",
-                 legend_size=6, title_size=9)
-    return fig
-
-
-def comparison_forces_figure(result: "ComparisonResult") -> "Figure | None":
-    """Fig. 18: contact force against pressure per model and measured, a panel per contact sweep
-    (a model off the plane is drawn at 0 N, as it is scored); ``None`` without contact rows."""
-    sweeps = [(label, sw) for label, sw in result.sweeps()
-              if sw.test == "contact" and any(r.force is not None for r in sw.rows)]
-    if not sweeps:
-        return None
-    fig, axes = _comparison_axes(len(sweeps))
-    for k, (label, sw) in enumerate(sweeps):
-        ax = axes[k]
-        rows = [r for r in sw.rows if r.force is not None]
-        p_kpa = np.array([r.pressure / 1e3 for r in rows])
-        ax.plot(p_kpa, [r.force for r in rows], "o", color=_MODEL_COLOURS["measured"], mfc="none", label="measured")
-        for name, m in result.models.items():
-            preds = [m.predictions[r.index] for r in rows]
-            f = np.array([p.result.force if p.ok and p.result.force is not None else 0.0 for p in preds])
-            ax.plot(p_kpa, f, ".-", color=_MODEL_COLOURS.get(name), label=_model_label(result, name))
-        _finish_axes(ax, "logged pressure [kPa]", "contact force [N]", f"({_LETTERS[k % 26]}) {label}",
-                     legend_size=8, title_size=9)
-    return fig

@@ -32,16 +32,14 @@ Error measures (those of :mod:`usba_ctrl.experiments.predict`, DESIGN §6), per 
 - angle error: mean ``|model − measured|`` contact angle over the contact rows where the model is
   in contact and the angle was measured.
 
-The markdown report is here; the figures (like the paper's Figs. 13 and 18) are
-:func:`usba_ctrl.output.plots.comparison_endpoints_figure` and :func:`~usba_ctrl.output.plots.comparison_forces_figure`.
+The tables, the markdown report, the figures (like the paper's Figs. 13 and 18) and the
+recording are in :mod:`usba_ctrl.tasks.compare_report`.
 """
 
 from __future__ import annotations
 
 import math
-import os
 from dataclasses import dataclass, field, replace
-from pathlib import Path
 from types import MappingProxyType
 from typing import TYPE_CHECKING, Any, Callable, Mapping, Sequence
 
@@ -54,8 +52,6 @@ from ..experiments.predict import RowPrediction, angle_error, force_error, tip_e
 from ..model.actuator import Actuator
 from ..model.effects import to_public
 from ..model.equilibrium import Condition, Equilibrium
-from ..output.atomic import write_text_atomic
-from ..output.plots import save_figure
 from ..solvers.solve import solve_sweep
 from .baselines import BaselineResult, cbt, pcc
 
@@ -72,13 +68,7 @@ __all__ = [
     "fit_model_stiffness",
     "identify_model_stiffness",
     "compare_models",
-    "lowest",
-    "effects_note",
     "sweep_labels",
-    "format_table",
-    "report_markdown",
-    "write_report",
-    "write_comparison_recording",
 ]
 
 MODELS: tuple[str, ...] = ("proposed", "pcc", "cbt")
@@ -589,228 +579,3 @@ def _discover(act: Actuator, log: ExperimentLog, say: Callable[[str], None]) -> 
 # text
 # --------------------------------------------------------------------------------------------
 
-
-def _fmt(v: float, spec: str) -> str:
-    return format(v, spec) if math.isfinite(v) else "–"
-
-
-def _sweep_rows(result: ComparisonResult) -> list[tuple[str, str, str, list[str]]]:
-    """(sweep label, quantity, rows, one cell per model) for the per-sweep table."""
-    out = []
-    names = list(result.models)
-    for label, sw in result.sweeps():
-        errs = [result.models[n].sweeps[label] for n in names]
-        if sw.test == "free":
-            if errs[0].tip_rows:
-                out.append((label, "tip error [mm]", str(errs[0].tip_rows),
-                            [_fmt(e.tip_error * 1e3, ".2f") + (f" ({e.failed_rows} failed)" if e.failed_rows else "") for e in errs]))
-        else:
-            if errs[0].force_rows:
-                out.append((label, "force error [N]", str(errs[0].force_rows),
-                            [_fmt(e.force_error, ".4f") + (f" ({e.no_contact_rows} off)" if e.no_contact_rows else "")
-                             + (f" ({e.failed_rows} failed)" if e.failed_rows else "") for e in errs]))
-            if any(e.angle_rows for e in errs):
-                out.append((label, "angle error [deg]", "/".join(str(e.angle_rows) for e in errs),
-                            [_fmt(math.degrees(e.angle_error), ".2f") for e in errs]))
-    return out
-
-
-def format_table(result: ComparisonResult) -> str:
-    """The human-readable tables of ``compare``: one line per model, then one per sweep."""
-    lines = [f"{'model':<9} {'EI N·m²':>9} {'EA N':>9} {'tip err mm':>11} {'force err N':>12} "
-             f"{'angle err deg':>14} {'no contact':>11} {'failed':>7}"]
-    for name, m in result.models.items():
-        o = m.overall
-        ea = f"{m.ea:9.4g}" + ("*" if "ea" in m.fit.at_bound else "")
-        ei = f"{m.ei:9.4g}" + ("*" if "ei" in m.fit.at_bound else "")
-        lines.append(f"{name:<9} {ei:>9} {ea:>9} {_fmt(o.tip_error * 1e3, '11.2f')} "
-                     f"{_fmt(o.force_error, '12.4f')} {_fmt(math.degrees(o.angle_error), '14.2f')} "
-                     f"{o.no_contact_rows:>5}/{o.force_rows:<5} {o.failed_rows:>7}")
-    rows = _sweep_rows(result)
-    if rows:
-        names = list(result.models)
-        w = max(len(r[0]) for r in rows)
-        cw = max([14] + [len(c) for r in rows for c in r[3]])
-        lines.append("")
-        lines.append(f"{'sweep':<{w}}  {'quantity':<17} {'rows':>8}  " + "  ".join(f"{n:>{cw}}" for n in names))
-        for label, q, n, cells in rows:
-            lines.append(f"{label:<{w}}  {q:<17} {n:>8}  " + "  ".join(f"{c:>{cw}}" for c in cells))
-    notes = _notes(result)
-    if notes:
-        lines.append("")
-        lines.extend(notes)
-    return "\n".join(lines)
-
-
-def lowest(result: ComparisonResult, measure: str) -> str | None:
-    """The model with the lowest ``measure`` (``"tip_error"``, ``"force_error"``, ``"angle_error"``), or
-    ``None`` if no model has a finite value."""
-    finite = [(getattr(m, measure), n) for n, m in result.models.items() if math.isfinite(getattr(m, measure))]
-    return min(finite)[1] if finite else None
-
-
-def _ranking(result: ComparisonResult) -> str:
-    parts = []
-    for measure, text in (("tip_error", "tip error"), ("force_error", "force error"), ("angle_error", "angle error")):
-        best = lowest(result, measure)
-        if best is not None:
-            parts.append(f"{text}: {best}")
-    return "lowest " + ", ".join(parts) if parts else ""
-
-
-def effects_note(result: ComparisonResult) -> str:
-    """One line on the physics the proposed model carries beyond the paper's base model."""
-    if "proposed" not in result.models:
-        return ""
-    if not result.proposed_effects:
-        d = result.discovery
-        return ("proposed: the base model (the discrepancy workflow names no missing effect on this log)"
-                if d is not None else "proposed: the base model (no effect; discovery not run)")
-    parts = ", ".join(f"{n} ({', '.join(f'{k} = {v:.4g}' for k, v in to_public(n, dict(p)).items())})"
-                      for n, p in result.proposed_effects.items())
-    where = "named by the discrepancy workflow on this log" if result.effects_source == "discover" else "given with the actuator"
-    return f"proposed: base model + {parts}, {where}"
-
-
-def _notes(result: ComparisonResult) -> list[str]:
-    ranking, effects = _ranking(result), effects_note(result)
-    notes = [ranking] if len(result.models) > 1 and ranking else []
-    if effects:
-        notes.append(effects)
-    for name, m in result.models.items():
-        if m.fit.at_bound:
-            which = " and ".join(p.upper() for p in m.fit.at_bound)
-            notes.append(f"* {name}: {which} ended on the bound of the search: the model cannot fit the "
-                         "zero-load sweep with a finite value there")
-        if not m.fit.success:
-            notes.append(f"{name}: the stiffness fit did not converge ({m.fit.message})")
-        o = m.overall
-        if o.no_contact_rows:
-            notes.append(f"{name}: the tip does not reach the plane at {o.no_contact_rows} of {o.force_rows} "
-                         "contact rows; they count a force of 0 N")
-        if o.failed_rows:
-            notes.append(f"{name}: no solution at {o.failed_rows} row(s), left out of the tip and angle errors"
-                         " (a contact row among them counts force 0 N)")
-    return notes
-
-
-PAPER_TIP_ERRORS_MM = {"50 g": {"cbt": 116.2, "pcc": 63.5, "proposed": 21.4},
-                       "100 g": {"cbt": 94.0, "pcc": 82.8, "proposed": 22.1}}
-"""Mean end-point errors the paper reports (§6.2; its own bench, for reference only)."""
-
-
-def report_markdown(result: ComparisonResult, figures: Sequence[str] = ()) -> str:
-    """The markdown report (``compare.md``): definitions, the tables, the figures."""
-    names = list(result.models)
-    out = [
-        "# Proposed model vs CBT and PCC",
-        "",
-        f"Log: `{result.log.path}` ({len(result.log)} rows, {len(result.sweep_labels)} sweeps). "
-        f"Each model identifies its own EI and EA on the {result.identification_rows} zero-load rows in a horizontal "
-        "plane by weighted least squares (tip x, y, length: σ = 1 mm; bend angle: σ = 0.5°), then runs at the "
-        "logged pressures." + (" The proposed model also carries the effect named by the discrepancy workflow, at "
-                               "the value it fits on this whole log (in-sample)." if result.effects_source == "discover"
-                               else ""),
-        "",
-        "Tip error: mean distance between measured and model tip over the free rows with a measured tip. "
-        "Force error: mean |model − measured| force over the contact rows with a measured force; a model "
-        "whose tip does not reach the plane counts 0 N there. Angle error: mean |model − measured| contact "
-        "angle over the rows where the model is in contact.",
-        "",
-        "| model | EI [N·m²] | EA [N] | tip error [mm] | force error [N] | angle error [deg] | rows off the plane | failed rows |",
-        "|---|---:|---:|---:|---:|---:|---:|---:|",
-    ]
-    for name, m in result.models.items():
-        o = m.overall
-        ei = f"{m.ei:.4g}" + (" (bound)" if "ei" in m.fit.at_bound else "")
-        ea = f"{m.ea:.4g}" + (" (bound)" if "ea" in m.fit.at_bound else "")
-        out.append(f"| {name} | {ei} | {ea} | {_fmt(o.tip_error * 1e3, '.2f')} | {_fmt(o.force_error, '.4f')} | "
-                   f"{_fmt(math.degrees(o.angle_error), '.2f')} | {o.no_contact_rows}/{o.force_rows} | {o.failed_rows} |")
-    rows = _sweep_rows(result)
-    if rows:
-        out += ["", "## Per sweep", "", "| sweep | quantity | rows | " + " | ".join(names) + " |",
-                "|---|---|---:|" + "---:|" * len(names)]
-        out += [f"| {label} | {q} | {n} | " + " | ".join(cells) + " |" for label, q, n, cells in rows]
-    notes = _notes(result)
-    if notes:
-        out += ["", "## Notes", ""] + [f"- {n.removeprefix('* ')}" for n in notes]
-    if figures:
-        out += ["", "## Figures", ""] + [f"![{Path(f).stem}]({Path(f).name})" for f in figures]
-    out += ["", "For reference, the paper (§6.2, its own bench) reports mean end-point errors of "
-            "CBT 116.2 mm and PCC 63.5 mm (50 g), CBT 94 mm and PCC 82.8 mm (100 g), and 21.4 mm / 22.1 mm "
-            "for its model.", ""]
-    return "\n".join(out)
-
-
-def write_report(result: ComparisonResult, directory: str | os.PathLike[str]) -> list[Path]:
-    """Write ``fig13_endpoints.png``, ``fig18_forces.png`` (where the log has such sweeps) and
-    ``compare.md`` into ``directory`` (created if needed), each atomically. Returns the paths."""
-    d = Path(directory)
-    if d.exists() and not d.is_dir():
-        raise UsageError(f"{d}: exists and is not a directory")
-    d.mkdir(parents=True, exist_ok=True)
-    written: list[Path] = []
-    from ..output.plots import comparison_endpoints_figure, comparison_forces_figure
-
-    for fname, make in (("fig13_endpoints.png", comparison_endpoints_figure),
-                        ("fig18_forces.png", comparison_forces_figure)):
-        fig = make(result)
-        if fig is not None:
-            written.append(save_figure(fig, d / fname))
-    md = d / "compare.md"
-    write_text_atomic(md, report_markdown(result, [p.name for p in written]))
-    written.append(md)
-    return written
-
-
-# --------------------------------------------------------------------------------------------
-# recording
-# --------------------------------------------------------------------------------------------
-
-
-def write_comparison_recording(result: ComparisonResult, path: str | os.PathLike[str], run: str = "compare") -> Path:
-    """A rerun recording of every model's shapes side by side (``/<run>/<model>/...``), with the
-    measured values and the contact planes: one ``CurveSet`` per (model, sweep)."""
-    from ..output.recording import (
-        CurveSet,
-        MeasuredSet,
-        actuator_properties,
-        curves_from_equilibria,
-        measured_from_rows,
-        sweep_conditions,
-        write_recording,
-    )
-
-    curves: list[CurveSet] = []
-    measured: list[MeasuredSet] = []
-    planes: dict[str, float] = {}
-    sweeps: dict[str, dict[str, Any]] = {}
-    for label, sw in result.sweeps():
-        rows = list(sw.rows)
-        sweeps[label] = sweep_conditions(rows[0].condition(), test=sw.test)
-        if rows[0].contact_dy is not None:
-            planes[label] = rows[0].contact_dy
-        m = measured_from_rows(label, rows)
-        if np.any(np.isfinite(m.tips)) or m.scalars:
-            measured.append(m)
-        for name, mc in result.models.items():
-            preds = [mc.predictions[r.index] for r in rows]
-            tip_err = [math.hypot(p.result.tip_x - r.tip_x, p.result.tip_y - r.tip_y) * 1e3
-                       if p.ok and r.test == "free" and r.has_tip else math.nan for p, r in zip(preds, rows)]
-            force_err = [abs((p.result.force if p.ok and p.result.force is not None else 0.0) - r.force)
-                         if r.test == "contact" and r.force is not None else math.nan for p, r in zip(preds, rows)]
-            extra = {n: np.array(v) for n, v in (("tip_error_mm", tip_err), ("force_error_n", force_err))
-                     if np.any(np.isfinite(v))}
-            curves.append(curves_from_equilibria(name, label, [p.result for p in preds], rows=[r.index for r in rows],
-                                                 pressure_pa=[r.pressure for r in rows], scalars=extra))
-    props: dict[str, Any] = {"command": "compare", "log": str(result.log.path)}
-    props.update({k: v for k, v in actuator_properties(result.actuator).items() if k not in ("ei_nm2", "ea_n")})
-    if result.proposed_effects:
-        props["proposed_effects"] = effects_note(result)
-    for name, mc in result.models.items():
-        props[f"{name}_ei_nm2"] = mc.ei
-        props[f"{name}_ea_n"] = mc.ea
-        for key, v in (("tip_error_mm", mc.tip_error * 1e3), ("force_error_n", mc.force_error)):
-            if math.isfinite(v):
-                props[f"{name}_{key}"] = v
-    return write_recording(path, run, curves, measured, planes, sweeps=sweeps, properties=props)
