@@ -1,4 +1,4 @@
-"""Tests of the CBT and PCC baselines (usba_ctrl.baselines).
+"""Tests of the CBT and PCC baselines (usba_ctrl.tasks.baselines).
 
 References the code was not derived from: the textbook cantilever values (Gere, *Mechanics of
 Materials*: end load ``F L³/(3EI)``, ``F L²/(2EI)``, mid-span ``5 F L³/(48EI)``), the closed-form

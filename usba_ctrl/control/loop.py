@@ -3,7 +3,7 @@
 One loop per *task*: the tip height of a free actuator (optionally holding a load,
 :class:`TipHeight`) or the grip force on a contact plane (:class:`GripForce`). Data flow::
 
-    target r ──► inverse model (usba_ctrl.inverse) ──► u_ff ────────┐
+    target r ──► inverse model (usba_ctrl.tasks.inverse) ──► u_ff ────────┐
        │                                                            ▼
        └──►(+)── e ──► C(s) (PI/PID) ── u_fb ──────────────────────(+)── u_cmd ─► [0, p_max] ─► u
             ▲ −                                                                                │
