@@ -239,3 +239,38 @@ def test_a_load_past_the_buckling_load_buckles_at_zero_pressure(w, load):
     h = 1e-6 * max(1.0, abs(mu0))
     kw = dict(p=5e3, fx=fx, fy=fy, qy=-w, **GEOM)
     assert shoot(mu0 + h, 0.0, **kw).y[3, -1] - shoot(mu0 - h, 0.0, **kw).y[3, -1] > 0
+
+
+def test_a_failed_elliptic_refinement_does_not_stale_the_next_row(monkeypatch):
+    """Up past the 1.5 N weight's snap (12.5–13 kPa) and back to 12.5 kPa: the last row is on the
+    snapped branch only if it starts from the 13 kPa state. When the elliptic refinement of the
+    13 kPa row fails, the next row must still start from that row's rod state, not from 12 kPa."""
+    from usba_ctrl.errors import ConvergenceError
+    from usba_ctrl.model import elliptic
+    from usba_ctrl.solvers.continuation import loading_path
+    from usba_ctrl.solvers.solve import solve_condition, solve_sweep
+
+    conds = [Condition(12e3, 1.5), Condition(13e3, 1.5), Condition(12.5e3, 1.5)]
+    refine = elliptic.refine_elliptic
+
+    def failing(act, cond, eq):
+        if cond.pressure == 13e3:
+            raise ConvergenceError("refinement failed (test)")
+        return refine(act, cond, eq)
+
+    monkeypatch.setattr(elliptic, "refine_elliptic", failing)
+    res = solve_sweep(ACT, conds, method="elliptic")
+    assert isinstance(res[1], ConvergenceError)
+    monkeypatch.setattr(elliptic, "refine_elliptic", refine)
+    # the reference: a fresh elliptic solve of the last row, started from the 13 kPa rod state
+    fresh = solve_condition(ACT, conds[2], method="elliptic", start=loading_path(ACT, conds[1]))
+    assert math.degrees(fresh.tip_angle) > 180  # the snapped branch, not the one 12 kPa was on
+    last = res[2]
+    assert last.method == "elliptic"
+    assert last.tip_angle == pytest.approx(fresh.tip_angle, abs=1e-9)
+    assert math.hypot(last.tip_x - fresh.tip_x, last.tip_y - fresh.tip_y) < 1e-9
+    # and the same state as the sweep without the failure; independent shooting confirms it
+    assert solve_sweep(ACT, conds, method="elliptic")[2].tip_angle == pytest.approx(last.tip_angle, abs=1e-9)
+    rod_last = solve_sweep(ACT, conds)[2]
+    ref, _ = free_state(rod_last.unknowns[0], p=12.5e3, fy=-1.5, **GEOM)
+    assert math.hypot(last.tip_x - ref["x"], last.tip_y - ref["y"]) < 1e-6

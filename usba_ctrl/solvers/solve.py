@@ -72,7 +72,8 @@ def solve_sweep(act: Actuator, conds: Sequence[Condition], *, method: str = "rod
 
     A row without a solution yields its exception (:class:`NoSolutionError`,
     :class:`ConvergenceError`) in place of an :class:`Equilibrium`; the next row then continues
-    from the last state that existed. With ``method="elliptic"``, a row the elliptic form cannot
+    from the last state that existed. A row whose elliptic refinement fails yields that error,
+    but its rod state exists and the next row starts from it. With ``method="elliptic"``, a row the elliptic form cannot
     represent (in-plane self-weight, a compliant clamp) yields a :class:`UsageError` saying so,
     while the loading path goes on underneath on the rod.
     """
@@ -89,18 +90,26 @@ def solve_sweep(act: Actuator, conds: Sequence[Condition], *, method: str = "rod
         try:
             # a contact row whose tip is still free continues in free mode until it touches
             new = loading_path(act, cond, state)
-            eq = equilibrium_from_state(act, cond, new)
-            if method == "elliptic" and unsupported is None:
-                from ..model.elliptic import refine_elliptic
-
-                eq = refine_elliptic(act, cond, eq)
-            state = new
-            results.append(eq if unsupported is None else unsupported)
         except NoSolutionError as exc:
             results.append(exc)
             state = _free_state_at(act, cond, state)
+            continue
         except ConvergenceError as exc:
-            results.append(exc)
+            results.append(exc)  # the next row follows the last state that existed to its own pressure
+            continue
+        # the rod state is this row's state on the loading path, whether or not the elliptic
+        # refinement below converges: the next row starts from it
+        state = new
+        eq = equilibrium_from_state(act, cond, new)
+        if method == "elliptic" and unsupported is None:
+            from ..model.elliptic import refine_elliptic
+
+            try:
+                eq = refine_elliptic(act, cond, eq)
+            except (NoSolutionError, ConvergenceError) as exc:
+                results.append(exc)
+                continue
+        results.append(eq if unsupported is None else unsupported)
     return results
 
 
