@@ -274,3 +274,61 @@ def test_a_failed_elliptic_refinement_does_not_stale_the_next_row(monkeypatch):
     rod_last = solve_sweep(ACT, conds)[2]
     ref, _ = free_state(rod_last.unknowns[0], p=12.5e3, fy=-1.5, **GEOM)
     assert math.hypot(last.tip_x - ref["x"], last.tip_y - ref["y"]) < 1e-6
+
+
+def _newton_failing_in_the_event_search(monkeypatch, fail_calls):
+    """Make the rod Newton fail on the first ``fail_calls`` pre-event-mode solves made while a
+    contact event is being located (``_switch`` on the stack); record where contact starts."""
+    import sys
+
+    from usba_ctrl.solvers import continuation
+
+    newton, follow = continuation.newton, continuation.follow
+    failed, starts = [0], []
+
+    def failing_newton(mode, u0, c):
+        f, locating = sys._getframe(1), False
+        while f is not None:
+            locating |= f.f_code.co_name == "_switch" and f.f_globals.get("__name__") == continuation.__name__
+            f = f.f_back
+        if locating and mode == "free" and failed[0] < fail_calls:
+            failed[0] += 1
+            return None
+        return newton(mode, u0, c)
+
+    def spying_follow(act, cond, state, target):
+        if state.mode == "contact":
+            starts.append(state)
+        return follow(act, cond, state, target)
+
+    monkeypatch.setattr(continuation, "newton", failing_newton)
+    monkeypatch.setattr(continuation, "follow", spying_follow)
+    return failed, starts
+
+
+@pytest.mark.parametrize("dy,F", [(0.04, 0.0), (0.08, 0.2)])
+def test_contact_onset_is_located_when_newton_fails_in_the_bisection(monkeypatch, dy, F):
+    """A Newton failure at a trial pressure of the event search must not make the state before
+    the event the onset: contact starts at the pressure where the free tip reaches the plane
+    (root of the free solves, scipy's brentq), with zero force."""
+    p_on = brentq(lambda P: solve(P, F).tip_y - dy, 0.5e3, 12e3, xtol=1e-9)
+    good = solve(p_on + 50.0, F, contact_dy=dy)
+    failed, starts = _newton_failing_in_the_event_search(monkeypatch, fail_calls=1)
+    eq = solve(p_on + 50.0, F, contact_dy=dy)
+    assert failed[0] == 1
+    onset = starts[0]
+    assert onset.pressure == pytest.approx(p_on, abs=1e-6)
+    assert abs(onset.u[1]) < 1e-9  # the force at the onset [N]
+    assert eq.force == pytest.approx(good.force, rel=1e-9)
+
+
+def test_contact_onset_that_cannot_be_located_is_an_error(monkeypatch):
+    """If Newton fails at every trial pressure of the event search, the solve fails loudly."""
+    from usba_ctrl.errors import ConvergenceError
+
+    dy, F = 0.04, 0.0
+    p_on = brentq(lambda P: solve(P, F).tip_y - dy, 0.5e3, 12e3, xtol=1e-9)
+    _, starts = _newton_failing_in_the_event_search(monkeypatch, fail_calls=10**9)
+    with pytest.raises(ConvergenceError, match="contact onset"):
+        solve(p_on + 50.0, F, contact_dy=dy)
+    assert not starts

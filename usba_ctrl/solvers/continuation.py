@@ -26,6 +26,8 @@ TOL_MU = 1e-13  # N·m
 TOL_Y = 1e-13  # m
 MIN_STEP = 10.0  # Pa: folds are located to 10 Pa (the paper's gauge reads to ±250 Pa)
 MAX_STEP = 1000.0  # Pa
+MAX_BISECTION = 60  # secant/bisection steps locating a contact event
+BRACKET_RETRIES = 6  # trial pressures, each nearer the solved end, before an event counts as not located
 
 
 @dataclass(frozen=True)
@@ -197,27 +199,43 @@ def _event(cond: Condition, a: PathState, b: PathState) -> str | None:
 
 
 def _switch(act: Actuator, cond: Condition, a: PathState, b: PathState, event: str) -> PathState:
-    """Locate the event between ``a`` and ``b`` by secant/bisection and carry on in the new mode."""
+    """Locate the event between ``a`` and ``b`` by secant/bisection and carry on in the new mode.
+
+    Where Newton fails at a trial pressure, nearer pressures on the solved side are tried; if the
+    event cannot be located to tolerance, :class:`ConvergenceError` is raised: the state before
+    the event is never taken for its onset.
+    """
     def g(s: PathState) -> float:
         return s.out[2] - cond.contact_dy if event == "touch" else s.u[1]
 
+    what = "contact onset" if event == "touch" else "lift-off"
     lo, hi = a, b
-    for _ in range(60):
+    onset: PathState | None = None
+    kept, kept_side = 0, ""
+    for _ in range(MAX_BISECTION):
         ga, gb = g(lo), g(hi)
-        p = hi.pressure - gb * (hi.pressure - lo.pressure) / (gb - ga) if gb != ga else 0.5 * (lo.pressure + hi.pressure)
+        # secant, but bisect once one end has stayed put twice (the other end creeping to the root)
+        p = hi.pressure - gb * (hi.pressure - lo.pressure) / (gb - ga) if gb != ga and kept < 2 else 0.5 * (lo.pressure + hi.pressure)
         if not min(lo.pressure, hi.pressure) < p < max(lo.pressure, hi.pressure):
             p = 0.5 * (lo.pressure + hi.pressure)
-        mid = newton(lo.mode, lo.u, _c(act, cond, p))
+        mid = _bracket_state(act, cond, lo, hi, p)
         if mid is None:
-            break
+            raise ConvergenceError(
+                f"could not locate the {what} between {lo.pressure / 1e3:.6g} and {hi.pressure / 1e3:.6g} kPa "
+                "(Newton fails inside the bracket)")
         if abs(g(mid)) < 1e-14 or abs(hi.pressure - lo.pressure) < 1e-9:
-            lo = mid
+            onset = mid
             break
-        if (g(mid) < 0) == (ga < 0):
+        side = "lo" if (g(mid) < 0) == (ga < 0) else "hi"
+        if side == "lo":
             lo = mid
         else:
             hi = mid
-    onset = lo
+        kept = kept + 1 if side == kept_side else 1
+        kept_side = side
+    if onset is None:
+        raise ConvergenceError(f"could not locate the {what} between {lo.pressure / 1e3:.6g} and "
+                               f"{hi.pressure / 1e3:.6g} kPa to tolerance")
     if event == "touch":
         start = (onset.u[0], 0.0)
         new = newton("contact", start, _c(act, cond, onset.pressure))
@@ -228,6 +246,28 @@ def _switch(act: Actuator, cond: Condition, a: PathState, b: PathState, event: s
     if new is None:
         raise ConvergenceError(f"could not switch to the {mode} state at {onset.pressure / 1e3:.4g} kPa")
     return follow(act, cond, new, b.pressure)
+
+
+def _bracket_state(act: Actuator, cond: Condition, lo: PathState, hi: PathState, p: float) -> PathState | None:
+    """The state in ``lo``'s mode at a pressure inside the bracket ``(lo, hi)``, on ``lo``'s branch.
+
+    Newton starts from ``lo`` and from the interpolation of the ends at ``p``; where both fail,
+    ``p`` moves towards ``lo`` (a quarter of the way left each time). ``None`` if nothing converges.
+    """
+    for _ in range(BRACKET_RETRIES):
+        t = (p - lo.pressure) / (hi.pressure - lo.pressure)
+        guesses = (lo.u, tuple(x + t * (y - x) for x, y in zip(lo.u, hi.u)))
+        for guess in guesses:
+            s = newton(lo.mode, guess, _c(act, cond, p))
+            if s is None:
+                continue
+            if lo.mode == "free" and s.jac <= 0 < lo.jac:
+                continue  # the unstable branch
+            if abs(s.out[3] - lo.out[3]) > abs(hi.out[3] - lo.out[3]) + 0.1:
+                continue  # another branch
+            return s
+        p = lo.pressure + 0.25 * (p - lo.pressure)
+    return None
 
 
 def snap(act: Actuator, cond: Condition, state: PathState, pressure: float, trend: float) -> PathState:
