@@ -377,3 +377,66 @@ def test_log_equilibria_one_solve(tmp_path: Path) -> None:
     np.testing.assert_array_equal(got.curve("rod", "steps").rows, [1])  # the missing state is left out
     assert got.curve("rod", "steps").pressure_pa.tolist() == [8e3]
     assert got.properties["command"] == "solve" and got.sweeps["steps"]["test"] == "free"
+
+
+class _FrozenClock:
+    """A stand-in for the ``time`` module whose clock stands still (every call: the same instant)."""
+
+    NS = 1_700_000_000_123_456_789
+
+    @staticmethod
+    def time_ns() -> int:
+        return _FrozenClock.NS
+
+    @staticmethod
+    def time() -> float:
+        return _FrozenClock.NS / 1e9
+
+    @staticmethod
+    def localtime(secs: float | None = None):
+        import time
+
+        return time.gmtime(_FrozenClock.NS // 10**9 if secs is None else secs)
+
+    @staticmethod
+    def strftime(fmt: str, t=None) -> str:
+        import time
+
+        return time.strftime(fmt, t if t is not None else _FrozenClock.localtime())
+
+
+def test_default_recording_names_never_collide(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    """Two runs in the same instant get two recordings: the second never overwrites the first."""
+    import argparse
+
+    from usba_ctrl.commands import common
+
+    monkeypatch.chdir(tmp_path)
+    monkeypatch.setattr(common, "time", _FrozenClock)
+    args = argparse.Namespace(record="")
+    first = common.log_path(args, "solve")
+    rec.write_recording(first, "solve", sweep_sets()[:1])
+    kept = first.read_bytes()
+    second = common.log_path(args, "solve")
+    third = common.log_path(args, "solve")
+    assert len({first, second, third}) == 3
+    assert all(p.parent == Path("logs") and p.name.startswith("solve-") and p.suffix == ".rrd"
+               for p in (first, second, third))
+    rec.write_recording(second, "solve", sweep_sets()[1:2])
+    assert first.read_bytes() == kept  # the first run's recording is untouched
+    assert [c.model for c in rec.read_recording(first).curves] == ["base"]
+    assert [c.model for c in rec.read_recording(second).curves] == ["pcc"]
+
+
+def test_default_recording_name_is_held_until_written(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    """The reserved name exists (empty) until written; an unused reservation is removed at exit."""
+    import argparse
+
+    from usba_ctrl.commands import common
+    from usba_ctrl.output import atomic
+
+    monkeypatch.chdir(tmp_path)
+    path = common.log_path(argparse.Namespace(record=""), "predict")
+    assert path.is_file() and path.stat().st_size == 0
+    atomic._remove_if_empty(path)  # what the exit hook does when the run wrote nothing
+    assert not path.exists()

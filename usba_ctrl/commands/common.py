@@ -59,11 +59,19 @@ def add_log_option(p: argparse.ArgumentParser, command: str) -> None:
 
 
 def log_path(args: argparse.Namespace, command: str) -> Path | None:
-    """The recording path asked for by ``--log``, or ``None``."""
+    """The recording path asked for by ``--log``, or ``None``.
+
+    The default name has microseconds and is created exclusively (a ``-1``, ``-2``, ... suffix if
+    taken), so no run overwrites another's recording.
+    """
     if args.record is None:
         return None
     if args.record == "":
-        return Path("logs") / f"{command}-{time.strftime('%Y%m%d-%H%M%S')}.rrd"
+        from ..output.atomic import create_new_file
+
+        ns = time.time_ns()
+        stamp = time.strftime("%Y%m%d-%H%M%S", time.localtime(ns // 1_000_000_000))
+        return create_new_file("logs", f"{command}-{stamp}-{ns // 1000 % 1_000_000:06d}", ".rrd")
     return Path(args.record)
 
 
