@@ -1,0 +1,105 @@
+"""Compiled CasADi functions (``usba_ctrl.compiled``): same numbers as the virtual machine, cached, optional."""
+
+from __future__ import annotations
+
+import subprocess
+import sys
+
+import casadi as ca
+import numpy as np
+import pytest
+
+from usba_ctrl import compiled as jit
+
+CALLS = {"n": 0}
+
+
+def small_factory(k: int) -> ca.Function:
+    """A small but non-trivial function (a few hundred SX nodes) with two outputs."""
+    CALLS["n"] += 1
+    x = ca.SX.sym("x", 3)
+    y = x
+    for _ in range(k):
+        y = ca.vertcat(ca.sin(y[0]) * y[1] + ca.exp(-y[2] ** 2), ca.cos(y[1]) - y[0] * y[2], ca.atan2(y[0], 1 + y[1] ** 2))
+    return ca.Function(f"small_{k}", [x], [y, ca.jacobian(y, x)], ["x"], ["y", "J"])
+
+
+@pytest.fixture
+def fresh(monkeypatch, tmp_path):
+    """A private, empty cache and a fresh in-process table of loaded functions."""
+    monkeypatch.setenv("XDG_CACHE_HOME", str(tmp_path / "cache"))
+    monkeypatch.delenv("USBA_CTRL_JIT", raising=False)
+    monkeypatch.setattr(jit, "_loaded", {})
+    monkeypatch.setattr(jit, "_said", set())
+    return tmp_path / "cache" / "usba-ctrl" / "jit"
+
+
+needs_cc = pytest.mark.skipif(jit.compiler() is None, reason="no C compiler on this machine")
+
+
+@needs_cc
+def test_compiled_matches_the_virtual_machine_to_round_off(fresh, capsys):
+    fn = small_factory(6)
+    c = jit.compiled(fn)
+    assert c is not fn and "compiling" in capsys.readouterr().err
+    rng = np.random.default_rng(3)
+    for x in rng.normal(size=(5, 3)):
+        for a, b in zip(fn(x), c(x)):
+            np.testing.assert_allclose(np.asarray(b), np.asarray(a), rtol=1e-13, atol=1e-14)
+    assert list(fresh.glob("small_6-*.so"))
+
+
+@needs_cc
+def test_numeric_loads_from_the_cache_without_building(fresh, capsys):
+    CALLS["n"] = 0
+    a = jit.numeric(small_factory, 4)
+    assert CALLS["n"] == 1
+    assert jit.numeric(small_factory, 4) is a  # same process: the table
+    jit._loaded.clear()
+    b = jit.numeric(small_factory, 4)  # as a new process would: the index on disk
+    assert CALLS["n"] == 1
+    x = np.array([0.3, -0.2, 0.9])
+    np.testing.assert_allclose(np.asarray(b(x)[0]), np.asarray(small_factory(4)(x)[0]), rtol=1e-13)
+    assert capsys.readouterr().err.count("compiling") == 1  # said once
+
+
+def test_jit_off_runs_the_virtual_machine(fresh, monkeypatch):
+    monkeypatch.setenv("USBA_CTRL_JIT", "0")
+    fn = small_factory(2)
+    assert jit.compiled(fn) is fn
+    assert not fresh.exists()
+
+
+def test_without_a_compiler_everything_works(fresh, monkeypatch, capsys):
+    monkeypatch.setenv("CC", "no-such-compiler-xyz")
+    assert jit.compiler() is None and not jit.jit_enabled()
+    f = jit.numeric(small_factory, 3)
+    x = np.array([0.1, 0.2, 0.3])
+    np.testing.assert_allclose(np.asarray(f(x)[0]), np.asarray(small_factory(3)(x)[0]), rtol=0, atol=0)
+    assert "no C compiler" in capsys.readouterr().err
+
+
+@needs_cc
+def test_a_failing_compiler_falls_back_with_one_line(fresh, monkeypatch, capsys):
+    monkeypatch.setenv("CC", f"{sys.executable} -c 'import sys; sys.exit(1)'")
+    fn = small_factory(2)
+    assert jit.compiled(fn) is fn
+    failed = [line for line in capsys.readouterr().err.splitlines() if "failed" in line]
+    assert len(failed) == 1 and "virtual machine" in failed[0]
+    assert jit.compiled(small_factory(3)) is not None  # a second failure is not repeated
+    assert not [line for line in capsys.readouterr().err.splitlines() if "failed" in line]
+
+
+@needs_cc
+def test_concurrent_processes_share_one_library(fresh, tmp_path):
+    """Two processes compiling the same function at once both succeed and leave one library."""
+    code = ("import sys; sys.path.insert(0, %r); import test_compiled as t; from usba_ctrl import compiled as j; "
+            "import numpy as np; f = j.numeric(t.small_factory, 5); print(float(f(np.ones(3))[0][0]))") % str(
+        __import__("pathlib").Path(__file__).parent)
+    env = {**__import__("os").environ, "XDG_CACHE_HOME": str(tmp_path / "cache")}
+    procs = [subprocess.Popen([sys.executable, "-c", code], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=env)
+             for _ in range(2)]
+    outs = [p.communicate(timeout=120) for p in procs]
+    assert all(p.returncode == 0 for p in procs), outs
+    assert outs[0][0] == outs[1][0]
+    assert len(list(fresh.glob("small_5-*.so"))) == 1

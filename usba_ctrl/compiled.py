@@ -1,0 +1,189 @@
+"""CasADi functions compiled to C with the system's compiler, cached as shared libraries.
+
+:func:`compiled` takes a numeric CasADi ``Function`` and returns one that computes the same
+thing from a shared library: the function's C code (``Function.generate``) is compiled once with
+the system's C compiler and kept in the user's cache directory (``$XDG_CACHE_HOME/usba-ctrl/jit``,
+else ``~/.cache/usba-ctrl/jit``), under a name keyed by a hash of that code, the CasADi version
+and the compiler command. Later processes load it from there (``casadi.external``). The first
+compilation in a process says so on stderr, once.
+
+:func:`numeric` does the same for a function made by one of the package's factories
+(``rod_newton_function(contact)``, ...) and also skips building it: an index in the cache maps
+the factory, its arguments and a fingerprint of the package's source to the library, so a warm
+cache loads the library without constructing the symbolic function at all.
+
+Without a C compiler, with ``USBA_CTRL_JIT=0``, or if a compilation fails, the function runs on
+CasADi's virtual machine instead, with identical results (only slower); a failed compilation is
+reported on stderr once.
+"""
+
+from __future__ import annotations
+
+import functools
+import hashlib
+import os
+import shlex
+import shutil
+import subprocess
+import sys
+import tempfile
+from pathlib import Path
+
+from typing import Callable
+
+import casadi as ca
+
+__all__ = ["compiled", "numeric", "jit_enabled", "cache_dir", "compiler"]
+
+_CFLAGS = ("-O2", "-fPIC", "-shared")
+_said: set[str] = set()
+
+
+def jit_enabled() -> bool:
+    """Whether :func:`compiled` compiles: not when ``USBA_CTRL_JIT=0`` or no C compiler is found."""
+    return os.environ.get("USBA_CTRL_JIT", "1").strip() != "0" and compiler() is not None
+
+
+def compiler() -> list[str] | None:
+    """The C compiler command (``$CC``, else ``cc``, else ``gcc``), or ``None`` if there is none."""
+    cc = os.environ.get("CC")
+    candidates = [shlex.split(cc)] if cc else [["cc"], ["gcc"]]
+    for cmd in candidates:
+        if cmd and shutil.which(cmd[0]):
+            return cmd
+    return None
+
+
+def cache_dir() -> Path:
+    """Where compiled libraries are kept (created on first use)."""
+    base = os.environ.get("XDG_CACHE_HOME") or os.path.join(os.path.expanduser("~"), ".cache")
+    return Path(base) / "usba-ctrl" / "jit"
+
+
+def _say_once(key: str, message: str) -> None:
+    if key not in _said:
+        _said.add(key)
+        print(f"usba-ctrl: {message}", file=sys.stderr, flush=True)
+
+
+def _generate(fn: ca.Function, workdir: Path) -> str:
+    name = f"{fn.name()}.c"
+    cg = ca.CodeGenerator(name, {"with_header": False, "casadi_int": "long long int"})
+    cg.add(fn)
+    cg.generate(str(workdir) + os.sep)
+    return (workdir / name).read_text()
+
+
+def _build(source: str, target: Path, cmd: list[str]) -> None:
+    """Compile ``source`` into the shared library ``target`` atomically (concurrent builders are safe)."""
+    target.parent.mkdir(parents=True, exist_ok=True)
+    with tempfile.TemporaryDirectory(dir=target.parent, prefix=".build-") as tmp:
+        c_file = Path(tmp) / "f.c"
+        c_file.write_text(source)
+        lib = Path(tmp) / target.name
+        res = subprocess.run([*cmd, *_CFLAGS, str(c_file), "-o", str(lib), "-lm"], capture_output=True, text=True)
+        if res.returncode != 0:
+            raise RuntimeError(" ".join((res.stderr or res.stdout).split())[:300] or f"exit {res.returncode}")
+        os.replace(lib, target)
+
+
+def _library(fn: ca.Function) -> Path:
+    """The compiled library of ``fn`` in the cache, built if missing (raises on failure)."""
+    cmd = compiler()
+    if cmd is None:
+        raise RuntimeError("no C compiler")
+    with tempfile.TemporaryDirectory(prefix="usba-ctrl-gen-") as tmp:
+        source = _generate(fn, Path(tmp))
+    digest = hashlib.sha256("\0".join([source, ca.__version__, " ".join(cmd + list(_CFLAGS))]).encode()).hexdigest()
+    target = cache_dir() / f"{fn.name()}-{digest[:20]}.so"
+    if not target.exists():
+        _say_once("compile", f"compiling the model's functions to C (once; cached in {cache_dir()})")
+        _build(source, target, cmd)
+    return target
+
+
+def _use_vm() -> bool:
+    if os.environ.get("USBA_CTRL_JIT", "1").strip() == "0":
+        return True
+    if compiler() is None:
+        _say_once("no-cc", "no C compiler found: CasADi functions run on its virtual machine (slower)")
+        return True
+    return False
+
+
+def _failed(fn_name: str, exc: Exception) -> None:
+    _say_once("fail", f"compiling {fn_name} failed ({' '.join(str(exc).split())[:200]}); "
+                      "running it on CasADi's virtual machine")
+
+
+def compiled(fn: ca.Function) -> ca.Function:
+    """``fn`` from a compiled shared library (built on first use), or ``fn`` itself without a compiler.
+
+    Parameters
+    ----------
+    fn : a CasADi Function whose C code can be generated (SX, MX, maps, ``fast_newton`` rootfinders)
+
+    Returns
+    -------
+    casadi.Function
+        Same inputs, outputs and names; derivatives are not carried over, so take Jacobians of the
+        symbolic function before compiling.
+    """
+    if _use_vm():
+        return fn
+    try:
+        return ca.external(fn.name(), str(_library(fn)))
+    except (OSError, RuntimeError) as exc:
+        _failed(fn.name(), exc)
+        return fn
+
+
+@functools.lru_cache(maxsize=1)
+def _source_fingerprint() -> str:
+    """A hash of the package's source: any change to the code that builds a function invalidates it."""
+    root = Path(__file__).resolve().parent
+    h = hashlib.sha256(ca.__version__.encode())
+    for path in sorted(root.rglob("*.py")):
+        h.update(str(path.relative_to(root)).encode())
+        h.update(path.read_bytes())
+    return h.hexdigest()
+
+
+_loaded: dict[tuple, ca.Function] = {}
+
+
+def numeric(factory: Callable[..., ca.Function], *args) -> ca.Function:
+    """``factory(*args)`` compiled (:func:`compiled`), loaded from the cache without building it when possible.
+
+    ``factory`` is a module-level function of hashable arguments that returns a CasADi Function
+    and depends on nothing but its arguments and the package's source.
+    """
+    key = (factory.__module__, factory.__qualname__, args)
+    if key in _loaded:
+        return _loaded[key]
+    if _use_vm():
+        fn = factory(*args)
+    else:
+        name = hashlib.sha256(repr((key, _source_fingerprint(), compiler(), _CFLAGS)).encode()).hexdigest()[:24]
+        index = cache_dir() / "index" / f"{name}.txt"
+        fn = None
+        try:
+            lib = cache_dir() / index.read_text().strip()
+            if lib.is_file():
+                fn = ca.external(lib.name.rsplit("-", 1)[0], str(lib))
+        except (OSError, RuntimeError):
+            fn = None
+        if fn is None:
+            symbolic = factory(*args)
+            try:
+                lib = _library(symbolic)
+                fn = ca.external(symbolic.name(), str(lib))
+                index.parent.mkdir(parents=True, exist_ok=True)
+                tmp = index.with_name(f".{index.name}.{os.getpid()}")
+                tmp.write_text(lib.name)
+                os.replace(tmp, index)
+            except (OSError, RuntimeError) as exc:
+                _failed(symbolic.name(), exc)
+                fn = symbolic
+    _loaded[key] = fn
+    return fn
