@@ -53,6 +53,28 @@ def rod_terms(c: ca.SX) -> tuple[RodTerms, dict[str, ca.SX]]:
     return terms, named
 
 
+def _rhs(S: ca.SX, st: ca.SX, k: ca.SX) -> ca.SX:
+    fp, mp, ei, ea, l0, qx, qy, ftx, fty = (k[i] for i in range(9))
+    th, _, _, mu = st[0], st[1], st[2], st[3]
+    cth, sth = ca.cos(th), ca.sin(th)
+    nx = ftx + qx * (l0 - S)
+    ny = fty + qy * (l0 - S)
+    stretch = 1 + (fp + nx * cth + ny * sth) / ea
+    return ca.vertcat(stretch * (mp + mu) / ei, stretch * cth, stretch * sth,
+                      -stretch * (cth * ny - sth * nx), stretch)
+
+
+@functools.lru_cache(maxsize=None)
+def _rk4_step() -> ca.Function:
+    """One RK4 step ``(S, h, st, k) → st``; calling it on SX expands it in C++, not Python."""
+    S, h, st, k = ca.SX.sym("S"), ca.SX.sym("h"), ca.SX.sym("st", 5), ca.SX.sym("k", 9)
+    k1 = _rhs(S, st, k)
+    k2 = _rhs(S + h / 2, st + h / 2 * k1, k)
+    k3 = _rhs(S + h / 2, st + h / 2 * k2, k)
+    k4 = _rhs(S + h, st + h * k3, k)
+    return ca.Function("rod_rk4_step", [S, h, st, k], [st + h / 6 * (k1 + 2 * k2 + 2 * k3 + k4)])
+
+
 def _integrate(z: ca.SX, c: ca.SX, n_steps: int, keep_curve: bool):
     terms, p = rod_terms(c)
     mu0, reaction = z[0], z[1]
@@ -62,26 +84,14 @@ def _integrate(z: ca.SX, c: ca.SX, n_steps: int, keep_curve: bool):
     qx, qy = terms.q
     ftx, fty = p["fx"], p["fy"] - reaction
     h = l0 / n_steps
-
-    def rhs(S, st):
-        th, _, _, mu = st[0], st[1], st[2], st[3]
-        cth, sth = ca.cos(th), ca.sin(th)
-        nx = ftx + qx * (l0 - S)
-        ny = fty + qy * (l0 - S)
-        stretch = 1 + (fp + nx * cth + ny * sth) / ea
-        return ca.vertcat(stretch * (mp + mu) / ei, stretch * cth, stretch * sth,
-                          -stretch * (cth * ny - sth * nx), stretch)
+    k = ca.vertcat(fp, mp, ei, ea, l0, qx, qy, ftx, fty)
+    step = _rk4_step()
 
     th0 = terms.base_angle(mp + mu0)
     st = ca.vertcat(th0, 0, 0, mu0, 0)
     curve = [st]
     for i in range(n_steps):
-        S = i * h
-        k1 = rhs(S, st)
-        k2 = rhs(S + h / 2, st + h / 2 * k1)
-        k3 = rhs(S + h / 2, st + h / 2 * k2)
-        k4 = rhs(S + h, st + h * k3)
-        st = st + h / 6 * (k1 + 2 * k2 + 2 * k3 + k4)
+        st = step(i * h, h, st, k)
         if keep_curve:
             curve.append(st)
     out = ca.vertcat(st[3], st[1], st[2], st[0], st[4], th0)
