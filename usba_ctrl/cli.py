@@ -1,19 +1,27 @@
 """``usba-ctrl``: argparse → the package's functions; JSON out; exit codes (DESIGN §6).
 
 Each subcommand lives in ``usba_ctrl/commands/<name>.py`` with ``HELP``, ``add_arguments``
-and ``run(args) -> int``. Errors become one line on stderr: exit 2 for bad input, 3 when no
-solution exists, never a traceback.
+and ``run(args) -> int``; those modules import the numerical code (CasADi, scipy, ...) inside
+``run``, so that ``--help`` and argument errors stay fast.
+
+Errors become one line on stderr, never a traceback: exit 2 for bad input (a
+:class:`~usba_ctrl.errors.UsageError`), 3 when no solution exists or a solver did not converge,
+1 for anything else, which is a bug in usba-ctrl. ``USBA_CTRL_DEBUG=1`` in the environment adds
+the traceback.
 """
 
 from __future__ import annotations
 
 import argparse
 import importlib
+import os
 import sys
+import traceback
 
 from .errors import BranchEndError, ConvergenceError, NoSolutionError, UsageError
 
 COMMANDS = ("solve", "predict", "inverse", "identify", "discover", "compare", "inspect", "demo")
+DEBUG_ENV = "USBA_CTRL_DEBUG"
 
 
 class _Parser(argparse.ArgumentParser):
@@ -44,23 +52,43 @@ def build_parser() -> argparse.ArgumentParser:
     return parser
 
 
+def _debug() -> bool:
+    return os.environ.get(DEBUG_ENV, "") == "1"
+
+
 def main(argv: list[str] | None = None) -> int:
     """Entry point of the ``usba-ctrl`` console script."""
     args = build_parser().parse_args(argv)
+    prog = f"usba-ctrl {args.command}"
     try:
         return int(args._run(args) or 0)
-    except (UsageError, ValueError) as exc:
-        print(f"usba-ctrl {args.command}: error: {_one_line(exc)}", file=sys.stderr)
-        return 2
+    except UsageError as exc:
+        return _fail(prog, "error", exc, 2)
     except (NoSolutionError, BranchEndError) as exc:
-        print(f"usba-ctrl {args.command}: no solution: {_one_line(exc)}", file=sys.stderr)
-        return 3
+        return _fail(prog, "no solution", exc, 3)
     except ConvergenceError as exc:
-        print(f"usba-ctrl {args.command}: did not converge: {_one_line(exc)}", file=sys.stderr)
-        return 3
+        return _fail(prog, "did not converge", exc, 3)
     except KeyboardInterrupt:
-        print(f"usba-ctrl {args.command}: interrupted", file=sys.stderr)
+        print(f"{prog}: interrupted", file=sys.stderr)
         return 130
+    except BrokenPipeError:  # the reader of stdout went away (e.g. `| head`): not an error of ours
+        try:
+            sys.stdout = open(os.devnull, "w")  # noqa: SIM115 - keep Python's exit flush quiet
+        except OSError:
+            pass
+        return 141
+    except Exception as exc:  # anything else is a bug: say so in one line, exit 1
+        return _fail(prog, "internal error (this is a bug, please report it)", exc, 1, typed=True)
+
+
+def _fail(prog: str, kind: str, exc: BaseException, code: int, typed: bool = False) -> int:
+    if _debug():
+        traceback.print_exception(exc, file=sys.stderr)
+    text = _one_line(exc)
+    if typed and text != exc.__class__.__name__:
+        text = f"{exc.__class__.__name__}: {text}"
+    print(f"{prog}: {kind}: {text}", file=sys.stderr)
+    return code
 
 
 def _one_line(exc: BaseException) -> str:

@@ -6,6 +6,7 @@ import argparse
 import math
 from pathlib import Path
 
+from ..errors import UsageError
 from ..experiments.discover import discover, discovery_json, discovery_report
 from ..experiments.identify import Sigmas
 from ..experiments.logs import read_log
@@ -49,7 +50,7 @@ def _candidates(text: str | None) -> tuple[str, ...]:
     names = tuple(n.strip() for n in text.split(",") if n.strip())
     unknown = [n for n in names if n not in EFFECT_NAMES]
     if unknown or not names:
-        raise ValueError(f"unknown effect {', '.join(unknown) or repr(text)} (known: {', '.join(EFFECT_NAMES)})")
+        raise UsageError(f"unknown effect {', '.join(unknown) or repr(text)} (known: {', '.join(EFFECT_NAMES)})")
     return names
 
 
@@ -60,7 +61,7 @@ def run(args: argparse.Namespace) -> int:
     sigmas = Sigmas(args.sigma_pos_mm * 1e-3, math.radians(args.sigma_angle_deg), args.sigma_force_n, args.gauge_kpa * 1e3)
     report_dir = None if args.no_report else Path(args.report) if args.report else Path("identification") / Path(args.log).stem
     if args.no_report and args.out:
-        raise ValueError("--out and --no-report contradict each other")
+        raise UsageError("--out and --no-report contradict each other")
     d = discover(act, log, sigmas=sigmas, candidates=candidates, progress=lambda m: progress(m, False))
     progress(f"discover: done in {d.elapsed:.1f} s", False)
     written: list[str] = []

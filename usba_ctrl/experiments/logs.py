@@ -93,7 +93,7 @@ class LogError(UsageError):
 
 def _finite_or_none(name: str, v: Any) -> None:
     if v is not None and (isinstance(v, bool) or not isinstance(v, numbers.Real) or not math.isfinite(v)):
-        raise ValueError(f"{name} must be a finite number or None, got {v!r}")
+        raise UsageError(f"{name} must be a finite number or None, got {v!r}")
 
 
 @dataclass(frozen=True)
@@ -134,24 +134,24 @@ class LogRow:
 
     def __post_init__(self) -> None:
         if self.test not in TESTS:
-            raise ValueError(f"test must be one of {', '.join(TESTS)}, got {self.test!r}")
+            raise UsageError(f"test must be one of {', '.join(TESTS)}, got {self.test!r}")
         for name in ("pressure", "load", "load_dir"):
             v = getattr(self, name)
             _finite_or_none(name, v)
             if v is None:
-                raise ValueError(f"{name} must be a finite number, got None")
+                raise UsageError(f"{name} must be a finite number, got None")
         for name in ("gravity_dir", "tip_x", "tip_y", "length", "bend_angle", "contact_dy", "force", "contact_angle"):
             _finite_or_none(name, getattr(self, name))
         if self.pressure < 0:
-            raise ValueError(f"pressure must not be negative, got {self.pressure!r} Pa")
+            raise UsageError(f"pressure must not be negative, got {self.pressure!r} Pa")
         if self.load < 0:
-            raise ValueError(f"load must not be negative (give the direction instead), got {self.load!r} N")
+            raise UsageError(f"load must not be negative (give the direction instead), got {self.load!r} N")
         if self.length is not None and self.length <= 0:
-            raise ValueError(f"length must be positive, got {self.length!r} m")
+            raise UsageError(f"length must be positive, got {self.length!r} m")
         if self.test == "contact" and self.contact_dy is None:
-            raise ValueError("a contact row needs contact_dy")
+            raise UsageError("a contact row needs contact_dy")
         if self.test == "free" and (self.contact_dy, self.force, self.contact_angle) != (None, None, None):
-            raise ValueError("a free row has no contact_dy, force or contact_angle")
+            raise UsageError("a free row has no contact_dy, force or contact_angle")
 
     @property
     def has_tip(self) -> bool:

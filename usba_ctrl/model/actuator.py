@@ -14,6 +14,7 @@ from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any
 
+from ..errors import UsageError
 from ..output.atomic import write_text_atomic
 from .effects import EFFECT_NAMES, from_public, get_effect, to_public
 
@@ -79,7 +80,7 @@ class Actuator:
 
 def _check_positive(name: str, value: Any) -> None:
     if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value) or value <= 0:
-        raise ValueError(f"actuator {name} must be a positive finite number, got {value!r}")
+        raise UsageError(f"actuator {name} must be a positive finite number, got {value!r}")
 
 
 DEFAULT_ACTUATOR = Actuator()
@@ -108,39 +109,39 @@ def actuator_from_dict(data: dict[str, Any], where: str = "actuator") -> Actuato
     for key, raw in data.items():
         if key == "effects":
             if not isinstance(raw, dict):
-                raise ValueError(f"{where}: [effects] must be a table")
+                raise UsageError(f"{where}: [effects] must be a table")
             for name, params in raw.items():
                 try:
                     get_effect(name)
                 except ValueError as exc:
-                    raise ValueError(f"{where}: {exc}") from None
+                    raise UsageError(f"{where}: {exc}") from None
                 effects[name] = from_public(name, params, where)
             continue
         if key not in _KEYS:
-            raise ValueError(f"{where}: unknown key {key!r} (known: {', '.join(list(_KEYS) + ['effects'])})")
+            raise UsageError(f"{where}: unknown key {key!r} (known: {', '.join(list(_KEYS) + ['effects'])})")
         attr, factor, _ = _KEYS[key]
         if isinstance(raw, bool) or not isinstance(raw, (int, float)) or not math.isfinite(raw) or raw <= 0:
-            raise ValueError(f"{where}: {key} must be a positive finite number, got {raw!r}")
+            raise UsageError(f"{where}: {key} must be a positive finite number, got {raw!r}")
         values[attr] = float(raw) * factor
     missing = [k for k, (_, _, req) in _KEYS.items() if req and _KEYS[k][0] not in values]
     if missing:
-        raise ValueError(f"{where}: missing {', '.join(missing)}")
+        raise UsageError(f"{where}: missing {', '.join(missing)}")
     return Actuator(**values, effects=effects)
 
 
 def load_actuator(path: str | os.PathLike[str]) -> Actuator:
-    """Read and validate an actuator TOML file; errors are ``ValueError`` naming the file."""
+    """Read and validate an actuator TOML file; errors are :class:`UsageError` naming the file."""
     path = Path(path)
     try:
         text = path.read_text(encoding="utf-8")
     except FileNotFoundError:
-        raise ValueError(f"{path}: no such actuator file") from None
+        raise UsageError(f"{path}: no such actuator file") from None
     except (OSError, UnicodeDecodeError) as exc:
-        raise ValueError(f"{path}: cannot read actuator file ({exc.__class__.__name__})") from None
+        raise UsageError(f"{path}: cannot read actuator file ({exc.__class__.__name__})") from None
     try:
         data = tomllib.loads(text)
     except tomllib.TOMLDecodeError as exc:
-        raise ValueError(f"{path}: not valid TOML ({exc})") from None
+        raise UsageError(f"{path}: not valid TOML ({exc})") from None
     return actuator_from_dict(data, str(path))
 
 

@@ -17,6 +17,8 @@ from typing import Any, Callable
 
 import casadi as ca
 
+from ..errors import UsageError
+
 
 @dataclass(frozen=True)
 class EffectParam:
@@ -126,11 +128,11 @@ EFFECT_NAMES: tuple[str, ...] = tuple(REGISTRY)
 
 
 def get_effect(name: str) -> Effect:
-    """Return the registered effect ``name``; raise ``ValueError`` naming the known ones."""
+    """Return the registered effect ``name``; raise :class:`UsageError` naming the known ones."""
     try:
         return REGISTRY[name]
     except KeyError:
-        raise ValueError(f"unknown effect {name!r} (known: {', '.join(EFFECT_NAMES)})") from None
+        raise UsageError(f"unknown effect {name!r} (known: {', '.join(EFFECT_NAMES)})") from None
 
 
 def n_effect_params() -> int:
@@ -162,20 +164,20 @@ def from_public(name: str, values: dict[str, Any], where: str = "") -> dict[str,
     known = {p.key: p for p in eff.params}
     prefix = f"{where}: " if where else ""
     if not isinstance(values, dict):
-        raise ValueError(f"{prefix}effect {name!r} must be a table of parameters")
+        raise UsageError(f"{prefix}effect {name!r} must be a table of parameters")
     for key in values:
         if key not in known:
-            raise ValueError(f"{prefix}effect {name!r} has no parameter {key!r} (known: {', '.join(known)})")
+            raise UsageError(f"{prefix}effect {name!r} has no parameter {key!r} (known: {', '.join(known)})")
     out: dict[str, float] = {}
     for key, p in known.items():
         if key not in values:
-            raise ValueError(f"{prefix}effect {name!r} needs {key!r} [{p.unit}]")
+            raise UsageError(f"{prefix}effect {name!r} needs {key!r} [{p.unit}]")
         v = values[key]
         if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v):
-            raise ValueError(f"{prefix}effect {name!r}: {key} must be a finite number, got {v!r}")
+            raise UsageError(f"{prefix}effect {name!r}: {key} must be a finite number, got {v!r}")
         si = float(v) * p.to_si
         if not p.lower <= si <= p.upper:
-            raise ValueError(
+            raise UsageError(
                 f"{prefix}effect {name!r}: {key} = {v} is outside [{p.lower / p.to_si:g}, {p.upper / p.to_si:g}] {p.unit}"
             )
         out[p.symbol] = si

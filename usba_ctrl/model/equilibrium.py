@@ -7,6 +7,8 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from ..errors import UsageError
+
 HANGING = -math.pi / 2
 
 
@@ -35,15 +37,15 @@ class Condition:
         for name in ("pressure", "load", "load_dir"):
             v = getattr(self, name)
             if not isinstance(v, (int, float)) or not math.isfinite(v):
-                raise ValueError(f"{name} must be a finite number, got {v!r}")
+                raise UsageError(f"{name} must be a finite number, got {v!r}")
         for name in ("contact_dy", "gravity_dir"):
             v = getattr(self, name)
             if v is not None and (not isinstance(v, (int, float)) or not math.isfinite(v)):
-                raise ValueError(f"{name} must be a finite number or None, got {v!r}")
+                raise UsageError(f"{name} must be a finite number or None, got {v!r}")
         if self.pressure < 0:
-            raise ValueError(f"pressure must not be negative, got {self.pressure!r} Pa")
+            raise UsageError(f"pressure must not be negative, got {self.pressure!r} Pa")
         if self.load < 0:
-            raise ValueError(f"load must not be negative (give the direction instead), got {self.load!r} N")
+            raise UsageError(f"load must not be negative (give the direction instead), got {self.load!r} N")
 
     @property
     def tip_force(self) -> tuple[float, float]:

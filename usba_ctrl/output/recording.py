@@ -64,6 +64,7 @@ from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
+from ..errors import UsageError
 from ..experiments.logs import HEADER as LOG_HEADER
 from .atomic import write_atomically
 
@@ -757,7 +758,7 @@ def read_recording(path: str | os.PathLike[str]) -> RecordingContents:
     ------
     FileNotFoundError
         If there is no such file.
-    ValueError
+    UsageError
         If the file is not a rerun recording (or holds no recording store).
     """
     import pyarrow as pa
@@ -766,7 +767,7 @@ def read_recording(path: str | os.PathLike[str]) -> RecordingContents:
 
     p = Path(path)
     if p.is_dir():
-        raise ValueError(f"{p} is a directory, not a rerun recording")
+        raise UsageError(f"{p} is a directory, not a rerun recording")
     if not p.is_file():
         raise FileNotFoundError(f"no such file: {p}")
     with warnings.catch_warnings(record=True) as caught:
@@ -776,10 +777,10 @@ def read_recording(path: str | os.PathLike[str]) -> RecordingContents:
             stores = reader.recordings()
             has_blueprint = bool(reader.blueprints())
             if not stores:
-                raise ValueError(f"{p} holds no rerun recording")
+                raise UsageError(f"{p} holds no rerun recording")
             chunks = [ch.to_record_batch() for ch in reader.stream(store=stores[0])]
         except (RuntimeError, OSError) as exc:
-            raise ValueError(f"{p} is not a readable rerun recording ({' '.join(str(exc).split())})") from None
+            raise UsageError(f"{p} is not a readable rerun recording ({' '.join(str(exc).split())})") from None
     notes = tuple(_unique([" ".join(str(w.message).split()) for w in caught]))
 
     ents: dict[str, dict[str, Any]] = {}
