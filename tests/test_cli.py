@@ -167,3 +167,212 @@ def test_elliptic_predict_flags_rows_it_cannot_represent():
         else:
             assert not e.ok and "self_weight" in e.reason and not e.no_solution
     assert math.isnan(force_error(ell)) and force_error(rod) < 0.1
+
+
+# ---------------------------------------------------------------------------------------------
+# exit codes: bad input (UsageError) 2, no solution 3, anything else a bug (1, one line)
+
+
+def _raising(exc: BaseException):
+    def run(args):
+        raise exc
+    return run
+
+
+@pytest.mark.parametrize("exc", [ValueError("operands could not be broadcast together"),
+                                 RuntimeError(".../casadi/core/function.cpp: Error in Function::call"),
+                                 KeyError("ei"), ZeroDivisionError("float division by zero")])
+def test_unexpected_exception_is_an_internal_error(exc, monkeypatch, capsys):
+    import usba_ctrl.commands.solve as cmd
+
+    monkeypatch.delenv("USBA_CTRL_DEBUG", raising=False)
+    monkeypatch.setattr(cmd, "run", _raising(exc))
+    rc, _, err = run(capsys, "solve", "--pressure-kpa", "10")
+    assert rc == 1
+    assert len(err.strip().splitlines()) == 1 and "Traceback" not in err
+    assert "internal error" in err and "bug" in err and type(exc).__name__ in err
+
+
+def test_debug_environment_shows_the_traceback(monkeypatch, capsys):
+    import usba_ctrl.commands.solve as cmd
+
+    monkeypatch.setenv("USBA_CTRL_DEBUG", "1")
+    monkeypatch.setattr(cmd, "run", _raising(RuntimeError("deep inside")))
+    rc, _, err = run(capsys, "solve", "--pressure-kpa", "10")
+    assert rc == 1 and "Traceback" in err and "deep inside" in err
+
+
+def test_usage_error_exits_2(monkeypatch, capsys):
+    import usba_ctrl.commands.solve as cmd
+    from usba_ctrl.errors import UsageError
+    from usba_ctrl.experiments.logs import LogError
+
+    monkeypatch.delenv("USBA_CTRL_DEBUG", raising=False)
+    for exc in (UsageError("--thing must be positive"), LogError("x.csv", "bad cell", 3, 2, "pressure_kpa")):
+        monkeypatch.setattr(cmd, "run", _raising(exc))
+        rc, _, err = run(capsys, "solve", "--pressure-kpa", "10")
+        assert rc == 2 and len(err.strip().splitlines()) == 1 and "Traceback" not in err and "error:" in err
+
+
+def test_library_rejects_user_input_with_usage_error(tmp_path):
+    """User input refused by the library is a UsageError (exit 2), not a bare ValueError (a bug)."""
+    from usba_ctrl.errors import UsageError
+    from usba_ctrl.experiments.logs import LogRow
+    from usba_ctrl.model.effects import from_public, get_effect
+    from usba_ctrl.model.equilibrium import Condition
+    from usba_ctrl.output.recording import read_recording
+
+    bad = tmp_path / "act.toml"
+    bad.write_text("l0_mm = 394\n")
+    for call in (lambda: load_actuator(tmp_path / "missing.toml"), lambda: load_actuator(bad),
+                 lambda: Actuator(ei=-1.0), lambda: Condition(-1.0), lambda: Condition(1.0, load=math.nan),
+                 lambda: get_effect("gravity"), lambda: from_public("self_weight", {"w": 1}),
+                 lambda: LogRow(index=0, line=2, test="free", pressure=-1.0),
+                 lambda: read_recording(tmp_path)):
+        with pytest.raises(UsageError):
+            call()
+
+
+@pytest.mark.parametrize("argv", [
+    ["discover", SAMPLE, "--candidates", "gravity"],
+    ["discover", SAMPLE, "--no-report", "--out", "x.toml"],
+])
+def test_discover_option_errors_exit_2(argv, monkeypatch, capsys):
+    monkeypatch.delenv("USBA_CTRL_DEBUG", raising=False)
+    rc, _, err = run(capsys, *argv)
+    assert rc == 2 and len(err.strip().splitlines()) == 1
+
+
+# ---------------------------------------------------------------------------------------------
+# float options: finite everywhere, one argparse type
+
+
+def _float_actions():
+    from usba_ctrl.cli import build_parser
+    from usba_ctrl.commands import common
+
+    parser = build_parser()
+    sub = next(a for a in parser._actions if a.choices and "solve" in a.choices)
+    for name, p in sub.choices.items():
+        for a in p._actions:
+            if a.type in (float, common.finite_float, common.positive_float, common.nonnegative_float):
+                yield name, a
+
+
+def test_every_float_option_is_finite_checked():
+    from usba_ctrl.commands import common
+
+    found = list(_float_actions())
+    assert {name for name, _ in found} >= {"solve", "inverse", "identify", "discover", "demo"}
+    for name, a in found:
+        assert a.type is not float, f"{name} {a.option_strings[0]} takes any float (nan, inf)"
+        for text in ("nan", "inf", "-inf", "NaN"):
+            with pytest.raises(Exception):
+                a.type(text)
+        if a.type is common.positive_float:
+            with pytest.raises(Exception):
+                a.type("0")
+
+
+@pytest.mark.parametrize("argv", [
+    ["--target-force-n", "nan"], ["--target-force-n", "inf"], ["--target-force-n", "-1"], ["--target-force-n", "0"],
+    ["--contact-dy-mm", "nan"], ["--contact-dy-mm=-inf"], ["--contact-dy-mm", "-40"], ["--contact-dy-mm", "0"],
+])
+def test_demo_rejects_meaningless_floats(argv, monkeypatch, capsys):
+    import usba_ctrl.commands.demo as cmd
+
+    monkeypatch.setattr(cmd, "run", lambda args: 0)  # the study itself is not under test
+    rc, _, err = run(capsys, "demo", *argv)
+    assert rc == 2 and len(err.strip().splitlines()) == 1 and argv[0].split("=")[0] in err
+
+
+# ---------------------------------------------------------------------------------------------
+# identify --out: only a converged fit is written
+
+
+def _synthetic_log(tmp_path, misfit: bool):
+    from dataclasses import replace
+
+    from usba_ctrl.experiments.logs import write_log
+    from usba_ctrl.experiments.synthetic import SweepPlan, make_log
+
+    plan = [SweepPlan("identification", "free", (2.0, 4.0, 6.0, 8.0, 10.0, 12.0))]
+    truth = replace(DEFAULT_ACTUATOR, ei=0.09, ea=330.0)
+    if misfit:  # a heavy self-weight in a vertical plane that the bare model cannot produce
+        truth = truth.with_effect("self_weight", {"w": 3.0})
+        plan.append(SweepPlan("free_100g", "free", (0.0, 3.0, 6.0, 9.0, 12.0), load_n=0.981, gravity_dir_deg=-90.0))
+    path = tmp_path / ("misfit.csv" if misfit else "log.csv")
+    write_log(path, make_log(truth, plan, seed=1).rows)
+    return str(path)
+
+
+def test_identify_out_writes_a_converged_fit(tmp_path, capsys):
+    out = tmp_path / "act.toml"
+    rc, stdout, _ = run(capsys, "identify", _synthetic_log(tmp_path, False), "--out", str(out), "--json")
+    assert rc == 0 and json.loads(stdout)["converged"] is True
+    assert load_actuator(out).ei == pytest.approx(json.loads(stdout)["ei_nm2"], rel=1e-5)
+
+
+def test_identify_out_refuses_a_fit_whose_weights_did_not_settle(tmp_path, capsys):
+    out = tmp_path / "act.toml"
+    out.write_text("keep me\n")
+    rc, _, err = run(capsys, "identify", _synthetic_log(tmp_path, True), "--out", str(out), "--json")
+    assert rc == 3 and out.read_text() == "keep me\n"
+    assert len(err.strip().splitlines()) == 1 and "did not settle" in err and "not written" in err
+
+
+def test_identify_out_refuses_an_unconverged_optimiser(tmp_path, monkeypatch, capsys):
+    import functools
+
+    import usba_ctrl.experiments.identify as ident
+
+    monkeypatch.setattr(ident, "fit", functools.partial(ident.fit, max_nfev=1))
+    out = tmp_path / "act.toml"
+    rc, _, err = run(capsys, "identify", _synthetic_log(tmp_path, False), "--out", str(out), "--json")
+    assert rc == 3 and not out.exists()
+    assert len(err.strip().splitlines()) == 1 and "optimiser" in err and "not written" in err
+
+
+# ---------------------------------------------------------------------------------------------
+# start-up: the parser and the package import no numerical library
+
+
+HEAVY = ("casadi", "numpy", "scipy", "matplotlib", "rerun", "control")
+
+
+def test_help_and_argument_errors_import_no_numerical_library():
+    code = (
+        "import sys, contextlib, io\n"
+        "import usba_ctrl\n"
+        "from usba_ctrl.cli import COMMANDS, main\n"
+        "with contextlib.redirect_stdout(io.StringIO()), contextlib.redirect_stderr(io.StringIO()):\n"
+        "    for argv in [['--help']] + [[c, '--help'] for c in COMMANDS] + [['solve', '--pressure-kpa', 'x']]:\n"
+        "        try:\n"
+        "            main(argv)\n"
+        "        except SystemExit:\n"
+        "            pass\n"
+        f"print(','.join(m for m in {HEAVY!r} if m in sys.modules))\n"
+    )
+    p = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
+    assert p.stdout.strip() == ""
+
+
+def test_package_names_load_on_first_use():
+    code = ("import sys, usba_ctrl\n"
+            "before = 'casadi' in sys.modules\n"
+            "eq = usba_ctrl.solve(10e3, load=0.49)\n"
+            "print(before, 'casadi' in sys.modules, 'solve' in dir(usba_ctrl), usba_ctrl.DEFAULT_ACTUATOR.ei)\n")
+    p = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
+    assert p.stdout.split() == ["False", "True", "True", "0.0806"]
+    import usba_ctrl
+
+    with pytest.raises(AttributeError):
+        usba_ctrl.no_such_name  # noqa: B018
+
+
+def test_parser_choices_match_the_library():
+    from usba_ctrl.commands.common import EFFECT_NAMES, METHODS
+    from usba_ctrl.model import effects
+    from usba_ctrl.solvers import solve
+
+    assert METHODS == solve.METHODS and EFFECT_NAMES == effects.EFFECT_NAMES

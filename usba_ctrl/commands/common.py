@@ -1,4 +1,8 @@
-"""Options every command shares, and their conversion to SI (the CLI edge)."""
+"""Options every command shares, and their conversion to SI (the CLI edge).
+
+Nothing here imports the numerical code (CasADi, numpy, scipy): building the parser must stay
+cheap, so the commands import it inside ``run``.
+"""
 
 from __future__ import annotations
 
@@ -7,12 +11,18 @@ import json
 import math
 import sys
 import time
-from dataclasses import replace
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 from ..errors import UsageError
-from ..model.actuator import DEFAULT_ACTUATOR, Actuator, load_actuator
+
+if TYPE_CHECKING:
+    from ..model.actuator import Actuator
+
+# The choices of --method and --effect, spelled here so that the parser needs no CasADi; they are
+# usba_ctrl.solvers.solve.METHODS and usba_ctrl.model.effects.EFFECT_NAMES (a test holds them equal).
+METHODS: tuple[str, ...] = ("rod", "elliptic")
+EFFECT_NAMES: tuple[str, ...] = ("self_weight", "base_compliance", "pressure_stiffening", "pressure_threshold")
 
 
 def finite_float(text: str) -> float:
@@ -77,6 +87,10 @@ def log_path(args: argparse.Namespace, command: str) -> Path | None:
 
 def actuator_from_args(args: argparse.Namespace) -> Actuator:
     """The actuator named by ``--actuator`` (else the default), with stiffness overrides."""
+    from dataclasses import replace
+
+    from ..model.actuator import DEFAULT_ACTUATOR, load_actuator
+
     act = DEFAULT_ACTUATOR if not getattr(args, "actuator", None) else load_actuator(args.actuator)
     if getattr(args, "ei_nm2", None) is not None:
         act = replace(act, ei=args.ei_nm2)

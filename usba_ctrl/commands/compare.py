@@ -6,13 +6,6 @@ import argparse
 from pathlib import Path
 
 from ..errors import UsageError
-from ..experiments.logs import read_log
-from ..tasks.compare import compare_models
-from ..tasks.compare_report import (
-    format_table,
-    write_comparison_recording,
-    write_report,
-)
 from .common import (
     actuator_from_args,
     add_actuator_options,
@@ -41,6 +34,10 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
+    from ..experiments.logs import read_log
+    from ..tasks.compare import compare_models
+    from ..tasks.compare_report import format_table, write_comparison_recording, write_report
+
     act = actuator_from_args(args)
     report_dir = Path(args.report) if args.report else None
     if report_dir is not None and report_dir.exists() and not report_dir.is_dir():

@@ -6,11 +6,12 @@ import argparse
 import time
 from importlib import resources
 from pathlib import Path
+from typing import TYPE_CHECKING
 
-from ..experiments.logs import ExperimentLog, read_log
-from ..model.actuator import load_actuator, save_actuator
-from ..output.atomic import write_text_atomic
-from .common import emit_json, progress
+from .common import emit_json, positive_float, progress
+
+if TYPE_CHECKING:
+    from ..experiments.logs import ExperimentLog
 
 HELP = "run the paper's study end to end on the bundled sample log (identify, predict, inverse, discover, compare)"
 
@@ -21,9 +22,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                    help="folder for the report and plots (default identification/demo)")
     p.add_argument("--log", dest="record", metavar="RUN.rrd", default="logs/demo.rrd",
                    help="rerun recording of the models (default logs/demo.rrd)")
-    p.add_argument("--target-force-n", type=float, default=1.0, metavar="F",
+    p.add_argument("--target-force-n", type=positive_float, default=1.0, metavar="F",
                    help="grip force for the inverse step [N] (default 1.0)")
-    p.add_argument("--contact-dy-mm", type=float, default=40.0, metavar="D",
+    p.add_argument("--contact-dy-mm", type=positive_float, default=40.0, metavar="D",
                    help="plane for the inverse step [mm] (default 40)")
     p.add_argument("--json", action="store_true", help="print exactly one JSON object with the summary")
 
@@ -47,7 +48,10 @@ def _sweep_errors(log: ExperimentLog, preds) -> dict[str, float]:
 def run(args: argparse.Namespace) -> int:
     from ..experiments.discover import discover, discovery_report
     from ..experiments.identify import fit, identify_paper
+    from ..experiments.logs import read_log
+    from ..model.actuator import load_actuator, save_actuator
     from ..output import plots
+    from ..output.atomic import write_text_atomic
     from ..tasks.compare import compare_models
     from ..tasks.compare_report import effects_note, write_report
     from ..tasks.inverse import inverse_force

@@ -7,12 +7,8 @@ import math
 from pathlib import Path
 
 from ..errors import UsageError
-from ..experiments.discover import discover, discovery_json, discovery_report
-from ..experiments.identify import Sigmas
-from ..experiments.logs import read_log
-from ..model.actuator import save_actuator
-from ..model.effects import EFFECT_NAMES
 from .common import (
+    EFFECT_NAMES,
     actuator_from_args,
     add_actuator_options,
     add_log_option,
@@ -55,6 +51,11 @@ def _candidates(text: str | None) -> tuple[str, ...]:
 
 
 def run(args: argparse.Namespace) -> int:
+    from ..experiments.discover import discover, discovery_json, discovery_report
+    from ..experiments.identify import Sigmas
+    from ..experiments.logs import read_log
+    from ..model.actuator import save_actuator
+
     act = actuator_from_args(args)
     log = read_log(args.log)
     candidates = _candidates(args.candidates)

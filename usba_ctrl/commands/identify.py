@@ -5,25 +5,11 @@ from __future__ import annotations
 import argparse
 import math
 from pathlib import Path
+from typing import TYPE_CHECKING
 
-from ..errors import UsageError
-from ..experiments.identify import (
-    FitResult,
-    PaperResult,
-    Sigmas,
-    fit,
-    fit_report,
-    identify_paper,
-    paper_estimate,
-    paper_report,
-    paper_rows,
-    sweep_errors,
-)
-from ..experiments.logs import ExperimentLog, read_log
-from ..experiments.predict import angle_error, force_error, tip_error
-from ..model.actuator import save_actuator
-from ..model.effects import EFFECT_NAMES, get_effect, to_public
+from ..errors import ConvergenceError, UsageError
 from .common import (
+    EFFECT_NAMES,
     actuator_from_args,
     add_actuator_options,
     add_log_option,
@@ -33,6 +19,10 @@ from .common import (
     positive_float,
     progress,
 )
+
+if TYPE_CHECKING:
+    from ..experiments.identify import FitResult, PaperResult
+    from ..experiments.logs import ExperimentLog
 
 HELP = "identify EI and EA, with 95-percent intervals, from an experiment log"
 
@@ -70,6 +60,9 @@ def _check_out(path: str | None) -> None:
 
 
 def _errors(log: ExperimentLog, preds) -> dict[str, object]:
+    from ..experiments.identify import sweep_errors
+    from ..experiments.predict import angle_error, force_error, tip_error
+
     return {
         "tip_error_mm": tip_error(preds) * 1e3,
         "force_error_n": force_error(preds),
@@ -94,6 +87,8 @@ def _paper_json(r: PaperResult, log: ExperimentLog) -> dict[str, object]:
 
 
 def _key(name: str, effect: str | None) -> tuple[str, float]:
+    from ..model.effects import get_effect
+
     if name == "ei":
         return "ei_nm2", 1.0
     if name == "ea":
@@ -103,6 +98,8 @@ def _key(name: str, effect: str | None) -> tuple[str, float]:
 
 
 def _full_json(r: FitResult, log: ExperimentLog, start: dict[str, float] | None) -> dict[str, object]:
+    from ..model.effects import to_public
+
     keys = {n: _key(n, r.free_effect) for n in r.names}
     out: dict[str, object] = {
         "method": "full",
@@ -119,7 +116,8 @@ def _full_json(r: FitResult, log: ExperimentLog, start: dict[str, float] | None)
     out.update({
         "chi2": r.chi2, "dof": r.dof, "reduced_chi2": r.reduced_chi2, "chi2_p_value": r.p_value,
         "interval_inflation": r.inflation,
-        "rows_used": r.n_rows, "residuals": r.n_data, "converged": r.success, "evaluations": r.nfev,
+        "rows_used": r.n_rows, "residuals": r.n_data, "converged": _unconverged(r) is None,
+        "optimizer_success": r.success, "weights_settled": r.settled, "evaluations": r.nfev,
         **_errors(log, r.predictions),
         "notes": list(r.notes),
     })
@@ -130,6 +128,7 @@ def _full_json(r: FitResult, log: ExperimentLog, start: dict[str, float] | None)
 
 def _plots(directory: str, log: ExperimentLog, act, paper: PaperResult | None, full: FitResult | None,
            quiet: bool) -> list[str]:
+    from ..experiments.identify import paper_estimate, paper_rows
     from ..output import plots
 
     d = Path(directory)
@@ -160,7 +159,21 @@ def _plots(directory: str, log: ExperimentLog, act, paper: PaperResult | None, f
     return [str(w) for w in written]
 
 
+def _unconverged(r: FitResult) -> str | None:
+    """Why the full fit has not converged (``None`` if it has): the optimiser or the reweighting."""
+    if not r.success:
+        return f"the least-squares optimiser stopped without converging ({' '.join(r.message.split())})"
+    if not r.settled:
+        return (f"the effective-variance weights did not settle in {r.n_outer} pass(es) (reduced chi2 "
+                f"{r.reduced_chi2:.3g}: the model may not fit this log; `usba-ctrl discover` names a missing effect)")
+    return None
+
+
 def run(args: argparse.Namespace) -> int:
+    from ..experiments.identify import Sigmas, fit, fit_report, identify_paper, paper_estimate, paper_report, paper_rows
+    from ..experiments.logs import read_log
+    from ..model.actuator import save_actuator
+
     act = actuator_from_args(args)
     _check_out(args.out)
     if args.method == "paper" and args.effect:
@@ -184,6 +197,9 @@ def run(args: argparse.Namespace) -> int:
             if kfit.slope > 0 and efit.slope > 0:
                 start = {"ei_nm2": act.a_in * act.e0 / kfit.slope, "ea_n": act.a_in / efit.slope}
         full = fit(act, log, args.effect, sigmas=sigmas, progress=say)
+        why = _unconverged(full) if args.out else None
+        if why is not None:  # an unconverged fit is not an answer: nothing is written
+            raise ConvergenceError(f"{why}; {args.out} not written")
         fitted = full.actuator
         result = _full_json(full, log, start)
         report = fit_report(full, log)

@@ -3,10 +3,13 @@
 from __future__ import annotations
 
 import argparse
+from typing import TYPE_CHECKING
 
 from ..errors import UsageError
-from ..output.recording import RecordingContents, export_csv, read_recording
 from .common import emit_json, progress
+
+if TYPE_CHECKING:
+    from ..output.recording import RecordingContents
 
 HELP = "report the entities, archetypes, row counts and timeline ranges of a rerun recording (.rrd)"
 
@@ -23,12 +26,12 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 
 def run(args: argparse.Namespace) -> int:
     """Read the recording, print the report, optionally export CSV."""
+    from ..output.recording import export_csv, read_recording
+
     try:
         contents = read_recording(args.recording)
     except FileNotFoundError:
         raise UsageError(f"{args.recording}: no such file") from None
-    except ValueError as exc:
-        raise UsageError(str(exc)) from None
 
     exported = None
     if args.export:

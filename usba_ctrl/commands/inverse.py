@@ -12,21 +12,9 @@ from __future__ import annotations
 
 import argparse
 import math
-
-import numpy as np
+from typing import TYPE_CHECKING
 
 from ..errors import NoSolutionError, UsageError
-from ..model.actuator import write_text_atomic
-from ..tasks.inverse import (
-    InverseResult,
-    contact_onset,
-    grasp_table,
-    inverse_force,
-    inverse_tip_angle,
-    inverse_tip_xy,
-    inverse_tip_y,
-    table_csv,
-)
 from .common import (
     actuator_from_args,
     add_actuator_options,
@@ -37,6 +25,9 @@ from .common import (
     positive_float,
 )
 from .solve import add_condition_options, condition_from_args
+
+if TYPE_CHECKING:
+    from ..tasks.inverse import InverseResult
 
 HELP = "the smallest pressure reaching a target tip height, angle, position or grip force (or a grasp table)"
 
@@ -86,6 +77,8 @@ def target_kind(args: argparse.Namespace) -> str | None:
 
 
 def run(args: argparse.Namespace) -> int:
+    from ..tasks.inverse import inverse_force, inverse_tip_angle, inverse_tip_xy, inverse_tip_y
+
     kind = target_kind(args)
     if args.method != "rod":
         raise UsageError("inverse solves on the rod formulation: --method elliptic is not supported")
@@ -142,6 +135,9 @@ def _print(res: InverseResult, args: argparse.Namespace) -> None:
 
 
 def _table(args: argparse.Namespace, act, cond, kw) -> int:
+    from ..output.atomic import write_text_atomic
+    from ..tasks.inverse import contact_onset, grasp_table, table_csv
+
     p_max = act.p_max_or_default if kw["p_max"] is None else kw["p_max"]
     step = args.table_step_kpa * 1e3
     n = int(math.floor(p_max / step + 1e-9))
@@ -166,7 +162,7 @@ def _table(args: argparse.Namespace, act, cond, kw) -> int:
         out["contact_onset_kpa"] = onset
         out["contact_branch_end_kpa"] = end
         forces = [r["force_n"] for r in rows]
-        out["max_force_n"] = float(np.max(forces)) if forces else 0.0
+        out["max_force_n"] = float(max(forces)) if forces else 0.0
     if args.json:
         emit_json(out)
     else:

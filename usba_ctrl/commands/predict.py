@@ -5,10 +5,8 @@ from __future__ import annotations
 import argparse
 import math
 
-from ..experiments.logs import read_log, write_log
-from ..experiments.predict import force_error, predict_log, prediction_rows, tip_error
-from ..solvers.solve import METHODS
 from .common import (
+    METHODS,
     actuator_from_args,
     add_actuator_options,
     add_log_option,
@@ -29,6 +27,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
+    from ..experiments.logs import read_log, write_log
+    from ..experiments.predict import force_error, predict_log, prediction_rows, tip_error
+
     act = actuator_from_args(args)
     log = read_log(args.log)
     progress(f"predicting {len(log)} rows in {len(log.sweeps())} sweeps", args.json)

@@ -4,11 +4,10 @@ from __future__ import annotations
 
 import argparse
 import math
+from typing import TYPE_CHECKING
 
-from ..model.actuator import Actuator
-from ..model.equilibrium import Condition, Equilibrium
-from ..solvers.solve import METHODS, solve_condition
 from .common import (
+    METHODS,
     actuator_from_args,
     add_actuator_options,
     add_log_option,
@@ -17,6 +16,10 @@ from .common import (
     log_path,
     nonnegative_float,
 )
+
+if TYPE_CHECKING:
+    from ..model.actuator import Actuator
+    from ..model.equilibrium import Condition, Equilibrium
 
 HELP = "solve the shape, tip pose and contact force at one pressure"
 
@@ -35,6 +38,8 @@ def add_condition_options(p: argparse.ArgumentParser, pressure_required: bool = 
 
 def condition_from_args(args: argparse.Namespace, pressure_pa: float, contact_dy_mm: float | None) -> Condition:
     """The SI :class:`Condition` of the CLI options."""
+    from ..model.equilibrium import Condition
+
     return Condition(
         pressure=pressure_pa,
         load=args.load_n,
@@ -79,6 +84,8 @@ def print_result(eq: Equilibrium, act: Actuator) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
+    from ..solvers.solve import solve_condition
+
     act = actuator_from_args(args)
     cond = condition_from_args(args, args.pressure_kpa * 1e3, args.contact_dy_mm)
     if args.cold:

@@ -281,6 +281,8 @@ class FitResult:
     predictions : the fitted model at every row of the log, at the logged pressures
     free_effect : the effect whose parameters were free, or ``None``
     success, message : whether the optimiser converged, and its message
+    settled : whether the effective-variance reweighting settled (the last pass moved the estimate
+        less than 0.05 σ); if not, the best pass is reported and the fit has not converged
     nfev, n_outer, elapsed : model evaluations, reweighting iterations, seconds
     sigmas : the noise model used
     notes : warnings (inflated intervals, excluded rows, parameters at a bound)
@@ -314,6 +316,7 @@ class FitResult:
     elapsed: float
     sigmas: Sigmas
     notes: tuple[str, ...] = field(default_factory=tuple)
+    settled: bool = True
     whitened: np.ndarray = field(default_factory=lambda: np.zeros(0))
     whitened_jacobian: np.ndarray = field(default_factory=lambda: np.zeros((0, 0)))
     blocks: tuple[tuple[str, int, float], ...] = ()
@@ -681,6 +684,7 @@ class _Pass(NamedTuple):
     success: bool
     message: str
     n_outer: int
+    settled: bool = False
 
 
 def _reweighted_passes(model: "_Model", rows: list[_FitRow], t: np.ndarray, bounds, max_outer: int,
@@ -724,7 +728,7 @@ def _reweighted_passes(model: "_Model", rows: list[_FitRow], t: np.ndarray, boun
             + ", ".join(f"{p.name} = {p.value(float(x)):.6g}" for p, x in zip(params, t))
             + f" (moved {moved:.3g} σ)")
         if moved < _SETTLED:
-            return passes[-1]
+            return passes[-1]._replace(settled=True)
         if len(passes) > 1 and passes[-1].score > min(p.score for p in passes[:-1]) + 1.0:
             break  # reweighting made the likelihood worse (the model may not fit): keep the best pass
         if 2 * sol.cost > _MISFIT * max(len(sol.fun) - n_par, 1):
@@ -786,7 +790,8 @@ def _result_at(model: "_Model", rows: list[_FitRow], best: _Pass, bounds, log: E
         covariance=cov, correlation=corr, chi2=chi2, dof=dof, reduced_chi2=red, p_value=p_value,
         inflation=inflation, neg2_log_likelihood=chi2 + logdet, n_data=n_data, n_rows=len(rows),
         residuals=tuple(residuals), actuator=fitted, predictions=preds, free_effect=model.free_effect,
-        success=best.success, message=best.message, nfev=model.nfev, n_outer=best.n_outer, elapsed=0.0,
+        success=best.success, message=best.message, settled=best.settled, nfev=model.nfev, n_outer=best.n_outer,
+        elapsed=0.0,
         sigmas=sigmas, notes=tuple(notes), whitened=r, whitened_jacobian=J, blocks=blocks,
     )
 
