@@ -46,12 +46,13 @@ def _sweep_errors(log: ExperimentLog, preds) -> dict[str, float]:
 
 
 def run(args: argparse.Namespace) -> int:
+    from ..errors import UsageError
     from ..experiments.discover import discover, discovery_report
     from ..experiments.identify import fit, identify_paper
     from ..experiments.logs import read_log
     from ..model.actuator import load_actuator, save_actuator
     from ..output import plots
-    from ..output.atomic import write_text_atomic
+    from ..output.atomic import atomic_directory, relocate, write_text_atomic
     from ..tasks.compare import compare_models
     from ..tasks.compare_report import effects_note, write_report
     from ..tasks.inverse import inverse_force
@@ -64,7 +65,8 @@ def run(args: argparse.Namespace) -> int:
     act = load_actuator(act_path)
     log = read_log(log_path)
     report = Path(args.report)
-    report.mkdir(parents=True, exist_ok=True)
+    if report.exists() and not report.is_dir():
+        raise UsageError(f"--report {report}: exists and is not a directory")
     summary: dict[str, object] = {"log": str(log_path), "rows": len(log), "sweeps": len(log.sweeps())}
 
     progress(f"[1/5] identify: the paper's linear fits on {len(log.identification_rows())} zero-load rows", quiet)
@@ -105,30 +107,32 @@ def run(args: argparse.Namespace) -> int:
                                                       "force_error_n": bare.models["proposed"].force_error}
     summary["compare_note"] = effects_note(cmp)
 
-    figures = []
-    ident = plots.identification_figure(paper.curvature.x / 1e3, paper.curvature.y, paper.strain.y,
-                                        [("paper fit", paper.curvature.slope * 1e3)],
-                                        [("paper fit", paper.strain.slope * 1e3)])
-    for name, fig in (("identification.png", ident),
-                      ("endpoints.png", plots.endpoints_figure(log, paper.predictions, "paper stiffness")),
-                      ("residuals.png", plots.residuals_figure(d, log)),
-                      ("tip_paths.png", plots.tip_paths_figure(log, [("base", d.predictions_before),
-                                                                     ("augmented", d.predictions_after)]))):
-        if fig is not None:
-            plots.save_figure(fig, report / name)
-            figures.append(name)
-    figures += [p.name for p in write_report(cmp, report) if p.suffix == ".png"]
-    save_actuator(d.augmented, report / "actuator_augmented.toml", comment=f"usba-ctrl demo: effect {d.effect}")
-    write_text_atomic(report / "discover.md", discovery_report(d, log, figures))
-    if args.record:
-        from ..output.recording import log_predictions
+    # the report folder is built aside and replaces the old one whole only once complete
+    with atomic_directory(report) as tmp:
+        figures = []
+        ident = plots.identification_figure(paper.curvature.x / 1e3, paper.curvature.y, paper.strain.y,
+                                            [("paper fit", paper.curvature.slope * 1e3)],
+                                            [("paper fit", paper.strain.slope * 1e3)])
+        for name, fig in (("identification.png", ident),
+                          ("endpoints.png", plots.endpoints_figure(log, paper.predictions, "paper stiffness")),
+                          ("residuals.png", plots.residuals_figure(d, log)),
+                          ("tip_paths.png", plots.tip_paths_figure(log, [("base", d.predictions_before),
+                                                                         ("augmented", d.predictions_after)]))):
+            if fig is not None:
+                plots.save_figure(fig, tmp / name)
+                figures.append(name)
+        figures += [p.name for p in write_report(cmp, tmp) if p.suffix == ".png"]
+        save_actuator(d.augmented, tmp / "actuator_augmented.toml", comment=f"usba-ctrl demo: effect {d.effect}")
+        write_text_atomic(tmp / "discover.md", discovery_report(d, log, figures))
+        if args.record:
+            from ..output.recording import log_predictions
 
-        log_predictions(Path(args.record), "demo", log,
-                        {"base": d.predictions_before, "augmented": d.predictions_after}, d.augmented)
-        summary["recording"] = args.record
-    summary["report"] = str(report / "demo.md")
-    summary["elapsed_s"] = time.perf_counter() - t0
-    write_text_atomic(report / "demo.md", _markdown(summary, figures))
+            log_predictions(relocate(args.record, report, tmp), "demo", log,
+                            {"base": d.predictions_before, "augmented": d.predictions_after}, d.augmented)
+            summary["recording"] = args.record
+        summary["report"] = str(report / "demo.md")
+        summary["elapsed_s"] = time.perf_counter() - t0
+        write_text_atomic(tmp / "demo.md", _markdown(summary, figures))
     if args.json:
         emit_json(summary)
     else:

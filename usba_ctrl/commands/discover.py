@@ -68,19 +68,19 @@ def run(args: argparse.Namespace) -> int:
     written: list[str] = []
     if report_dir is not None:
         from ..output import plots
+        from ..output.atomic import atomic_directory, relocate, write_text_atomic
 
-        report_dir.mkdir(parents=True, exist_ok=True)
-        for name, fig in (("residuals.png", plots.residuals_figure(d, log)),
-                          ("tip_paths.png", plots.tip_paths_figure(log, [("base", d.predictions_before),
-                                                                         ("augmented", d.predictions_after)]))):
-            if fig is not None:
-                plots.save_figure(fig, report_dir / name)
-                written.append(name)
-        out = Path(args.out) if args.out else report_dir / "actuator_augmented.toml"
-        save_actuator(d.augmented, out, comment=f"identified by usba-ctrl discover from {args.log}; effect: {d.effect}")
-        from ..output.atomic import write_text_atomic
-
-        write_text_atomic(report_dir / "discover.md", discovery_report(d, log, written))
+        # the folder is built aside and replaces the old report whole only once complete
+        with atomic_directory(report_dir) as tmp:
+            for name, fig in (("residuals.png", plots.residuals_figure(d, log)),
+                              ("tip_paths.png", plots.tip_paths_figure(log, [("base", d.predictions_before),
+                                                                             ("augmented", d.predictions_after)]))):
+                if fig is not None:
+                    plots.save_figure(fig, tmp / name)
+                    written.append(name)
+            out = relocate(args.out, report_dir, tmp) if args.out else tmp / "actuator_augmented.toml"
+            save_actuator(d.augmented, out, comment=f"identified by usba-ctrl discover from {args.log}; effect: {d.effect}")
+            write_text_atomic(tmp / "discover.md", discovery_report(d, log, written))
     path = log_path(args, "discover")
     if path is not None:
         from ..output.recording import log_predictions

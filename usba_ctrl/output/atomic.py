@@ -187,3 +187,16 @@ def _dir_mode(path: Path) -> int:
         umask = os.umask(0)
         os.umask(umask)
         return 0o777 & ~umask
+
+
+def relocate(path: str | os.PathLike[str], folder: str | os.PathLike[str], tmp: Path) -> Path:
+    """``path`` inside ``tmp`` if it lies in ``folder`` (the folder ``tmp`` will replace), else ``path``.
+
+    A file a command writes into its report folder by an explicit name must go into the folder
+    being built, or the swap would delete it.
+    """
+    p, f = Path(path).resolve(), Path(folder).resolve()
+    try:
+        return tmp / p.relative_to(f)
+    except ValueError:
+        return Path(path)

@@ -13,7 +13,7 @@ import numpy as np
 
 from ..errors import UsageError
 from ..model.effects import to_public
-from ..output.atomic import write_text_atomic
+from ..output.atomic import atomic_directory, write_text_atomic
 from ..output.plots import finish_axes, new_figure, save_figure
 from .compare import ComparisonResult
 
@@ -181,21 +181,25 @@ def report_markdown(result: ComparisonResult, figures: Sequence[str] = ()) -> st
 
 def write_report(result: ComparisonResult, directory: str | os.PathLike[str]) -> list[Path]:
     """Write ``fig13_endpoints.png``, ``fig18_forces.png`` (where the log has such sweeps) and
-    ``compare.md`` into ``directory`` (created if needed), each atomically. Returns the paths."""
-    d = Path(directory)
-    if d.exists() and not d.is_dir():
-        raise UsageError(f"{d}: exists and is not a directory")
-    d.mkdir(parents=True, exist_ok=True)
-    written: list[Path] = []
-    for fname, make in (("fig13_endpoints.png", comparison_endpoints_figure),
-                        ("fig18_forces.png", comparison_forces_figure)):
-        fig = make(result)
-        if fig is not None:
-            written.append(save_figure(fig, d / fname))
-    md = d / "compare.md"
-    write_text_atomic(md, report_markdown(result, [p.name for p in written]))
-    written.append(md)
-    return written
+    ``compare.md`` as the folder ``directory``. Returns the paths.
+
+    The folder is built aside and replaces an existing one whole only once complete
+    (:func:`~usba_ctrl.output.atomic.atomic_directory`): a failed run leaves the old report as it
+    was. Inside an enclosing ``atomic_directory`` the files join that folder instead."""
+    final = Path(directory)
+    if final.exists() and not final.is_dir():
+        raise UsageError(f"{final}: exists and is not a directory")
+    names: list[str] = []
+    with atomic_directory(final) as d:
+        for fname, make in (("fig13_endpoints.png", comparison_endpoints_figure),
+                            ("fig18_forces.png", comparison_forces_figure)):
+            fig = make(result)
+            if fig is not None:
+                save_figure(fig, d / fname)
+                names.append(fname)
+        write_text_atomic(d / "compare.md", report_markdown(result, list(names)))
+        names.append("compare.md")
+    return [final / n for n in names]
 
 
 # --------------------------------------------------------------------------------------------
