@@ -2,7 +2,7 @@
 
 References the code was not derived from: the textbook cantilever values (Gere, *Mechanics of
 Materials*: end load ``F L³/(3EI)``, ``F L²/(2EI)``, mid-span ``5 F L³/(48EI)``), the closed-form
-circular arc, and an independent shooting integration of the extensible elastica of DESIGN §2
+circular arc, and an independent shooting integration of the extensible elastica of docs/model.md
 (scipy ``solve_ivp`` + ``fsolve``), used at small loads where the linear theory is its first
 order and at zero load where the arc is exact.
 """
@@ -28,7 +28,7 @@ TOL_ODE = 1e-9  # m / rad: against the shooting integration (rtol 1e-12)
 
 
 # ------------------------------------------------------------------------------------------
-# independent reference: the extensible elastica with a tip dead load (DESIGN §2), by shooting
+# independent reference: the extensible elastica with a tip dead load (docs/model.md), by shooting
 # ------------------------------------------------------------------------------------------
 
 

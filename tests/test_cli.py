@@ -1,4 +1,4 @@
-"""The command-line contract (DESIGN §6): JSON out, one-line errors, exit codes, untouched outputs."""
+"""The command-line contract (docs/cli.md): JSON out, one-line errors, exit codes, untouched outputs."""
 
 from __future__ import annotations
 

@@ -34,7 +34,7 @@ from usba_ctrl.tasks.compare import (
 from usba_ctrl.tasks.compare_report import lowest
 
 ACT = DEFAULT_ACTUATOR
-SAMPLE = Path("/work/shared/data/sample_self_weight/experiments.csv")
+SAMPLE = Path(__file__).resolve().parents[1] / "usba_ctrl" / "data" / "sample_log.csv"
 TOL_ARC = 1e-9  # m / rad: PCC vs the rod model without load (the rod's RK4 reaches ~1e-10 at 25 kPa)
 TOL_SAME_FIT = 1e-7  # relative: proposed vs PCC stiffness identified on zero-load rows
 TOL_TRUTH = 1e-6  # relative: stiffness identified on noise-free zero-load rows

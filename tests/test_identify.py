@@ -37,7 +37,7 @@ from usba_ctrl.experiments.synthetic import (
 )
 from usba_ctrl.model.actuator import DEFAULT_ACTUATOR, Actuator, load_actuator
 
-SAMPLE_DIR = Path("/work/shared/data/sample_self_weight")
+SAMPLE_DIR = Path(__file__).resolve().parents[1] / "usba_ctrl" / "data"
 GEOMETRY = DEFAULT_ACTUATOR  # the synthetic truths share the paper's geometry
 # a reduced plan for the many-seed checks: identification, 100 g and the 40 mm plane, 2 kPa steps
 REDUCED = paper_plan(step_kpa=2.0, weights_n=(0.981,), contacts_mm=(40.0,))
@@ -103,10 +103,10 @@ def test_paper_method_exact_on_noise_free_arcs(ei, ea):
 
 def test_paper_method_on_the_sample():
     """The sample's hidden self-weight acts only where gravity is in plane: the paper's sweep is clean."""
-    act = load_actuator(SAMPLE_DIR / "actuator.toml")
-    log = read_log(SAMPLE_DIR / "experiments.csv")
+    act = load_actuator(SAMPLE_DIR / "sample_actuator.toml")
+    log = read_log(SAMPLE_DIR / "sample_log.csv")
     r = identify_paper(act, log)
-    truth = json.loads((SAMPLE_DIR / "truth.json").read_text())
+    truth = json.loads((SAMPLE_DIR / "sample_truth.json").read_text())
     assert r.ei_ci95[0] < truth["EI"] < r.ei_ci95[1]
     assert r.ea_ci95[0] < truth["EA"] < r.ea_ci95[1]
     assert r.ei == pytest.approx(0.0807541, rel=1e-5)
@@ -156,15 +156,15 @@ def test_interval_coverage_over_seeds():
 
 @pytest.fixture(scope="module")
 def sample_fit_self_weight():
-    act = load_actuator(SAMPLE_DIR / "actuator.toml")
-    log = read_log(SAMPLE_DIR / "experiments.csv")
+    act = load_actuator(SAMPLE_DIR / "sample_actuator.toml")
+    log = read_log(SAMPLE_DIR / "sample_log.csv")
     return log, fit(act, log, "self_weight")
 
 
 def test_fit_with_a_free_effect_on_the_sample(sample_fit_self_weight):
     """Discovery's call: the sample's hidden self-weight (w = 1.5 N/m) and stiffness come back."""
     log, r = sample_fit_self_weight
-    truth = json.loads((SAMPLE_DIR / "truth.json").read_text())
+    truth = json.loads((SAMPLE_DIR / "sample_truth.json").read_text())
     assert r.names == ("ei", "ea", "w") and r.free_effect == "self_weight"
     _check_interval(r, "ei", truth["EI"], EI_TOL)
     _check_interval(r, "ea", truth["EA"], EA_TOL)

@@ -23,9 +23,7 @@ from usba_ctrl.experiments.logs import (
 )
 from usba_ctrl.model.equilibrium import Condition
 
-SAMPLE = Path(__file__).resolve().parents[2] / "shared" / "data" / "sample_self_weight" / "experiments.csv"
-if not SAMPLE.exists():  # the shared folder beside the repository
-    SAMPLE = Path("/work/shared/data/sample_self_weight/experiments.csv")
+SAMPLE = Path(__file__).resolve().parents[1] / "usba_ctrl" / "data" / "sample_log.csv"
 
 HEAD = ",".join(HEADER)
 FREE = "free,5.0,0.0,-90,,349.715,183.122,410.572,54.914,,,"

@@ -23,7 +23,7 @@ from usba_ctrl.output import recording as rec
 LOG_HEADER_5 = (
     "test,pressure_kpa,load_n,load_dir_deg,gravity_dir_deg,tip_x_mm,tip_y_mm,length_mm,"
     "bend_angle_deg,contact_dy_mm,force_n,contact_angle_deg"
-)  # DESIGN §5, verbatim
+)  # docs/log-format.md, verbatim
 L0, E0, A_IN, EI = 0.394, 14.3e-3, 2668e-6, 0.0806
 RERUN = Path(sys.executable).with_name("rerun")
 

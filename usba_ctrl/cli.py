@@ -1,4 +1,4 @@
-"""``usba-ctrl``: argparse → the package's functions; JSON out; exit codes (DESIGN §6).
+"""``usba-ctrl``: argparse → the package's functions; JSON out; exit codes (docs/cli.md).
 
 Each subcommand lives in ``usba_ctrl/commands/<name>.py`` with ``HELP``, ``add_arguments``
 and ``run(args) -> int``; those modules import the numerical code (CasADi, scipy, ...) inside

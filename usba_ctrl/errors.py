@@ -1,4 +1,4 @@
-"""Exceptions that the command line maps to exit codes (DESIGN §6)."""
+"""Exceptions that the command line maps to exit codes (docs/cli.md)."""
 
 from __future__ import annotations
 

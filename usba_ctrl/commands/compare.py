@@ -19,7 +19,7 @@ HELP = "compare the proposed model with classical beam theory (CBT) and constant
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
-    p.add_argument("log", metavar="LOG.csv", help="experiment log (DESIGN §5 format) with a zero-load horizontal sweep")
+    p.add_argument("log", metavar="LOG.csv", help="experiment log (format: docs/log-format.md) with a zero-load horizontal sweep")
     p.add_argument("--report", metavar="DIR",
                    help="write fig13_endpoints.png, fig18_forces.png and compare.md into DIR (created if needed)")
     p.add_argument("--no-discover", action="store_true",

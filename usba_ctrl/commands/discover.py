@@ -23,7 +23,7 @@ HELP = "find where model and log disagree, name the missing effect, add it and s
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
-    p.add_argument("log", metavar="LOG.csv", help="experiment log (DESIGN §5 format)")
+    p.add_argument("log", metavar="LOG.csv", help="experiment log (format: docs/log-format.md)")
     p.add_argument("--report", metavar="DIR",
                    help="folder for the markdown report, plots and augmented actuator (default identification/<log name>/)")
     p.add_argument("--out", metavar="ACT.toml",

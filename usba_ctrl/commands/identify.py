@@ -28,7 +28,7 @@ HELP = "identify EI and EA, with 95-percent intervals, from an experiment log"
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
-    p.add_argument("log", metavar="LOG.csv", help="experiment log (DESIGN §5 format)")
+    p.add_argument("log", metavar="LOG.csv", help="experiment log (format: docs/log-format.md)")
     p.add_argument("--method", choices=("full", "paper"), default="full",
                    help="full: least squares of the rod model over every row (default); "
                         "paper: linear fits of curvature and strain on the zero-load sweep (eqs. 32-37)")

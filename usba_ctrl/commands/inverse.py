@@ -3,7 +3,7 @@
 Exactly one target: ``--target-y-mm``; ``--target-angle-deg``; ``--target-x-mm`` with
 ``--target-y-mm`` (the closest approach, least squares); or ``--target-force-n`` with
 ``--contact-dy-mm`` (the grip force on a plane). The answer is the smallest pressure in
-``[0, p_max]`` at which the loading path reaches the target (DESIGN §4, §6). With ``--table
+``[0, p_max]`` at which the loading path reaches the target (docs/solvers.md, docs/cli.md). With ``--table
 OUT.csv`` instead, the loading path is tabulated from 0 to ``p_max`` (pressure → tip, and with
 ``--contact-dy-mm`` pressure → grip force, with the exact contact-onset row).
 """

@@ -19,7 +19,7 @@ HELP = "predict every row of an experiment log (sweeps followed row by row)"
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
-    p.add_argument("log", metavar="LOG.csv", help="experiment log (DESIGN §5 format)")
+    p.add_argument("log", metavar="LOG.csv", help="experiment log (format: docs/log-format.md)")
     p.add_argument("--out", metavar="PRED.csv", help="write the predictions as a log-format CSV")
     p.add_argument("--method", choices=METHODS, default="rod", help="formulation (default rod)")
     add_actuator_options(p)

@@ -76,7 +76,7 @@ class Candidate:
 
     @property
     def params_public(self) -> dict[str, float]:
-        """The fitted effect parameters with their public keys (DESIGN §4)."""
+        """The fitted effect parameters with their public keys (docs/effects.md)."""
         return to_public(self.effect, self.fit.effect_params)
 
     def significant(self, base_cv: float | None) -> bool:
@@ -285,7 +285,7 @@ def _reason(base: FitResult, parts, scored: list[Candidate], chosen: Candidate |
 
 
 def discovery_json(d: Discovery) -> dict[str, object]:
-    """The JSON object of ``discover --json`` (DESIGN §6)."""
+    """The JSON object of ``discover --json`` (docs/cli.md)."""
     chosen = d.chosen
     return {
         "effect": d.effect,

@@ -1,6 +1,6 @@
 """Identification of EI and EA (and any effect's parameters) from an experiment log.
 
-Two methods (DESIGN §3):
+Two methods (docs/identification.md):
 
 - :func:`identify_paper` — the paper's (eqs. 32–37): straight lines through the origin of the
   curvature ``K = θ/l_d`` and the strain ``ε = (l_d − l0)/l0`` against the logged pressure, on
@@ -9,7 +9,7 @@ Two methods (DESIGN §3):
   (free tips, lengths, bend angles, contact forces and angles), optionally with the parameters
   of one effect free. ``scipy.optimize.least_squares`` with CasADi's exact Jacobians
   (:mod:`usba_ctrl.solvers.sensitivity`). Every evaluation follows each sweep's loading path at the trial
-  parameters, each row warm-started from the previous row's state (DESIGN §4), so the model is a
+  parameters, each row warm-started from the previous row's state (docs/solvers.md), so the model is a
   function of the parameters alone. Parameters are optimised in scaled form (``log EI``,
   ``log EA``, effect parameters scaled to their typical size or in log for wide positive ranges).
 
@@ -404,7 +404,7 @@ def _fit_rows(log: ExperimentLog, sigmas: Sigmas) -> list[_FitRow]:
 
 
 def _sweep_states(act: Actuator, conds: Sequence[Condition]) -> list[tuple[Condition, PathState] | Exception]:
-    """Follow one sweep's loading path at ``act`` (DESIGN §4), each row from the previous row's state.
+    """Follow one sweep's loading path at ``act`` (docs/solvers.md), each row from the previous row's state.
 
     A contact row whose tip does not touch the plane yields its free state (with the free
     condition), so that its residuals continue smoothly through contact onset; a row without a

@@ -1,4 +1,4 @@
-"""The experiment log (CSV, DESIGN §5): read, validate, group into sweeps, write.
+"""The experiment log (CSV, docs/log-format.md): read, validate, group into sweeps, write.
 
 A log has one row per measurement and the header :data:`HEADER`. Cells carry the units in
 their column names (kPa, N, deg, mm); this module converts them to SI and nowhere else does.
@@ -7,7 +7,7 @@ An empty cell means "not measured / not applicable".
 Every problem in a file is a :class:`LogError` whose one-line message names the file, the line
 and the column: ``FILE: line N, column C (name): what is wrong``.
 
-Rows are grouped into :class:`Sweep` s (DESIGN §4, the loading path): rows with the same
+Rows are grouped into :class:`Sweep` s (docs/solvers.md, the loading path): rows with the same
 ``test``, load, load direction, gravity direction and contact plane, in file order; each row of
 a sweep starts from the previous row's state.
 """
@@ -43,7 +43,7 @@ HEADER: tuple[str, ...] = (
     "force_n",
     "contact_angle_deg",
 )
-"""The log's columns, in order (DESIGN §5)."""
+"""The log's columns, in order (docs/log-format.md)."""
 
 TESTS: tuple[str, ...] = ("free", "contact")
 """The known values of the ``test`` column."""
@@ -218,7 +218,7 @@ def sweep_key(row: LogRow) -> tuple[str, float, float | None, float | None, floa
 
 @dataclass(frozen=True)
 class Sweep:
-    """Rows measured along one loading path, in file order (DESIGN §4).
+    """Rows measured along one loading path, in file order (docs/solvers.md).
 
     Parameters
     ----------
@@ -286,7 +286,7 @@ class ExperimentLog:
         return tuple(r for r in self.rows if r.test == "contact")
 
     def tip_rows(self) -> tuple[LogRow, ...]:
-        """Free rows with a measured tip: the rows of the paper's tip error (DESIGN §6)."""
+        """Free rows with a measured tip: the rows of the paper's tip error (docs/cli.md)."""
         return tuple(r for r in self.rows if r.test == "free" and r.has_tip)
 
     def identification_rows(self) -> tuple[LogRow, ...]:

@@ -64,7 +64,7 @@ def tip_distances(preds: Sequence[RowPrediction]) -> np.ndarray:
 
 
 def tip_error(preds: Sequence[RowPrediction]) -> float:
-    """The paper's measure (DESIGN §6): mean tip distance over free rows with a measured tip [m]."""
+    """The paper's measure (docs/cli.md): mean tip distance over free rows with a measured tip [m]."""
     d = tip_distances(preds)
     return float(np.nanmean(d)) if d.size and np.any(np.isfinite(d)) else math.nan
 

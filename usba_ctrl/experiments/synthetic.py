@@ -1,7 +1,7 @@
 """Paper-like synthetic experiment logs with a known truth.
 
 The logs come from the project's own rod model (:func:`usba_ctrl.solvers.solve.solve_sweep`), run at the
-*true* pressure of every row, with one hidden effect (DESIGN §4) or none, and the noise of the
+*true* pressure of every row, with one hidden effect (docs/effects.md) or none, and the noise of the
 paper's bench (§6): a camera (Gaussian position, length and angle errors), a force sensor and a
 pressure gauge whose reading is the round set point while the true pressure is
 ``logged + U(−h, h)``, clipped at 0.

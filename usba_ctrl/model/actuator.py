@@ -1,8 +1,8 @@
 """Actuator parameters: a frozen dataclass in SI, TOML read/write, the embedded default.
 
-The TOML file uses the units in its key names (DESIGN §5): ``l0_mm``, ``e0_mm``, ``a_in_mm2``,
+The TOML file uses the units in its key names (docs/log-format.md): ``l0_mm``, ``e0_mm``, ``a_in_mm2``,
 ``density_kg_m3``, optional ``ei_nm2``, ``ea_n``, ``p_max_kpa``, ``pressure_tau_s`` and an
-``[effects]`` table (DESIGN §4). Conversion to SI happens here and nowhere else.
+``[effects]`` table (docs/effects.md). Conversion to SI happens here and nowhere else.
 """
 
 from __future__ import annotations
@@ -36,7 +36,7 @@ class Actuator:
     ea : equivalent tensile stiffness [N]
     p_max : highest pressure the actuator may take [Pa], or ``None``
     pressure_tau : time constant of the pump/valve → chamber pressure loop [s], or ``None``
-    effects : active effects, name → {symbol: SI value} (DESIGN §4)
+    effects : active effects, name → {symbol: SI value} (docs/effects.md)
     """
 
     l0: float = 0.394

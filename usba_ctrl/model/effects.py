@@ -1,4 +1,4 @@
-"""The effect registry: physics the paper's base model leaves out (DESIGN §4).
+"""The effect registry: physics the paper's base model leaves out (docs/effects.md).
 
 Each effect declares its parameters (public key, unit, bounds, the factor to SI) and how it
 changes the rod equations. The rod model builds its equations as a :class:`RodTerms` and lets
@@ -154,7 +154,7 @@ def effect_vector(effects: dict[str, dict[str, float]]) -> list[float]:
 
 
 def to_public(name: str, values: dict[str, float]) -> dict[str, float]:
-    """SI values keyed by symbol → public values keyed as in TOML/JSON (DESIGN §4)."""
+    """SI values keyed by symbol → public values keyed as in TOML/JSON (docs/effects.md)."""
     return {p.key: values[p.symbol] / p.to_si for p in get_effect(name).params}
 
 

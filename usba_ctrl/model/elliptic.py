@@ -1,4 +1,4 @@
-"""The paper's elliptic-integral form (§3; DESIGN §2) in CasADi, for tip loads.
+"""The paper's elliptic-integral form (paper §3; docs/model.md) in CasADi, for tip loads.
 
 With a resultant tip force ``F`` at direction ``ψ`` and ``κ_t = M_p/EI``, the first integral is
 ``κ² = C + (4F/EI) sin²u`` with ``u = (ϑ − ψ)/2`` and ``C = κ_t² + (2F/EI)(cos(θ_t − ψ) − 1)``.

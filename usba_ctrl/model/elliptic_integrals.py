@@ -1,4 +1,4 @@
-"""Incomplete elliptic integrals by Gauss–Legendre quadrature, in CasADi or numpy (DESIGN §2, §7).
+"""Incomplete elliptic integrals by Gauss–Legendre quadrature, in CasADi or numpy (docs/model.md, docs/libraries.md).
 
 With ``Δ(t) = sqrt(1 − m sin²t)``, over an interval ``[a, b]`` (any reals, ``b < a`` allowed)::
 

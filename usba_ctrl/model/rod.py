@@ -1,4 +1,4 @@
-"""The rod formulation (DESIGN §2): the planar extensible elastica over reference arc length.
+"""The rod formulation (docs/model.md): the planar extensible elastica over reference arc length.
 
 State along ``S ∈ [0, l0]``: ``(θ, x, y, μ)`` with ``μ`` the moment of the distal loads about the
 section. The distal resultant ``n(S) = F_tip + q·(l0 − S)`` is known in closed form (dead loads),

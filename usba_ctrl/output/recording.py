@@ -1,7 +1,7 @@
-"""Rerun recordings of every computed curve: write, read back, export (DESIGN §6 ``--log``, ``inspect``).
+"""Rerun recordings of every computed curve: write, read back, export (docs/recordings.md).
 
 A recording holds one *run* (one command invocation). Shapes and tips are logged in
-millimetres in the actuator frame of DESIGN §1 (base at the origin, bending toward +y);
+millimetres in the actuator frame of docs/frame-and-units.md (base at the origin, bending toward +y);
 scalars carry the unit their name says. Entity layout (``<model>`` is e.g. ``base``,
 ``augmented``, ``proposed``, ``cbt``, ``pcc``, so a comparison logs models side by side)::
 
@@ -39,7 +39,7 @@ then moved over the target with :func:`os.replace`: a failure never leaves a hal
 recording over an existing one. :func:`read_recording` reads a file back with
 ``rerun.chunk.RrdReader`` (rerun-sdk 0.41 has no ``rerun.dataframe``) and returns what it
 holds, including the arrays in SI; :func:`export_csv` writes tips, forces and scalars as CSV
-with the experiment-log columns of DESIGN §5.
+with the experiment-log columns of docs/log-format.md.
 
 The commands build recordings with :func:`log_predictions` (a log's measurements and each
 model's predictions, sweep by sweep) and :func:`log_equilibria` (solved states, e.g. one
@@ -998,7 +998,7 @@ def export_rows(contents: RecordingContents) -> list[dict[str, Any]]:
     """The rows :func:`export_csv` writes, as mappings column → value (``None`` = empty cell).
 
     One row per (model, sweep, row): ordered by row, then measured first, then the models in
-    recording order. The log columns (DESIGN §5) are filled where the recording has them:
+    recording order. The log columns (docs/log-format.md) are filled where the recording has them:
     ``pressure_kpa`` from the scalar (else the timeline), ``tip_x_mm``/``tip_y_mm`` from the
     tips, a scalar named like a column into that column (``bend_angle_deg`` falls back to a
     model's ``tip_angle_deg`` on free rows), and ``test``, ``load_n``, ``load_dir_deg``,

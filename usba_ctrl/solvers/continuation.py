@@ -1,4 +1,4 @@
-"""The loading path (DESIGN §4) on the rod formulation: Newton, continuation, contact events, folds.
+"""The loading path (docs/solvers.md) on the rod formulation: Newton, continuation, contact events, folds.
 
 A state is followed quasi-statically: the dead loads are applied at zero pressure, then the
 pressure moves to its target in adaptive steps, each Newton solve starting from the previous

@@ -68,7 +68,7 @@ def solve_condition(act: Actuator, cond: Condition, *, method: str = "rod", star
 
 
 def solve_sweep(act: Actuator, conds: Sequence[Condition], *, method: str = "rod") -> list[Equilibrium | Exception]:
-    """Follow a sweep row by row (DESIGN §4), each row starting from the previous row's state.
+    """Follow a sweep row by row (docs/solvers.md), each row starting from the previous row's state.
 
     A row without a solution yields its exception (:class:`NoSolutionError`,
     :class:`ConvergenceError`) in place of an :class:`Equilibrium`; the next row then continues

@@ -2,9 +2,9 @@
 
 Both are pure functions of ``(actuator, condition)`` that return a :class:`BaselineResult`
 (SI, frozen, shape arrays read-only). They use the actuator's ``l0``, ``e0``, ``a_in``, ``ei``
-and ``ea`` only: the effects of DESIGN §4 (``actuator.effects``) and ``condition.gravity_dir``
+and ``ea`` only: the effects of docs/effects.md (``actuator.effects``) and ``condition.gravity_dir``
 are *not* part of these classical models and are ignored by construction. Loads follow
-DESIGN §2: pressure gives the tension ``F_p = P·A_in`` and the moment ``M_p = P·A_in·e0``; the
+docs/model.md: pressure gives the tension ``F_p = P·A_in`` and the moment ``M_p = P·A_in·e0``; the
 dead tip force is ``condition.tip_force = (F_x, F_y)``; a contact plane ``y = Δy`` pushes on the
 tip with ``(0, −R)``, ``R ≥ 0``.
 
@@ -143,7 +143,7 @@ def cbt(actuator: Actuator, condition: Condition, *, n_points: int = DEFAULT_POI
 
     Definition (all loads superposed on the *undeformed* axis, along +x):
 
-    - ``F_p = P·A_in``, ``M_p = F_p·e0`` (DESIGN §2); tip force ``(F_x, F_y)``; contact
+    - ``F_p = P·A_in``, ``M_p = F_p·e0`` (docs/model.md); tip force ``(F_x, F_y)``; contact
       reaction ``(0, −R)``.
     - Length: ``L = l0·(1 + (F_p + F_x)/EA)`` (the bar's axial extension; ``R`` is transverse
       and does not change it).
@@ -344,7 +344,7 @@ def _nearest_root(
 
 
 class _PccPath:
-    """The loading path of DESIGN §4 for the PCC arc, parameterised by ``t ∈ [0, 2]``.
+    """The loading path of docs/solvers.md for the PCC arc, parameterised by ``t ∈ [0, 2]``.
 
     ``t ∈ [0, 1]``: the dead load ramps as ``t·F`` at zero pressure; ``t ∈ [1, 2]``: the
     pressure ramps as ``(t − 1)·P`` at full load. A contact reaction ``(0, −R)`` is added on top.
@@ -488,7 +488,7 @@ def pcc(
         EI·κ = M_p + M_load(κ),   M_load = (x_t − x_σ)·F_y − (y_t − y_σ)·F_x
         l_d  = l0·(1 + (F_p + F·t_σ)/EA)
 
-    i.e. the bending moment and the wall tension of DESIGN §2 (moment of the distal loads about
+    i.e. the bending moment and the wall tension of docs/model.md (moment of the distal loads about
     the section; tension along its tangent), evaluated *on the arc* at that one section, with
     ``M_p = P·A_in·e0`` and ``F_p = P·A_in``. The unknown ``θ`` solves this 1-D equation.
 
@@ -505,7 +505,7 @@ def pcc(
     coincide with the exact model: ``κ = M_p/EI``, ``l_d = l0(1 + P·A_in/EA)``, and that case is
     computed in closed form.
 
-    Branch: the state is followed along the loading path of DESIGN §4 (the dead load ramped at
+    Branch: the state is followed along the loading path of docs/solvers.md (the dead load ramped at
     zero pressure, then the pressure ramped, ``steps`` steps each), each step taking the root
     nearest the previous one (so after a fold the arc snaps to the nearest remaining root).
 

@@ -1,9 +1,9 @@
 """The proposed model against the paper's baselines, CBT and PCC (paper §6.2–6.3, Figs. 13 and 18).
 
-Three models are compared on one experiment log (DESIGN §6 ``compare``):
+Three models are compared on one experiment log (docs/cli.md ``compare``):
 
 - ``proposed``: the rod model of :mod:`usba_ctrl.solvers.solve` (the paper's model), each sweep followed
-  row by row (DESIGN §4), with the physics the base model lacks on this log: the actuator's
+  row by row (docs/solvers.md), with the physics the base model lacks on this log: the actuator's
   effects if it has any, otherwise the effect the discrepancy workflow
   (:func:`usba_ctrl.experiments.discover.discover`) names on the log, if any, at the value it fits;
 - ``pcc`` and ``cbt``: :func:`usba_ctrl.tasks.baselines.pcc` and :func:`usba_ctrl.tasks.baselines.cbt`, one
@@ -22,7 +22,7 @@ log, the data every model is scored on (in-sample); discovery names an effect on
 evidence, held-out sweeps included (:mod:`usba_ctrl.experiments.discover`), and ``discover_effects=False``
 (``--no-discover``) compares the paper's model exactly as CBT and PCC are compared.
 
-Error measures (those of :mod:`usba_ctrl.experiments.predict`, DESIGN §6), per sweep and over the log:
+Error measures (those of :mod:`usba_ctrl.experiments.predict`, docs/cli.md), per sweep and over the log:
 
 - tip error: mean distance between measured and model tip over the ``free`` rows with a measured
   tip;
@@ -137,7 +137,7 @@ def _not_reached(model: str, row: LogRow, res: State | Exception) -> bool:
 
 
 def _group(rows: Sequence[LogRow]) -> list[list[LogRow]]:
-    """Rows grouped into sweeps (DESIGN §4), each in the given order."""
+    """Rows grouped into sweeps (docs/log-format.md), each in the given order."""
     groups: dict[tuple, list[LogRow]] = {}
     for r in rows:
         groups.setdefault(sweep_key(r), []).append(r)
@@ -383,7 +383,7 @@ class ModelComparison:
 
     @property
     def tip_error(self) -> float:
-        """DESIGN §6 tip error over the log [m]."""
+        """The tip error of docs/cli.md over the log [m]."""
         return self.overall.tip_error
 
     @property

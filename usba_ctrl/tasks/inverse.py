@@ -1,7 +1,7 @@
 """The inverse model: the pressure for a target tip height, tip angle, tip position or grip force.
 
 A gripper controller raises the pressure from zero; the answer it wants is the **smallest
-pressure at which the loading path (DESIGN §4) reaches the target**. So every query starts from
+pressure at which the loading path (docs/solvers.md) reaches the target**. So every query starts from
 a *branch*: the forward model followed along the loading path from 0 to ``p_max`` in steps of
 :data:`SWEEP_STEP` (smaller near folds), with the exact pressure derivative of every output at
 every sample. The branch is a list of smooth pieces separated by events, each located exactly:
