@@ -9,7 +9,12 @@ import numpy as np
 import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
-from reference import contact_state, free_state, shoot
+from reference import (
+    contact_onset,
+    free_roots_reference,
+    problem,
+    reference_loading_path,
+)
 from scipy.integrate import simpson
 from scipy.optimize import brentq
 
@@ -97,31 +102,45 @@ CASES_WITH_EFFECTS = [
 ]
 
 
+def _same_state(eq, ref, tol):
+    """The package's state and the reference's own loading-path state agree: tip x, y, angle, force."""
+    assert math.hypot(eq.tip_x - ref.x, eq.tip_y - ref.y) < tol
+    assert abs(eq.tip_angle - ref.theta) < tol
+    assert abs(eq.length - ref.length) < tol
+    assert (eq.force is None) == (ref.force is None)
+    if ref.force is not None:
+        assert abs(eq.force - ref.force) < tol
+        assert abs(eq.contact_angle - ref.theta) < tol
+
+
 @pytest.mark.parametrize("effects,cond,ref_kw", CASES_WITH_EFFECTS)
 def test_rod_matches_independent_shooting_with_effects(effects, cond, ref_kw):
     act = replace(ACT, effects=effects)
     eq = solve(cond.pressure, cond.load, cond.load_dir, gravity_dir=cond.gravity_dir, actuator=act)
+    # the reference reads the effects from the actuator as docs/effects.md states them
+    kw = problem(act, cond)
     fx, fy = cond.tip_force
-    ref, _ = free_state(eq.unknowns[0], p=cond.pressure, fx=fx, fy=fy, **GEOM, **ref_kw)
-    assert math.hypot(eq.tip_x - ref["x"], eq.tip_y - ref["y"]) < 1e-8
-    assert abs(eq.tip_angle - ref["theta"]) < 1e-8
-    assert abs(eq.length - ref["length"]) < 1e-8
+    expect = {"fx": fx, "fy": fy, "qx": 0.0, "qy": 0.0, "k_base": math.inf, "beta": 0.0, "p0": 0.0, **ref_kw}
+    assert {k: kw[k] for k in expect} == pytest.approx(expect, abs=1e-15)
+    ref = reference_loading_path(act, cond)
+    _same_state(eq, ref, 1e-8)
+    assert not ref.snapped
 
 
-def test_contact_matches_independent_shooting():
-    eq = solve(11e3, 0.2, contact_dy=0.08)
-    ref, _ = contact_state(eq.unknowns[0], eq.force, 0.08, p=11e3, fy=-0.2, **GEOM)
-    assert abs(eq.force - ref["force"]) < 1e-8
-    assert abs(eq.tip_x - ref["x"]) < 1e-8
-    assert abs(eq.contact_angle - ref["theta"]) < 1e-8
+@pytest.mark.parametrize("P,F,dy", [(11e3, 0.2, 0.08), (6e3, 0.0, 0.04)])
+def test_contact_matches_independent_shooting(P, F, dy):
+    eq = solve(P, F, contact_dy=dy)
+    ref = reference_loading_path(ACT, Condition(P, F, contact_dy=dy))
+    _same_state(eq, ref, 1e-8)
+    assert abs(eq.tip_y - dy) < 1e-12
 
 
 def test_rk4_discretisation_accuracy_measured():
     """Record the measurement that chose N_STEPS: fourth-order convergence, < 2e-9 m at 120."""
     cond = Condition(12e3, 3.0, -2.5)
     eq = solve(cond.pressure, cond.load, cond.load_dir)
-    fx, fy = cond.tip_force
-    ref, _ = free_state(eq.unknowns[0], p=cond.pressure, fx=fx, fy=fy, **GEOM)
+    ref = reference_loading_path(ACT, cond)
+    ref = {"x": ref.x, "y": ref.y}
     errs = {}
     for n in (60, 120):
         fn = rod.rod_newton_function(False, n)
@@ -155,7 +174,8 @@ def test_statics_base_reactions_balance_loads(effects, gdir, P, F, psi, dy):
 
 @pytest.mark.parametrize("dy,F", [(0.04, 0.0), (0.08, 0.2)])
 def test_contact_onset_force_vanishes(dy, F):
-    p_on = brentq(lambda P: solve(P, F).tip_y - dy, 0.5e3, 12e3, xtol=1e-9)
+    # the onset as the reference's own loading path locates it (free tip at the plane's height)
+    p_on = contact_onset(reference_loading_path(ACT, Condition(12e3, F, contact_dy=dy)).notes)
     with pytest.raises(NoSolutionError):
         solve(p_on - 1.0, F, contact_dy=dy)
     r1 = solve(p_on + 1.0, F, contact_dy=dy).force
@@ -207,9 +227,10 @@ def test_fold_snaps_to_the_stable_state_and_keeps_it():
     before, after = res[-2], res[-1]
     assert math.degrees(before.tip_angle) < 90 < 180 < math.degrees(after.tip_angle)
     assert any("snapped" in n for n in after.notes)
-    # the snapped state is a true equilibrium (independent shooting) ...
-    ref, _ = free_state(after.unknowns[0], p=13e3, fy=-1.5, **GEOM)
-    assert math.hypot(after.tip_x - ref["x"], after.tip_y - ref["y"]) < 1e-8
+    # the snapped state is the one the independent reference's own loading path snaps to ...
+    ref = reference_loading_path(ACT, Condition(13e3, 1.5))
+    assert ref.snapped
+    _same_state(after, ref, 1e-8)
     # ... and no equilibrium is left near the branch the actuator was on
     roots = free_roots(ACT, Condition(13e3, 1.5), 13e3)
     assert all(abs(r.out[3] - before.tip_angle) > 0.5 for r in roots)
@@ -218,6 +239,25 @@ def test_fold_snaps_to_the_stable_state_and_keeps_it():
     assert solve(13e3, 1.5).tip_angle == pytest.approx(after.tip_angle, abs=1e-10)
     down = solve_sweep(ACT, up + [Condition(12.5e3, 1.5)])
     assert math.degrees(down[-1].tip_angle) > 180
+
+
+@pytest.mark.parametrize("w,P,method", [(0.0, 12e3, "rod"), (0.0, 12e3, "elliptic"), (1.5, 13e3, "rod")])
+def test_heavy_weight_with_several_equilibria_takes_the_loading_path_branch(w, P, method):
+    """A 1.5 N weight below its swing-over pressure: three equilibria (the loading path's, an
+    unstable one and a stable swung-over one). Every one is a root of the shooting problem, so a
+    reference seeded with the package's answer would accept a wrong branch; the reference's own
+    loading path picks the branch, and the package must be on it."""
+    act = ACT.with_effect("self_weight", {"w": w}) if w else ACT
+    cond = Condition(P, 1.5, -math.pi / 2, None, -math.pi / 2 if w else None)
+    roots = free_roots_reference(problem(act, cond), P)
+    stable = [r for r in roots if r.jac > 0]
+    assert len(roots) == 3 and len(stable) == 2
+    ref = reference_loading_path(act, cond)
+    assert not ref.snapped
+    assert min(abs(ref.theta - r.theta) for r in stable) < 1e-8  # one of the stable roots ...
+    assert max(abs(ref.theta - r.theta) for r in stable) > 1.0  # ... and the other is far away
+    eq = solve(P, 1.5, -math.pi / 2, gravity_dir=cond.gravity_dir, actuator=act, method=method)
+    _same_state(eq, ref, 1e-8)
 
 
 @pytest.mark.parametrize("w,load", [(0.0, 5.0), (1.5, 5.0), (0.0, 20.0)])
@@ -232,13 +272,12 @@ def test_a_load_past_the_buckling_load_buckles_at_zero_pressure(w, load):
     assert eq.converged and abs(eq.tip_y) > 0.03
     if w == 0:
         assert any("snapped" in n for n in eq.notes) and eq.tip_y > 0
-    fx, fy = eq.condition.tip_force
-    ref, mu0 = free_state(-eq.base_moment, p=5e3, fx=fx, fy=fy, qy=-w, **GEOM)
-    assert math.hypot(eq.tip_x - ref["x"], eq.tip_y - ref["y"]) < 1e-7
-    # stability from the reference solver: the tip moment grows with the base moment
-    h = 1e-6 * max(1.0, abs(mu0))
-    kw = dict(p=5e3, fx=fx, fy=fy, qy=-w, **GEOM)
-    assert shoot(mu0 + h, 0.0, **kw).y[3, -1] - shoot(mu0 - h, 0.0, **kw).y[3, -1] > 0
+    # the reference ramps the load on itself (buckling, a tie to the side pressure bends towards)
+    ref = reference_loading_path(act, Condition(5e3, load, math.pi, None, -math.pi / 2 if w else None))
+    assert ref.snapped == (w == 0)
+    _same_state(eq, ref, 1e-7)
+    # stable by the reference's own measure: the tip moment grows with the base moment
+    assert ref.jac > 0
 
 
 def test_a_failed_elliptic_refinement_does_not_stale_the_next_row(monkeypatch):
@@ -269,11 +308,12 @@ def test_a_failed_elliptic_refinement_does_not_stale_the_next_row(monkeypatch):
     assert last.method == "elliptic"
     assert last.tip_angle == pytest.approx(fresh.tip_angle, abs=1e-9)
     assert math.hypot(last.tip_x - fresh.tip_x, last.tip_y - fresh.tip_y) < 1e-9
-    # and the same state as the sweep without the failure; independent shooting confirms it
+    # and the same state as the sweep without the failure; the reference's own sweep (up past the
+    # snap, then down) finds it
     assert solve_sweep(ACT, conds, method="elliptic")[2].tip_angle == pytest.approx(last.tip_angle, abs=1e-9)
-    rod_last = solve_sweep(ACT, conds)[2]
-    ref, _ = free_state(rod_last.unknowns[0], p=12.5e3, fy=-1.5, **GEOM)
-    assert math.hypot(last.tip_x - ref["x"], last.tip_y - ref["y"]) < 1e-6
+    ref = reference_loading_path(ACT, conds[2], start=reference_loading_path(ACT, conds[1]))
+    assert math.hypot(last.tip_x - ref.x, last.tip_y - ref.y) < 1e-6
+    assert last.tip_angle == pytest.approx(ref.theta, abs=1e-6)
 
 
 def _newton_failing_in_the_event_search(monkeypatch, fail_calls):

@@ -5,31 +5,28 @@ from __future__ import annotations
 import math
 
 import pytest
-from reference import contact_state, free_state
+from reference import reference_loading_path
 
 from usba_ctrl.model.actuator import DEFAULT_ACTUATOR as ACT
 from usba_ctrl.model.equilibrium import Condition
 from usba_ctrl.solvers.paper_solver import pso_start, solve_pso_ipopt
 
-GEOM = dict(l0=ACT.l0, e0=ACT.e0, a_in=ACT.a_in, ei=ACT.ei, ea=ACT.ea)
-
 
 @pytest.mark.parametrize("cond", [Condition(5e3, 0.4905), Condition(10e3, 0.981), Condition(14e3, 0.981), Condition(3e3, 0.2, 0.4)])
 def test_cold_free_solve_matches_reference(cond):
     eq = solve_pso_ipopt(ACT, cond)
-    fx, fy = cond.tip_force
-    ref, _ = free_state(-eq.base_moment, p=cond.pressure, fx=fx, fy=fy, **GEOM)
-    assert math.hypot(eq.tip_x - ref["x"], eq.tip_y - ref["y"]) < 1e-9
-    assert abs(eq.tip_angle - ref["theta"]) < 1e-9
+    ref = reference_loading_path(ACT, cond)  # the reference's own loading-path state
+    assert math.hypot(eq.tip_x - ref.x, eq.tip_y - ref.y) < 1e-9
+    assert abs(eq.tip_angle - ref.theta) < 1e-9
     assert eq.converged and eq.method == "elliptic"
 
 
 @pytest.mark.parametrize("p,dy", [(8e3, 0.04), (12e3, 0.08)])
 def test_cold_contact_solve_matches_reference(p, dy):
     eq = solve_pso_ipopt(ACT, Condition(p, contact_dy=dy))
-    ref, _ = contact_state(-eq.base_moment, eq.force, dy, p=p, **GEOM)
-    assert abs(eq.force - ref["force"]) < 1e-9
-    assert abs(eq.contact_angle - ref["theta"]) < 1e-9
+    ref = reference_loading_path(ACT, Condition(p, contact_dy=dy))
+    assert abs(eq.force - ref.force) < 1e-9
+    assert abs(eq.contact_angle - ref.theta) < 1e-9
 
 
 def test_paper_pso_stopping_rule():
