@@ -6,6 +6,7 @@ import json
 import math
 import subprocess
 import sys
+from pathlib import Path
 
 import pytest
 
@@ -18,7 +19,7 @@ from usba_ctrl.model.actuator import (
     save_actuator,
 )
 
-SAMPLE = "usba_ctrl/data/sample_log.csv"
+SAMPLE = str(Path(__file__).parent.parent / "usba_ctrl" / "data" / "sample_log.csv")  # not the cwd
 
 
 def run(capsys, *argv):

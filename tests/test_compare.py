@@ -86,7 +86,7 @@ def _fallback_log(truth: Actuator, seed: int, path: Path) -> Path:
 def _synthetic_log(source: str, tmp_path: Path, seed: int = 11) -> ExperimentLog:
     path = tmp_path / f"{source}.csv"
     if source == "synthetic":
-        synthetic = pytest.importorskip("usba_ctrl.experiments.synthetic")
+        from usba_ctrl.experiments import synthetic
         write_log(path, synthetic.make_log(TRUTH, seed=seed).rows)
     else:
         _fallback_log(TRUTH, seed, path)
@@ -218,7 +218,7 @@ def test_the_proposed_model_is_the_most_accurate_on_a_synthetic_log(source: str,
 @pytest.mark.parametrize("effect,seed", [("base_compliance", 21), ("pressure_threshold", 22)])
 def test_with_a_hidden_effect_the_proposed_model_gets_it_and_stays_the_most_accurate(effect: str, seed: int) -> None:
     """A log the bare model cannot explain: discovery names the effect and the proposed model wins."""
-    synthetic = pytest.importorskip("usba_ctrl.experiments.synthetic")
+    from usba_ctrl.experiments import synthetic
     truth = synthetic.random_actuator(seed, effect, 1.0)
     log = synthetic.make_log(truth, plan=synthetic.paper_plan(step_kpa=2.0), seed=seed + 1000).experiment_log()
     result = compare_models(ACT, log)

@@ -32,8 +32,6 @@ CONTACT = "contact,4.0,0,-90,-90,,,,,40.0,0.2104,21.421"
 
 @pytest.fixture(scope="module")
 def sample() -> ExperimentLog:
-    if not SAMPLE.exists():
-        pytest.skip("sample log not available")
     return read_log(SAMPLE)
 
 

@@ -9,6 +9,7 @@ from __future__ import annotations
 import json
 import math
 import os
+import shutil
 import subprocess
 import sys
 from pathlib import Path
@@ -25,7 +26,10 @@ LOG_HEADER_5 = (
     "bend_angle_deg,contact_dy_mm,force_n,contact_angle_deg"
 )  # docs/log-format.md, verbatim
 L0, E0, A_IN, EI = 0.394, 14.3e-3, 2668e-6, 0.0806
+# rerun-sdk installs the `rerun` CLI beside the interpreter (a venv's bin), else it is on PATH
 RERUN = Path(sys.executable).with_name("rerun")
+if not RERUN.exists() and shutil.which("rerun"):
+    RERUN = Path(shutil.which("rerun"))
 
 
 def arc(pressure: float, n: int = 41, length: float = L0) -> np.ndarray:
@@ -152,8 +156,7 @@ def test_many_rows_in_bulk(tmp_path: Path) -> None:
 
 
 def test_rerun_rrd_verify_accepts_the_file(tmp_path: Path) -> None:
-    if not RERUN.exists():
-        pytest.skip(f"no rerun executable at {RERUN}")
+    assert RERUN.exists(), f"no rerun executable beside {sys.executable} nor on PATH (rerun-sdk installs it)"
     path, _ = write_sample(tmp_path)
     res = subprocess.run([str(RERUN), "rrd", "verify", str(path)], capture_output=True, text=True, timeout=120, env=os.environ)
     assert res.returncode == 0, res.stderr
