@@ -15,13 +15,23 @@ ratios of times measured in this same run, so a noisy machine affects both sides
   (scipy DOP853 shooting at rtol 1e-13).
 * ``pso_only_ms``, ``pso_only_error_mm``: the paper's PSO alone with its stopping rule (fitness
   < 1e-4 free / 1e-3 contact, at most 10 000 / 1 000 iterations), vectorised (one CasADi map
-  call per swarm update), 30 particles.
+  call per swarm update), 30 particles, on the same quadrature as the cold start's swarm
+  (``paper_solver.START_NODES`` nodes), so that the speed-up measures the method, not the
+  quadrature. ``pso_only_per_problem_ms`` (and ``forward_cold_per_problem_ms``,
+  ``shooting_per_problem_ms``) give the time of each problem, in the order of ``problems``.
 * ``shooting_ms``: scipy ``solve_ivp`` (DOP853, rtol 1e-10) inside ``scipy.optimize.fsolve``
-  from the straight rod, the way a Python user would write it.
+  from the straight rod, the way a Python user would write it (one integration per residual
+  evaluation).
+* ``pso_only_wrong_root``, ``shooting_wrong_root``: how many of the problems each baseline
+  answered with a state more than ``WRONG_ROOT_MM`` from the reference tip (another
+  equilibrium, or none); their times count all the same.
 * ``inverse_force_ms``: the pressure for a grip force (``usba_ctrl.tasks.inverse.inverse_force``) on a
   plane whose pressure sweep is cached; ``_inverse_force_new_plane_ms`` (stderr) includes the sweep.
 * ``batch_solves_per_s``: a grid of ≥ 10 000 conditions solved by one mapped CasADi call.
 * ``discover_s``: the discrepancy workflow on a 70-row synthetic paper-like log.
+* ``cli_help_s``, ``cli_solve_s``: whole processes, ``usba-ctrl --help`` and ``usba-ctrl solve
+  --pressure-kpa 10`` (interpreter start-up, imports, building the CasADi functions, the solve),
+  medians of ``CLI_RUNS`` runs.
 """
 
 from __future__ import annotations
@@ -31,7 +41,9 @@ import json
 import math
 import os
 import platform
+import shutil
 import statistics
+import subprocess
 import sys
 import time
 import warnings
@@ -44,9 +56,11 @@ from scipy.optimize import fsolve
 from usba_ctrl.model.actuator import DEFAULT_ACTUATOR as ACT
 from usba_ctrl.model.elliptic import elliptic_params, warm_function, warm_solve
 from usba_ctrl.model.equilibrium import Condition
-from usba_ctrl.solvers.paper_solver import cold_solve, cold_start, pso_start
+from usba_ctrl.solvers.paper_solver import START_NODES, cold_solve, cold_start, pso_start
 from usba_ctrl.solvers.solve import solve_condition
 
+WRONG_ROOT_MM = 1.0  # the paper's camera accuracy: an answer farther away is another state
+CLI_RUNS = 5
 W50, W100 = 0.05 * 9.81, 0.1 * 9.81
 PROBLEMS = [Condition(p * 1e3, W50) for p in (4, 8, 12)] + [Condition(p * 1e3, W100) for p in (4, 8, 12)] + [
     Condition(p * 1e3, 0.0, contact_dy=dy) for p, dy in ((8, 0.04), (12, 0.04), (10, 0.08), (14, 0.08))
@@ -84,7 +98,12 @@ def shooting(cond: Condition, rtol: float, guess=None) -> dict[str, float]:
         v = fsolve(lambda v: [tip(v)[3]], v0, xtol=1e-12)
     else:
         v0 = [0.0, mp / ACT.l0] if guess is None else guess
-        v = fsolve(lambda v: [tip(v)[3], tip(v)[2] - cond.contact_dy], v0, xtol=1e-12)
+
+        def residual(v):
+            st = tip(v)  # one integration per evaluation
+            return [st[3], st[2] - cond.contact_dy]
+
+        v = fsolve(residual, v0, xtol=1e-12)
     st = tip(v)
     return {"x": st[1], "y": st[2], "theta": st[0], "mu0": v[0], "R": v[1] if len(v) > 1 else None}
 
@@ -102,7 +121,8 @@ def _tip_error_mm(x: float, y: float, ref: dict[str, float]) -> float:
 
 def bench_forward(repeats: int) -> dict[str, float]:
     warm_t, cold_t, pso_t, shoot_t, cold_newton_t = [], [], [], [], []
-    err, pso_err, shoot_fail = 0.0, 0.0, 0
+    err, pso_err, pso_wrong, shoot_fail = 0.0, 0.0, 0, 0
+    pso_errs, shoot_errs = [], []
     for cond in PROBLEMS:
         ref = reference(cond)
         before = solve_condition(ACT, Condition(cond.pressure - 100.0, cond.load, cond.load_dir, cond.contact_dy), method="elliptic")
@@ -125,19 +145,23 @@ def bench_forward(repeats: int) -> dict[str, float]:
         t, _ = _timed(lambda: _pso_newton(cond), repeats)
         cold_newton_t.append(t)
 
-        t, (res, br) = _timed(lambda: pso_start(ACT, cond), repeats)
+        t, (res, br) = _timed(lambda: pso_start(ACT, cond, nodes=START_NODES), repeats)
         pso_t.append(t)
         from usba_ctrl.model.elliptic import elliptic_function
 
         out = np.asarray(elliptic_function(cond.contact_dy is not None, br, cond.contact_dy is not None and cond.load == 0)(res.x, p)[2]).ravel()
-        pso_err = max(pso_err, _tip_error_mm(out[2], out[3], ref))
+        e = _tip_error_mm(out[2], out[3], ref)
+        pso_errs.append(e)
+        pso_err = max(pso_err, e)
+        pso_wrong += e > WRONG_ROOT_MM
 
         with warnings.catch_warnings():
             warnings.simplefilter("ignore")
             t, sh = _timed(lambda: shooting(cond, 1e-10), max(1, repeats // 2))
         shoot_t.append(t)
-        if _tip_error_mm(sh["x"], sh["y"], ref) > 1.0:
-            shoot_fail += 1
+        e = _tip_error_mm(sh["x"], sh["y"], ref)
+        shoot_errs.append(e)
+        shoot_fail += e > WRONG_ROOT_MM
     cold = statistics.median(cold_t)
     pso = statistics.median(pso_t)
     shoot = statistics.median(shoot_t)
@@ -147,12 +171,48 @@ def bench_forward(repeats: int) -> dict[str, float]:
         "forward_error_mm": err,
         "pso_only_ms": pso * 1e3,
         "pso_only_error_mm": pso_err,
+        "pso_only_wrong_root": pso_wrong,
         "speedup_vs_pso": pso / cold,
         "shooting_ms": shoot * 1e3,
+        "shooting_wrong_root": shoot_fail,
         "speedup_vs_shooting": shoot / cold,
-        "_shooting_wrong_root": shoot_fail,
+        "problems": [_label(c) for c in PROBLEMS],
+        "forward_cold_per_problem_ms": [t * 1e3 for t in cold_t],
+        "pso_only_per_problem_ms": [t * 1e3 for t in pso_t],
+        "shooting_per_problem_ms": [t * 1e3 for t in shoot_t],
+        "_pso_only_error_per_problem_mm": pso_errs,
+        "_shooting_error_per_problem_mm": shoot_errs,
+        "_pso_only_nodes": START_NODES,
         "_cold_pso_newton_ms": statistics.median(cold_newton_t) * 1e3,
     }
+
+
+def _label(cond: Condition) -> str:
+    where = f"contact {cond.contact_dy * 1e3:g} mm" if cond.contact_dy is not None else f"free {cond.load:.4g} N"
+    return f"{cond.pressure / 1e3:g} kPa, {where}"
+
+
+def _cli() -> list[str]:
+    """The console script of this interpreter's environment (else ``python -m usba_ctrl.cli``)."""
+    exe = os.path.join(os.path.dirname(sys.executable), "usba-ctrl")
+    if os.path.exists(exe):
+        return [exe]
+    found = shutil.which("usba-ctrl")
+    return [found] if found else [sys.executable, "-m", "usba_ctrl.cli"]
+
+
+def bench_cli(runs: int = CLI_RUNS) -> tuple[float, float]:
+    """Whole-process wall times [s] of ``usba-ctrl --help`` and a one-row ``usba-ctrl solve`` (medians)."""
+    cli = _cli()
+    out = []
+    for argv in (["--help"], ["solve", "--pressure-kpa", "10"]):
+        times = []
+        for _ in range(runs):
+            t = time.perf_counter()
+            subprocess.run(cli + argv, check=True, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+            times.append(time.perf_counter() - t)
+        out.append(statistics.median(times))
+    return out[0], out[1]
 
 
 def _pso_newton(cond: Condition):
@@ -239,6 +299,8 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--repeats", type=int, default=5, help="repeats per timing (median)")
     args = ap.parse_args(argv)
     say = (lambda m: print(m, file=sys.stderr, flush=True))
+    say("command line ...")
+    cli_help, cli_solve = bench_cli()
     say("forward solves ...")
     res = bench_forward(args.repeats)
     say("inverse ...")
@@ -249,19 +311,24 @@ def main(argv: list[str] | None = None) -> int:
     res["_batch_conditions"], res["_batch_converged"] = n, ok
     say("discover ...")
     res["discover_s"] = bench_discover()
+    res["cli_help_s"], res["cli_solve_s"] = cli_help, cli_solve
     res["_machine"] = f"{platform.machine()}, {os.cpu_count()} cores, Python {platform.python_version()}"
     keys = ["forward_warm_us", "forward_cold_ms", "forward_error_mm", "pso_only_ms", "pso_only_error_mm",
-            "speedup_vs_pso", "shooting_ms", "speedup_vs_shooting", "inverse_force_ms", "batch_solves_per_s", "discover_s"]
+            "pso_only_wrong_root", "speedup_vs_pso", "shooting_ms", "shooting_wrong_root", "speedup_vs_shooting",
+            "inverse_force_ms", "batch_solves_per_s", "discover_s", "cli_help_s", "cli_solve_s",
+            "problems", "forward_cold_per_problem_ms", "pso_only_per_problem_ms", "shooting_per_problem_ms"]
     if args.json:
         print(json.dumps({k: res[k] for k in keys}))
         say(json.dumps({k: v for k, v in res.items() if k.startswith("_")}))
     else:
         for k in keys:
             v = res[k]
-            print(f"{k:22s} {v:.4g}" if isinstance(v, float) else f"{k:22s} {v}")
+            if isinstance(v, list):
+                v = ", ".join(f"{x:.4g}" if isinstance(x, float) else str(x) for x in v)
+            print(f"{k:28s} {v:.4g}" if isinstance(v, float) else f"{k:28s} {v}")
         for k, v in res.items():
             if k.startswith("_"):
-                print(f"{k:22s} {v}")
+                print(f"{k:28s} {v}")
     return 0
 
 

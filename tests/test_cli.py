@@ -377,3 +377,14 @@ def test_parser_choices_match_the_library():
     from usba_ctrl.solvers import solve
 
     assert METHODS == solve.METHODS and EFFECT_NAMES == effects.EFFECT_NAMES
+
+
+@pytest.mark.parametrize("argv", [
+    ["inverse", "--target-force-n=-1", "--contact-dy-mm", "40"],
+    ["inverse", "--target-force-n", "nan", "--contact-dy-mm", "40"],
+    ["inverse", "--table", "t.csv", "--table-step-kpa", "1e-6"],
+])
+def test_inverse_rejects_meaningless_numbers(argv, tmp_path, monkeypatch, capsys):
+    monkeypatch.chdir(tmp_path)
+    rc, _, err = run(capsys, *argv)
+    assert rc == 2 and len(err.strip().splitlines()) == 1 and not (tmp_path / "t.csv").exists()

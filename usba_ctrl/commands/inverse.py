@@ -22,12 +22,15 @@ from .common import (
     emit_json,
     finite_float,
     log_path,
+    nonnegative_float,
     positive_float,
 )
 from .solve import add_condition_options, condition_from_args
 
 if TYPE_CHECKING:
     from ..tasks.inverse import InverseResult
+
+MAX_TABLE_ROWS = 100_000  # a table this long is already far finer than any gauge
 
 HELP = "the smallest pressure reaching a target tip height, angle, position or grip force (or a grasp table)"
 
@@ -37,7 +40,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     t.add_argument("--target-y-mm", type=finite_float, metavar="Y", help="tip height [mm] (with --target-x-mm: a tip position)")
     t.add_argument("--target-x-mm", type=finite_float, metavar="X", help="tip x [mm], with --target-y-mm: the closest approach")
     t.add_argument("--target-angle-deg", type=finite_float, metavar="A", help="tip angle [deg]")
-    t.add_argument("--target-force-n", type=finite_float, metavar="F", help="grip force on the plane --contact-dy-mm [N]")
+    t.add_argument("--target-force-n", type=nonnegative_float, metavar="F",
+                   help="grip force on the plane --contact-dy-mm [N] (0: the contact onset)")
     p.add_argument("--contact-dy-mm", type=finite_float, metavar="D", help="frictionless plane y = D [mm] (for --target-force-n or --table)")
     add_condition_options(p, pressure_required=False)
     p.add_argument("--p-max-kpa", type=positive_float, metavar="P",
@@ -140,6 +144,9 @@ def _table(args: argparse.Namespace, act, cond, kw) -> int:
 
     p_max = act.p_max_or_default if kw["p_max"] is None else kw["p_max"]
     step = args.table_step_kpa * 1e3
+    if p_max / step > MAX_TABLE_ROWS:
+        raise UsageError(f"--table-step-kpa {args.table_step_kpa:g} gives {p_max / step:.3g} rows up to "
+                         f"{p_max / 1e3:g} kPa; at most {MAX_TABLE_ROWS} (a larger step)")
     n = int(math.floor(p_max / step + 1e-9))
     pressures = [k * step for k in range(n + 1)]
     if pressures[-1] < p_max:
