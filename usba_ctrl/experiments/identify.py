@@ -11,7 +11,8 @@ Two methods (docs/identification.md):
   (:mod:`usba_ctrl.solvers.sensitivity`). Every evaluation follows each sweep's loading path at the trial
   parameters, each row warm-started from the previous row's state (docs/solvers.md), so the model is a
   function of the parameters alone. Parameters are optimised in scaled form (``log EI``,
-  ``log EA``, effect parameters scaled to their typical size or in log for wide positive ranges).
+  ``log EA``, effect parameters scaled to a tenth of their physical range or in log for wide
+  positive ranges, each starting from the effect off where admissible: :mod:`usba_ctrl.model.effects`).
 
 The gauge. The logged pressure is a reading with a uniform ±h error (paper: h = 0.25 kPa), which
 near 10 kPa moves the tip by tens of mm. :func:`fit` uses the effective variance: per row the
@@ -373,9 +374,7 @@ def _params(free_effect: str | None) -> list[_Param]:
     out = [_Param("ei", True, 1.0, 1e-5, 10.0), _Param("ea", True, 1.0, 1e-1, 1e6)]
     if free_effect is not None:
         for p in get_effect(free_effect).params:
-            wide = p.lower > 0 and p.upper / p.lower > 100
-            scale = abs(p.typical) if p.typical != 0 and math.isfinite(p.typical) else (p.upper - p.lower) / 10
-            out.append(_Param(p.symbol, wide, scale, p.lower, p.upper))
+            out.append(_Param(p.symbol, p.log_scaled, p.scale, p.lower, p.upper))
     return out
 
 
@@ -605,7 +604,8 @@ def fit(
         fitted, or ``None``
     sigmas : sensor noise and gauge half-width
     start : starting values (SI, by name: ``"ei"``, ``"ea"``, effect symbols) overriding ``act``;
-        an effect parameter without one starts at its typical value
+        an effect parameter without one starts at its neutral start
+        (:attr:`usba_ctrl.model.effects.EffectParam.start`: the effect off where admissible)
     start_from_paper : start EI and EA (unless given in ``start``) from the paper's straight-line
         estimate when the log has usable identification rows (:func:`paper_estimate`, no model runs)
     max_outer : most reweighting (effective-variance) iterations
@@ -651,7 +651,7 @@ def _start_coordinates(act: Actuator, log: ExperimentLog, free_effect: str | Non
     if free_effect is not None:
         given = act.effects.get(free_effect, {})
         for p in get_effect(free_effect).params:
-            init[p.symbol] = given.get(p.symbol, p.typical)
+            init[p.symbol] = given.get(p.symbol, p.start)
     for k, v in (start or {}).items():
         if k not in init:
             raise UsageError(f"unknown start parameter {k!r} (fitted: {', '.join(init)})")

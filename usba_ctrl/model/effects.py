@@ -7,6 +7,12 @@ every effect rewrite it, so an effect is a local change: add an :class:`Effect` 
 
 Every effect is always present in the compiled equations; an inactive effect simply gets its
 neutral parameter values, which leave the equations exactly as the base model's.
+
+Nothing here comes from a log or a truth. Each parameter's bounds are physical limits (the
+reasons are beside :data:`REGISTRY`); a fit starts from the effect switched off where that value
+is admissible (``w = 0``, ``β = 0``, ``P0 = 0``), else from the centre of the physical range
+(``k_base``: the geometric centre, √(0.5·10⁴) ≈ 71 N·m/rad, a stiff clamp), and moves in
+coordinates scaled by the range (:class:`EffectParam`).
 """
 
 from __future__ import annotations
@@ -27,6 +33,13 @@ class EffectParam:
     ``symbol`` names it inside the code (values in SI); ``key`` is the public name used in TOML
     and JSON, in the unit its name carries; ``to_si`` multiplies a public value into SI.
     ``lower``, ``upper``, ``neutral`` (switches the effect off) and ``typical`` are SI.
+
+    The bounds are physical limits, not a prior: values outside them are not this actuator
+    (each effect's reasons are beside it in :data:`REGISTRY`). ``typical`` is a realistic size,
+    the example in docs/effects.md; it makes synthetic truths and is never the fit's
+    start nor its scale. The fit (:func:`usba_ctrl.experiments.identify.fit`) owes nothing to a log
+    or a truth: it starts from :attr:`start` and moves in the coordinate :attr:`log_scaled` /
+    :attr:`scale`, all from the bounds and the neutral value alone.
     """
 
     symbol: str
@@ -37,6 +50,24 @@ class EffectParam:
     upper: float
     neutral: float
     typical: float
+
+    @property
+    def log_scaled(self) -> bool:
+        """Whether the fit moves in ``log`` of the value: a positive range over more than two decades."""
+        return self.lower > 0 and self.upper / self.lower > 100
+
+    @property
+    def scale(self) -> float:
+        """The size of one unit of the fit's linear coordinate: a tenth of the physical range."""
+        return (self.upper - self.lower) / 10
+
+    @property
+    def start(self) -> float:
+        """The fit's neutral start: the effect off where that value is admissible (inside the bounds),
+        else the centre of the range (geometric for a log-scaled one)."""
+        if math.isfinite(self.neutral) and self.lower <= self.neutral <= self.upper:
+            return self.neutral
+        return math.sqrt(self.lower * self.upper) if self.log_scaled else 0.5 * (self.lower + self.upper)
 
 
 @dataclass(frozen=True)
@@ -94,31 +125,51 @@ def _pressure_threshold(t: RodTerms, v: tuple[Any, ...]) -> RodTerms:
     return replace(t, pressure=ca.if_else(p0 > 0, ca.fmax(t.pressure - p0, 0), t.pressure))
 
 
+# The bounds are physical limits for actuators like the paper's (docs/frame-and-units.md: A_in = 2668 mm²,
+# e0 = 14.3 mm, ρ_s = 1150 kg/m³, working ceiling 30 kPa), with water ρ_w = 1000 kg/m³.
+# self_weight, w [N/m], signed (docs/effects.md). The most buoyant actuator has its chamber full of air:
+# w ≥ −ρ_w·g·A_in = −26 N/m for the paper's chamber (silicone denser than water only adds weight).
+# The same magnitude bounds a sinking one: its silicone's weight in water (ρ_s − ρ_w)·g·A_wall
+# reaches 26 N/m only for a wall section ~7 times the chamber's at ρ_s = 1150 kg/m³. Rounded out.
+_W_MAX = 30.0
+# base_compliance, k_base [N·m/rad]. The base moment reaches P·A_in·e0 = 1.1 N·m at the ceiling: a
+# clamp with k < 0.5 would turn by more than 2 rad (a hinge, not a clamp); with k > 1e4 it turns
+# < 0.12 mrad, < 0.05 mm at the tip, far below any tip sensor: indistinguishable from rigid.
+_K_MIN, _K_MAX = 0.5, 1e4
+# pressure_stiffening, β [1/Pa]. EI·(1 + β·P) must stay positive up to the ceiling:
+# β > −1/P_ceil = −3.3e-5 (rounded in to −3e-5); above 2e-4 EI would grow 7-fold by the ceiling,
+# beyond the elastomer's stiffening under a wall stretch of a few percent.
+_BETA_MIN, _BETA_MAX = -3e-5, 2e-4
+# pressure_threshold, P0 [Pa]: a threshold is ≥ 0, and one above two thirds of the ceiling
+# would leave the actuator no range to bend in.
+_P0_MAX = 20e3
+
 REGISTRY: dict[str, Effect] = {
     e.name: e
     for e in (
         Effect(
             "self_weight",
-            "buoyancy-corrected weight of the silicone, a distributed dead load along gravity",
-            (EffectParam("w", "w_n_per_m", "N/m", 1.0, 0.0, 20.0, 0.0, 1.5),),
+            "buoyancy-corrected weight of the silicone, a distributed dead load along gravity "
+            "(signed: w < 0 is a net buoyant actuator)",
+            (EffectParam("w", "w_n_per_m", "N/m", 1.0, -_W_MAX, _W_MAX, 0.0, 1.8),),
             _self_weight,
         ),
         Effect(
             "base_compliance",
             "the clamp rotates: θ(0) = m(0)/k_base",
-            (EffectParam("k_base", "k_nm_per_rad", "N·m/rad", 1.0, 0.5, 1e4, math.inf, 3.0),),
+            (EffectParam("k_base", "k_nm_per_rad", "N·m/rad", 1.0, _K_MIN, _K_MAX, math.inf, 3.0),),
             _base_compliance,
         ),
         Effect(
             "pressure_stiffening",
             "bending stiffness grows with pressure: EI_eff = EI·(1 + β·P_kPa)",
-            (EffectParam("beta", "beta_per_kpa", "1/kPa", 1e-3, -3e-5, 2e-4, 0.0, 2e-5),),
+            (EffectParam("beta", "beta_per_kpa", "1/kPa", 1e-3, _BETA_MIN, _BETA_MAX, 0.0, 2e-5),),
             _pressure_stiffening,
         ),
         Effect(
             "pressure_threshold",
             "no drive below a threshold: P_eff = max(P − P0, 0)",
-            (EffectParam("p0", "p0_kpa", "kPa", 1e3, 0.0, 20e3, 0.0, 1.2e3),),
+            (EffectParam("p0", "p0_kpa", "kPa", 1e3, 0.0, _P0_MAX, 0.0, 1.2e3),),
             _pressure_threshold,
         ),
     )
