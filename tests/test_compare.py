@@ -359,3 +359,49 @@ def test_cli_report_into_a_file_exits_2(tmp_path: Path) -> None:
     f = tmp_path / "file"
     f.write_text("x", encoding="utf-8")
     assert main(["compare", str(SAMPLE), "--report", str(f)]) == 2
+
+
+# ------------------------------------------------------------------------------------------
+# every error figure carries its rows and the rows left out
+# ------------------------------------------------------------------------------------------
+
+
+def test_a_row_without_a_solution_is_counted_as_left_out(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    """The proposed model fails at one loaded row: its tip error is the mean over the others, and says so."""
+    import usba_ctrl.tasks.compare as compare_module
+    from usba_ctrl.tasks.compare_report import format_table, report_markdown
+
+    rows = [_row(test="free", pressure_kpa=p, tip_x_mm=x, tip_y_mm=y, length_mm=l, bend_angle_deg=a)
+            for p, x, y, l, a in ((2.0, 391.6, 75.1, 400.5, 21.7), (6.0, 325.2, 217.0, 411.0, 67.4),
+                                  (10.0, 189.7, 304.2, 421.4, 116.1))]
+    rows += [_row(test="free", pressure_kpa=p, load_n=0.4905, tip_x_mm=x, tip_y_mm=y)
+             for p, x, y in ((2.0, 385.0, -110.0), (6.0, 410.0, 30.0), (10.0, 310.0, 230.0))]
+    write_log(tmp_path / "fail.csv", rows)
+    real = compare_module.solve_sweep
+
+    def fake(act, conds, method="rod"):
+        out = real(act, conds, method=method)
+        return [ConvergenceError("injected") if c.load > 0 and abs(c.pressure - 6e3) < 1 else r
+                for c, r in zip(conds, out)]
+
+    monkeypatch.setattr(compare_module, "solve_sweep", fake)
+    log = read_log(tmp_path / "fail.csv")
+    result = compare_models(ACT, log, discover_effects=False)
+    prop = result.models["proposed"]
+    kept = [i for i in range(6) if i != 4]
+    expected = np.mean([math.hypot(prop.predictions[i].result.tip_x - log.rows[i].tip_x,
+                                   prop.predictions[i].result.tip_y - log.rows[i].tip_y) for i in kept])
+    assert not prop.predictions[4].ok and prop.overall.failed_rows == 1
+    assert (prop.overall.tip.rows, prop.overall.tip.left_out) == (5, 1)
+    assert prop.tip_error == pytest.approx(expected, rel=1e-12)
+    j = result.public()["models"]
+    assert (j["proposed"]["tip_error_rows"], j["proposed"]["tip_error_left_out"]) == (5, 1)
+    assert j["proposed"]["tip_error_mm"] == pytest.approx(expected * 1e3, rel=1e-12)
+    assert (j["pcc"]["tip_error_rows"], j["pcc"]["tip_error_left_out"]) == (6, 0)
+    label = next(label for label, sw in result.sweeps() if any(r.index == 4 for r in sw.rows))
+    weight = j["proposed"]["sweeps"][label]
+    assert (weight["tip_error_rows"], weight["tip_error_left_out"]) == (2, 1)
+    table = format_table(result)
+    assert f"{expected * 1e3:.2f} (5 rows, 1 left out)" in table
+    assert "left out: 1 of the tip error's 6 rows" in table
+    assert "(5 rows, 1 left out)" in report_markdown(result)

@@ -11,6 +11,7 @@ import json
 import math
 from dataclasses import replace
 
+import numpy as np
 import pytest
 
 from usba_ctrl.cli import main
@@ -90,3 +91,94 @@ def test_discover_cli_bad_input(tmp_path, capsys):
     assert main(["discover", str(bad), "--candidates", "gravity"]) == 2
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 2 and all("error" in line for line in err)
+
+
+# ---------------------------------------------------------------- convergence and failed candidates
+
+import usba_ctrl.experiments.discover as discover_module  # noqa: E402
+from usba_ctrl.experiments.discover import discovery_json, discovery_report  # noqa: E402
+from usba_ctrl.experiments.identify import fit as real_fit  # noqa: E402
+from usba_ctrl.experiments.predict import tip_distances  # noqa: E402
+
+_FITS: dict = {}
+
+
+@pytest.fixture(scope="module")
+def weight_case():
+    """A log with a clear hidden self-weight; only that candidate is tried (base + one refit)."""
+    return _case(11 + len("self_weight") + 10, "self_weight", 1.0)
+
+
+def _fit_patched(monkeypatch, change, raising: dict[str, Exception] | None = None):
+    """``discover``'s ``fit`` made to return the real fit (computed once) passed through ``change``,
+    or to raise for the effects in ``raising``."""
+    def fake(act, log, free_effect=None, **kw):
+        if free_effect in (raising or {}):
+            raise raising[free_effect]
+        if free_effect not in _FITS:
+            _FITS[free_effect] = real_fit(act, log, free_effect, **kw)
+        return change(free_effect, _FITS[free_effect])
+    monkeypatch.setattr(discover_module, "fit", fake)
+
+
+@pytest.mark.slow
+def test_converged_self_weight_is_named(weight_case, monkeypatch):
+    truth, log = weight_case
+    _fit_patched(monkeypatch, lambda name, r: r)
+    d = discover(START, log, candidates=("self_weight",))
+    assert d.effect == "self_weight", d.reason
+    assert d.chosen.converged and "self_weight" in d.augmented.effects
+    assert discovery_json(d)["candidates"]["self_weight"]["converged"] is True
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("how", ["optimiser", "reweighting"])
+def test_an_unconverged_fit_is_never_named(weight_case, monkeypatch, how):
+    truth, log = weight_case
+    spoil = {"optimiser": dict(success=False, message="The maximum number of function evaluations is exceeded."),
+             "reweighting": dict(settled=False)}[how]
+    _fit_patched(monkeypatch, lambda name, r: replace(r, **spoil) if name == "self_weight" else r)
+    d = discover(START, log, candidates=("self_weight",))
+    assert d.effect == "none", d.reason
+    assert d.chosen is None and d.augmented.effects == {}
+    assert d.error_after == d.error_before
+    assert "did not converge" in d.reason and "cannot be named" in d.reason
+    j = discovery_json(d)
+    assert j["effect"] == "none" and j["params"] == {}
+    assert j["candidates"]["self_weight"]["converged"] is False
+    assert j["candidates"]["self_weight"]["significant"] is True  # the evidence alone would have named it
+    assert "not converged" in discovery_report(d, log)
+
+
+@pytest.mark.slow
+def test_a_candidate_whose_fit_raises_is_reported(weight_case, monkeypatch):
+    truth, log = weight_case
+
+    _fit_patched(monkeypatch, lambda name, r: r, {"base_compliance": RuntimeError("injected | failure")})
+    d = discover(START, log, candidates=("self_weight", "base_compliance"))
+    assert d.effect == "self_weight", d.reason
+    assert d.failed == {"base_compliance": "injected | failure"}
+    j = discovery_json(d)
+    assert j["candidates"]["base_compliance"] == {"error": "injected | failure", "converged": False,
+                                                  "significant": False}
+    assert "base_compliance: its fit failed (injected | failure)" in j["reason"]
+    report = discovery_report(d, log)
+    assert "| base_compliance |" in report and "failed: injected / failure" in report
+
+
+@pytest.mark.slow
+def test_discovery_errors_carry_their_rows(weight_case, monkeypatch):
+    truth, log = weight_case
+    _fit_patched(monkeypatch, lambda name, r: r)
+    d = discover(START, log, candidates=("self_weight",))
+    j = discovery_json(d)
+    n_tip = sum(1 for r in log.rows if r.test == "free" and r.tip_x is not None and r.tip_y is not None)
+    n_force = sum(1 for r in log.rows if r.test == "contact" and r.force is not None)
+    for key, n in (("error_before", n_tip), ("error_after", n_tip), ("force_error_before", n_force),
+                   ("force_error_after", n_force)):
+        assert j[f"{key}_rows"] + j[f"{key}_left_out"] == n, key
+    dist = tip_distances(d.predictions_before)
+    assert j["error_before_rows"] == int(np.isfinite(dist).sum())
+    assert j["error_before_mm"] == pytest.approx(1e3 * float(np.mean(dist[np.isfinite(dist)])), rel=1e-12)
+    c = j["candidates"]["self_weight"]
+    assert c["error_rows"] + c["error_left_out"] == n_tip

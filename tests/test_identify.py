@@ -319,3 +319,100 @@ def test_cli_help(capsys):
         assert info.value.code == 0
     out = capsys.readouterr().out
     assert "identify EI and EA" in out and "--gauge-kpa" in out
+
+
+# ---------------------------------------------------------------- starts owe nothing to the sample
+
+from importlib import resources  # noqa: E402
+
+from usba_ctrl.model.effects import REGISTRY, from_public, get_effect  # noqa: E402
+
+PACKAGE_DATA = Path(str(resources.files("usba_ctrl") / "data"))
+
+
+def test_effect_starts_are_the_effect_off_or_the_range_centre():
+    """The fit's start is the neutral value where admissible, else the range's (geometric) centre."""
+    for eff in REGISTRY.values():
+        for p in eff.params:
+            assert p.lower <= p.start <= p.upper, p.symbol
+            if math.isfinite(p.neutral) and p.lower <= p.neutral <= p.upper:
+                assert p.start == p.neutral, p.symbol
+            else:
+                assert p.start == pytest.approx(math.sqrt(p.lower * p.upper)), p.symbol
+            assert p.scale == pytest.approx((p.upper - p.lower) / 10)
+    w = get_effect("self_weight").params[0]
+    assert w.start == 0.0 and w.lower < 0 < w.upper  # signed: a net buoyant actuator has w < 0
+    assert from_public("self_weight", {"w_n_per_m": -1.0}) == {"w": -1.0}
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("w_start", [0.2, 0.6, 1.8])  # N/m, a factor of 3 apart, chosen blind to the truth
+def test_sample_self_weight_recovered_from_several_starts(w_start):
+    act = load_actuator(PACKAGE_DATA / "sample_actuator.toml")
+    log = read_log(PACKAGE_DATA / "sample_log.csv")
+    truth = json.loads((PACKAGE_DATA / "sample_truth.json").read_text())["effect_params"]["w"]
+    r = fit(act, log, "self_weight", start={"w": w_start})
+    assert r.converged, r.notes
+    lo, hi = r.ci95["w"]
+    assert lo < truth < hi, (w_start, r.values["w"], (lo, hi))
+
+
+# ---------------------------------------------------------------- error figures count their rows
+
+import usba_ctrl.experiments.predict as predict_module  # noqa: E402
+from usba_ctrl.errors import ConvergenceError  # noqa: E402
+from usba_ctrl.experiments.predict import force_error_figure, predict_log, tip_error_figure  # noqa: E402
+from usba_ctrl.experiments.identify import sweep_errors  # noqa: E402
+
+
+def _fail_one_weight_row(monkeypatch, pressure_pa: float) -> None:
+    """Every sweep solved as usual, except the loaded free row at ``pressure_pa``: no solution."""
+    real = predict_module.solve_sweep
+
+    def fake(act, conds, method="rod"):
+        out = real(act, conds, method=method)
+        return [ConvergenceError("injected: no solution") if c.load > 0 and c.contact_dy is None
+                and abs(c.pressure - pressure_pa) < 1.0 else r for c, r in zip(conds, out)]
+
+    monkeypatch.setattr(predict_module, "solve_sweep", fake)
+
+
+def _small_log(tmp_path: Path) -> Path:
+    truth = Actuator(ei=0.085, ea=300.0)
+    plan = paper_plan(step_kpa=4.0, weights_n=(0.4905,), contacts_mm=(40.0,))
+    path = tmp_path / "small.csv"
+    path.write_text(make_log(truth, plan, seed=3).csv_text())
+    return path
+
+
+def test_a_row_without_a_solution_is_counted_as_left_out(tmp_path, monkeypatch, capsys):
+    path = _small_log(tmp_path)
+    log = read_log(path)
+    act = Actuator(ei=0.085, ea=300.0)
+    good = predict_log(act, log)
+    _fail_one_weight_row(monkeypatch, 8e3)
+    preds = predict_log(act, log)
+    bad = [p for p in preds if not p.ok]
+    assert len(bad) == 1 and bad[0].row.test == "free" and bad[0].row.load > 0
+    tip_rows = [i for i, r in enumerate(log.rows) if r.test == "free" and r.tip_x is not None]
+    kept = [i for i in tip_rows if preds[i].ok]
+    expected = float(np.mean([math.hypot(good[i].result.tip_x - log.rows[i].tip_x,
+                                         good[i].result.tip_y - log.rows[i].tip_y) for i in kept]))
+    fig = tip_error_figure(preds)
+    assert (fig.rows, fig.left_out) == (len(tip_rows) - 1, 1)
+    assert fig.value == pytest.approx(expected, rel=1e-12)
+    assert force_error_figure(preds).left_out == 0
+    assert fig.text(1e3, ".1f", "mm") == f"{expected * 1e3:.1f} mm over {len(tip_rows) - 1} rows, 1 left out"
+
+    assert cli.main(["predict", str(path), "--json", "--ei-nm2", "0.085", "--ea-n", "300"]) == 0
+    out = json.loads(capsys.readouterr().out)
+    assert out["tip_error_mm"] == pytest.approx(expected * 1e3, rel=1e-12)
+    assert (out["tip_error_rows"], out["tip_error_left_out"]) == (len(tip_rows) - 1, 1)
+    assert out["force_error_left_out"] == 0
+    assert cli.main(["predict", str(path), "--ei-nm2", "0.085", "--ea-n", "300"]) == 0
+    assert f"over {len(tip_rows) - 1} rows, 1 left out" in capsys.readouterr().out
+
+    paper = identify_paper(act, log)  # its predictions meet the same failing row
+    text = paper_report(paper, log)
+    assert "1 left out" in text
+    assert sum(s["tip_error_left_out"] for s in sweep_errors(log, paper.predictions)) == 1

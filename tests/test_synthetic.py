@@ -130,7 +130,7 @@ def test_hidden_effect_changes_only_what_it_should():
     heavy = make_log(TRUTH.with_effect("self_weight", effect_values("self_weight")), SMALL, seed=2)
     ident = [r for r in base.rows if r["gravity_dir_deg"] is None]
     assert ident == [r for r in heavy.rows if r["gravity_dir_deg"] is None]  # horizontal plane: no effect
-    assert heavy.truth["effect"] == "self_weight" and heavy.truth["params"] == {"w_n_per_m": 1.5}
+    assert heavy.truth["effect"] == "self_weight" and heavy.truth["params"] == {"w_n_per_m": effect_values("self_weight")["w"]}
     b = [r for r in base.truth["rows"] if r["sweep"] == "free_100g"]
     h = [r for r in heavy.truth["rows"] if r["sweep"] == "free_100g"]
     assert max(abs(x["tip_y_mm"] - y["tip_y_mm"]) for x, y in zip(b, h)) > 20

@@ -34,15 +34,26 @@ def _sample() -> tuple[Path, Path]:
     return Path(str(data / "sample_log.csv")), Path(str(data / "sample_actuator.toml"))
 
 
-def _sweep_errors(log: ExperimentLog, preds) -> dict[str, float]:
-    from ..experiments.predict import force_error, tip_error
+def _sweep_errors(log: ExperimentLog, preds) -> dict[str, dict[str, float]]:
+    """``{"predict": {sweep: error}, "predict_rows": {sweep: rows}, "predict_left_out": {sweep: rows}}``."""
+    from ..experiments.predict import force_error_figure, tip_error_figure
 
     by_index = {p.row.index: p for p in preds}
-    out = {}
+    out: dict[str, dict[str, float]] = {"predict": {}, "predict_rows": {}, "predict_left_out": {}}
     for sweep in log.sweeps():
         ps = [by_index[r.index] for r in sweep.rows]
-        out[sweep.label] = tip_error(ps) * 1e3 if sweep.test == "free" else force_error(ps)
+        free = sweep.test == "free"
+        fig = tip_error_figure(ps) if free else force_error_figure(ps)
+        out["predict"][sweep.label] = fig.value * (1e3 if free else 1.0)
+        out["predict_rows"][sweep.label] = fig.rows
+        out["predict_left_out"][sweep.label] = fig.left_out
     return out
+
+
+def _rows(d: dict, key: str) -> str:
+    """``"over 42 rows, 1 left out"`` for the figure ``key`` (``<name>_<unit>``) of ``d``."""
+    name = key.rsplit("_", 1)[0]
+    return f"over {d[name + '_rows']} rows, {d[name + '_left_out']} left out"
 
 
 def run(args: argparse.Namespace) -> int:
@@ -75,14 +86,14 @@ def run(args: argparse.Namespace) -> int:
     full = fit(act, log)
     summary["identify"] = {
         "paper": {"ei_nm2": paper.ei, "ea_n": paper.ea, "ei_ci95": list(paper.ei_ci95), "ea_ci95": list(paper.ea_ci95),
-                  "endpoint_error_mm": paper.endpoint_error * 1e3},
+                  **paper.endpoint.public("endpoint_error_mm", 1e3)},
         "full": {"ei_nm2": full.ei, "ea_n": full.ea, "ei_ci95": list(full.ci95["ei"]), "ea_ci95": list(full.ci95["ea"]),
                  "reduced_chi2": full.reduced_chi2},
     }
     identified = paper.actuator
 
     progress("[2/5] predict the 50 g / 100 g end-free sweeps and the contact sweeps (paper's stiffness)", quiet)
-    summary["predict"] = _sweep_errors(log, paper.predictions)
+    summary.update(_sweep_errors(log, paper.predictions))
 
     progress(f"[3/5] inverse: pressure for {args.target_force_n:g} N on the plane y = {args.contact_dy_mm:g} mm", quiet)
     inv = inverse_force(identified, args.target_force_n, args.contact_dy_mm * 1e-3)
@@ -94,17 +105,19 @@ def run(args: argparse.Namespace) -> int:
 
     found = discovery_json(d)
     summary["discover"] = {k: v for k, v in found.items() if k not in ("candidates", "sweeps", "reason")}
-    summary["discover"]["candidates"] = {k: {"delta_bic": v["delta_bic"], "error_mm": v["error_mm"]}
+    summary["discover"]["candidates"] = {k: {kk: v[kk] for kk in ("delta_bic", "error_mm", "error_rows",
+                                                                 "error_left_out", "converged", "error") if kk in v}
                                          for k, v in found["candidates"].items()}
 
     progress("[5/5] compare against classical beam theory and constant curvature", quiet)
     cmp = compare_models(act, log, discovery=d, progress=lambda m: progress("      " + m, quiet))
-    summary["compare"] = {name: {"tip_error_mm": m.tip_error * 1e3, "force_error_n": m.force_error}
+    summary["compare"] = {name: {**m.overall.tip.public("tip_error_mm", 1e3), **m.overall.force.public("force_error_n")}
                           for name, m in cmp.models.items()}
     if cmp.proposed_effects:
         bare = compare_models(act, log, models=("proposed",), discover_effects=False)
-        summary["compare"]["proposed (no effect)"] = {"tip_error_mm": bare.models["proposed"].tip_error * 1e3,
-                                                      "force_error_n": bare.models["proposed"].force_error}
+        o = bare.models["proposed"].overall
+        summary["compare"]["proposed (no effect)"] = {**o.tip.public("tip_error_mm", 1e3),
+                                                      **o.force.public("force_error_n")}
     summary["compare_note"] = effects_note(cmp)
 
     # the report folder is built aside and replaces the old one whole only once complete
@@ -144,20 +157,25 @@ def _table(s: dict, effect: str) -> str:
     i = s["identify"]
     lines = ["", "usba-ctrl demo: the paper's study on " + s["log"], "",
              f"  identification (paper)  EI {i['paper']['ei_nm2']:.4g} N·m²  EA {i['paper']['ea_n']:.4g} N  "
-             f"endpoint error {i['paper']['endpoint_error_mm']:.2f} mm",
+             f"endpoint error {i['paper']['endpoint_error_mm']:.2f} mm {_rows(i['paper'], 'endpoint_error_mm')}",
              f"  identification (full)   EI {i['full']['ei_nm2']:.4g} N·m²  EA {i['full']['ea_n']:.4g} N",
              "", "  prediction error per sweep (tip mm for free sweeps, force N for contact sweeps):"]
-    lines += [f"    {k:40s} {v:9.3f}" for k, v in s["predict"].items()]
+    lines += [f"    {k:40s} {v:9.3f} over {s['predict_rows'][k]} rows, {s['predict_left_out'][k]} left out"
+              for k, v in s["predict"].items()]
     inv = s["inverse"]
     lines += ["", f"  inverse: {inv['force_n']:.4g} N at {inv['pressure_kpa']:.4f} kPa "
                   f"(dF/dP {inv['dforce_dp_n_per_kpa']:.4g} N/kPa)"]
     dd = s["discover"]
     params = ", ".join(f"{k} = {v:.4g}" for k, v in dd["params"].items())
     lines += ["", f"  discover: effect {effect} {params}",
-              f"    tip error {dd['error_before_mm']:.2f} mm -> {dd['error_after_mm']:.2f} mm, "
-              f"force error {dd['force_error_before_n']:.4f} N -> {dd['force_error_after_n']:.4f} N"]
+              f"    tip error {dd['error_before_mm']:.2f} mm {_rows(dd, 'error_before_mm')} -> "
+              f"{dd['error_after_mm']:.2f} mm {_rows(dd, 'error_after_mm')}",
+              f"    force error {dd['force_error_before_n']:.4f} N {_rows(dd, 'force_error_before_n')} -> "
+              f"{dd['force_error_after_n']:.4f} N {_rows(dd, 'force_error_after_n')}"]
     lines += ["", "  compare (mean tip error mm, mean force error N):"]
-    lines += [f"    {k:28s} {v['tip_error_mm']:9.2f} {v['force_error_n']:9.4f}" for k, v in s["compare"].items()]
+    lines += [f"    {k:28s} {v['tip_error_mm']:9.2f} ({v['tip_error_rows']} rows, {v['tip_error_left_out']} left out) "
+              f"{v['force_error_n']:9.4f} ({v['force_error_rows']} rows, {v['force_error_left_out']} left out)"
+              for k, v in s["compare"].items()]
     lines += [f"    {s['compare_note']}"] if s.get("compare_note") else []
     lines += ["", f"  report {s['report']}" + (f", recording {s['recording']}" if "recording" in s else ""),
               f"  {s['elapsed_s']:.1f} s"]

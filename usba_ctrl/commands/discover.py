@@ -96,9 +96,9 @@ def run(args: argparse.Namespace) -> int:
     print()
     print(f"effect: {d.effect}  " + ("  ".join(f"{k} = {v:.4g}" for k, v in (d.chosen.params_public.items() if d.chosen else []))))
     print(f"EI {d.augmented.ei:.5g} N·m², EA {d.augmented.ea:.5g} N")
-    print(f"mean tip error  {d.error_before * 1e3:8.3f} mm -> {d.error_after * 1e3:8.3f} mm")
-    if math.isfinite(d.force_error_before):
-        print(f"mean force error {d.force_error_before:8.4f} N  -> {d.force_error_after:8.4f} N")
+    print(f"mean tip error   {d.tip_before.text(1e3, '.3f', 'mm')} -> {d.tip_after.text(1e3, '.3f', 'mm')}")
+    if d.force_before.rows or d.force_before.left_out:
+        print(f"mean force error {d.force_before.text(1.0, '.4f', 'N')} -> {d.force_after.text(1.0, '.4f', 'N')}")
     if report_dir is not None:
         print(f"report: {report_dir / 'discover.md'}")
     return 0

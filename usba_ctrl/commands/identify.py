@@ -60,13 +60,10 @@ def _check_out(path: str | None) -> None:
 
 
 def _errors(log: ExperimentLog, preds) -> dict[str, object]:
-    from ..experiments.identify import sweep_errors
-    from ..experiments.predict import angle_error, force_error, tip_error
+    from ..experiments.identify import error_figures, sweep_errors
 
     return {
-        "tip_error_mm": tip_error(preds) * 1e3,
-        "force_error_n": force_error(preds),
-        "contact_angle_error_deg": math.degrees(angle_error(preds)),
+        **error_figures(preds),
         "sweeps": sweep_errors(log, preds),
     }
 
@@ -81,7 +78,7 @@ def _paper_json(r: PaperResult, log: ExperimentLog) -> dict[str, object]:
         "rows_used": len(r.rows),
         "curvature_slope_per_m_per_kpa": r.curvature.slope * 1e3,
         "strain_slope_per_kpa": r.strain.slope * 1e3,
-        "endpoint_error_mm": r.endpoint_error * 1e3,
+        **r.endpoint.public("endpoint_error_mm", 1e3),
         **_errors(log, r.predictions),
     }
 

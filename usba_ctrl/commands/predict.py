@@ -28,7 +28,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 
 def run(args: argparse.Namespace) -> int:
     from ..experiments.logs import read_log, write_log
-    from ..experiments.predict import force_error, predict_log, prediction_rows, tip_error
+    from ..experiments.predict import force_error_figure, predict_log, prediction_rows, tip_error_figure
 
     act = actuator_from_args(args)
     log = read_log(args.log)
@@ -42,8 +42,8 @@ def run(args: argparse.Namespace) -> int:
 
         log_predictions(path, "predict", log, {"model": preds}, act)
     if args.json:
-        emit_json({"rows": [p.summary() for p in preds],
-                   "tip_error_mm": tip_error(preds) * 1e3, "force_error_n": force_error(preds)})
+        emit_json({"rows": [p.summary() for p in preds], **tip_error_figure(preds).public("tip_error_mm", 1e3),
+                   **force_error_figure(preds).public("force_error_n")})
         return 0
     print(f"{'row':>4} {'test':7} {'P kPa':>7} {'tip x mm':>9} {'tip y mm':>9} {'angle deg':>9} {'force N':>8}  shape")
     for p in preds:
@@ -55,9 +55,9 @@ def run(args: argparse.Namespace) -> int:
         f = f"{e.force:8.4f}" if e.force is not None else " " * 8
         print(f"{r.index:4d} {r.test:7} {r.pressure / 1e3:7.2f} {e.tip_x * 1e3:9.3f} {e.tip_y * 1e3:9.3f} "
               f"{math.degrees(e.tip_angle):9.3f} {f}  {e.shape_type}")
-    te, fe = tip_error(preds), force_error(preds)
-    if math.isfinite(te):
-        print(f"mean tip error over free rows with a measured tip: {te * 1e3:.3f} mm")
-    if math.isfinite(fe):
-        print(f"mean contact-force error: {fe:.4f} N")
+    te, fe = tip_error_figure(preds), force_error_figure(preds)
+    if te.rows or te.left_out:
+        print(f"mean tip error over free rows with a measured tip: {te.text(1e3, '.3f', 'mm')}")
+    if fe.rows or fe.left_out:
+        print(f"mean contact-force error: {fe.text(1.0, '.4f', 'N')}")
     return 0

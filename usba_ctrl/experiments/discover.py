@@ -10,9 +10,14 @@
    the likelihood-ratio statistic Δ(−2 log L), the information criteria (AIC, BIC) and the
    held-out −2 log L of leave-one-sweep-out refits (linearised at the optimum: one Gauss–Newton
    step per held-out sweep, so no refits are needed).
-4. Name the effect only if it is clearly significant: ΔBIC ≥ :data:`MIN_DELTA_BIC` (very strong
-   evidence on Kass & Raftery's scale), likelihood-ratio p < :data:`MAX_P` and a better held-out
-   score than the base model. Otherwise the answer is ``none``.
+4. Name the effect only if its fit converged (the optimiser converged and the effective-variance
+   weights settled: :attr:`usba_ctrl.experiments.identify.FitResult.converged`) and it is clearly
+   significant: ΔBIC ≥ :data:`MIN_DELTA_BIC` (very strong evidence on Kass & Raftery's scale),
+   likelihood-ratio p < :data:`MAX_P` and a better held-out score than the base model. Otherwise
+   the answer is ``none``. A candidate whose fit raised is reported with its error.
+
+Every error figure comes with its rows: the mean over ``*_rows`` rows, ``*_left_out`` measured
+rows left out because the model could not compute them (:class:`usba_ctrl.experiments.predict.ErrorFigure`).
 """
 
 from __future__ import annotations
@@ -29,7 +34,7 @@ from ..model.actuator import Actuator
 from ..model.effects import EFFECT_NAMES, get_effect, to_public
 from .identify import FitResult, Sigmas, fit
 from .logs import ExperimentLog
-from .predict import RowPrediction, force_error, predict_log, tip_error
+from .predict import ErrorFigure, RowPrediction, force_error_figure, predict_log, tip_error_figure
 
 MIN_DELTA_BIC = 10.0
 MAX_P = 1e-3
@@ -59,7 +64,7 @@ class SweepBreakdown:
 
 @dataclass(frozen=True)
 class Candidate:
-    """One effect's refit and its evidence."""
+    """One effect's refit and its evidence (``tip``/``force``: the refit's errors with their rows)."""
 
     effect: str
     fit: FitResult
@@ -69,10 +74,34 @@ class Candidate:
     bic: float
     delta_bic: float
     cv_m2ll: float | None
-    tip_error: float
-    force_error: float
+    tip: ErrorFigure
+    force: ErrorFigure
     tip_shift: float
     sweeps_chi2: dict[str, float]
+
+    @property
+    def tip_error(self) -> float:
+        """Mean tip error of the refit [m]."""
+        return self.tip.value
+
+    @property
+    def force_error(self) -> float:
+        """Mean contact-force error of the refit [N]."""
+        return self.force.value
+
+    @property
+    def converged(self) -> bool:
+        """Whether the refit converged (:attr:`FitResult.converged`)."""
+        return self.fit.converged
+
+    @property
+    def unconverged_reason(self) -> str | None:
+        """Why the refit has not converged, or ``None``."""
+        if not self.fit.success:
+            return f"the optimiser stopped before converging ({' '.join(self.fit.message.split())})"
+        if not self.fit.settled:
+            return "the effective-variance weights did not settle"
+        return None
 
     @property
     def params_public(self) -> dict[str, float]:
@@ -80,14 +109,22 @@ class Candidate:
         return to_public(self.effect, self.fit.effect_params)
 
     def significant(self, base_cv: float | None) -> bool:
-        """Whether the improvement over the base model is clearly significant."""
+        """Whether the improvement over the base model is clearly significant (the evidence alone)."""
         cv_ok = base_cv is None or (self.cv_m2ll is not None and self.cv_m2ll < base_cv)
         return self.delta_bic >= MIN_DELTA_BIC and self.lrt_p < MAX_P and cv_ok
+
+    def nameable(self, base_cv: float | None) -> bool:
+        """Whether the effect may be named: clearly significant, from a converged fit."""
+        return self.converged and self.significant(base_cv)
 
 
 @dataclass(frozen=True)
 class Discovery:
-    """The outcome of :func:`discover`."""
+    """The outcome of :func:`discover`.
+
+    ``failed`` maps each candidate whose fit raised to its error; ``tip_before`` … ``force_after``
+    are the errors with their rows (``error_before`` etc. their values).
+    """
 
     effect: str
     base: FitResult
@@ -104,8 +141,13 @@ class Discovery:
     force_error_after: float
     predictions_before: tuple[RowPrediction, ...]
     predictions_after: tuple[RowPrediction, ...]
+    tip_before: ErrorFigure
+    tip_after: ErrorFigure
+    force_before: ErrorFigure
+    force_after: ErrorFigure
     elapsed: float
     notes: tuple[str, ...] = field(default_factory=tuple)
+    failed: dict[str, str] = field(default_factory=dict)
 
     @property
     def chosen(self) -> Candidate | None:
@@ -203,6 +245,7 @@ def discover(act: Actuator, log: ExperimentLog, *, sigmas: Sigmas = Sigmas(),
     base_aic, base_bic = _bic(base)
     parts = breakdown(base, log)
     scored: list[Candidate] = []
+    failed: dict[str, str] = {}
     for name in candidates:
         if name in act.effects:
             continue
@@ -210,7 +253,8 @@ def discover(act: Actuator, log: ExperimentLog, *, sigmas: Sigmas = Sigmas(),
         try:
             res = fit(act, log, name, sigmas=sigmas, start={"ei": base.ei, "ea": base.ea}, max_nfev=CANDIDATE_NFEV)
         except Exception as exc:  # an effect the log cannot constrain is reported, not fatal
-            say(f"discover: {name} could not be fitted ({' '.join(str(exc).split())})")
+            failed[name] = " ".join(str(exc).split()) or type(exc).__name__
+            say(f"discover: {name} could not be fitted ({failed[name]})")
             continue
         aic, bic = _bic(res)
         dm = base.neg2_log_likelihood - res.neg2_log_likelihood
@@ -218,7 +262,7 @@ def discover(act: Actuator, log: ExperimentLog, *, sigmas: Sigmas = Sigmas(),
         scored.append(Candidate(
             effect=name, fit=res, delta_m2ll=dm, lrt_p=float(stats.chi2.sf(max(dm, 0.0), k)),
             aic=aic, bic=bic, delta_bic=base_bic - bic, cv_m2ll=None,
-            tip_error=tip_error(res.predictions), force_error=force_error(res.predictions),
+            tip=tip_error_figure(res.predictions), force=force_error_figure(res.predictions),
             tip_shift=_tip_shift(res.actuator, name, log, res.predictions), sweeps_chi2=_sweep_chi2(res)))
     scored.sort(key=lambda c: -c.delta_bic)
     base_cv = cross_validate(base) if cross_validation else None
@@ -226,18 +270,19 @@ def discover(act: Actuator, log: ExperimentLog, *, sigmas: Sigmas = Sigmas(),
         base_cv = None  # a single sweep: nothing to hold out
     if base_cv is not None:
         scored = [replace(c, cv_m2ll=cross_validate(c.fit)) for c in scored]
-    passing = [c for c in scored if c.significant(base_cv)]
+    passing = [c for c in scored if c.nameable(base_cv)]
     chosen = passing[0] if passing else None
     before, after = base.predictions, (chosen.fit.predictions if chosen else base.predictions)
-    reason = _reason(base, parts, scored, chosen, base_cv)
+    reason = _reason(base, parts, scored, chosen, base_cv, failed)
+    tb, ta, fb, fa = (tip_error_figure(before), tip_error_figure(after),
+                      force_error_figure(before), force_error_figure(after))
     return Discovery(
         effect=chosen.effect if chosen else "none", base=base, base_bic=base_bic, base_aic=base_aic,
         base_cv_m2ll=base_cv, candidates=tuple(scored), breakdown=parts, reason=reason,
         augmented=chosen.fit.actuator if chosen else base.actuator,
-        error_before=tip_error(before), error_after=tip_error(after),
-        force_error_before=force_error(before), force_error_after=force_error(after),
+        error_before=tb.value, error_after=ta.value, force_error_before=fb.value, force_error_after=fa.value,
         predictions_before=tuple(before), predictions_after=tuple(after),
-        elapsed=time.perf_counter() - t0,
+        elapsed=time.perf_counter() - t0, failed=failed, tip_before=tb, tip_after=ta, force_before=fb, force_after=fa,
     )
 
 
@@ -256,7 +301,12 @@ def _describe(b: SweepBreakdown) -> str:
             f"{abs(b.mean_residual[worst]) * f:.3g} {unit} on average{trend}")
 
 
-def _reason(base: FitResult, parts, scored: list[Candidate], chosen: Candidate | None, base_cv) -> str:
+def _mm(fig: ErrorFigure) -> str:
+    return fig.text(1e3, ".3g", "mm")
+
+
+def _reason(base: FitResult, parts, scored: list[Candidate], chosen: Candidate | None, base_cv,
+            failed: dict[str, str] | None = None) -> str:
     noise = (f"The base model (EI = {base.ei:.4g} N·m², EA = {base.ea:.4g} N) leaves χ² = {base.chi2:.4g} on "
              f"{base.dof} degrees of freedom (p = {base.p_value:.2g}), where the sensor noise and the ±"
              f"{base.sigmas.gauge / 1e3:g} kPa gauge together would give about {base.dof}.")
@@ -267,52 +317,70 @@ def _reason(base: FitResult, parts, scored: list[Candidate], chosen: Candidate |
     for c in scored:
         cv = f", held-out −2 log L {c.cv_m2ll:.4g} vs {base_cv:.4g}" if c.cv_m2ll is not None and base_cv is not None else ""
         params = ", ".join(f"{k} = {v:.4g}" for k, v in c.params_public.items())
+        why = c.unconverged_reason
+        unconverged = f" Its fit did not converge ({why}): it cannot be named." if why else ""
         lines.append(f"{c.effect} ({params}): Δ(−2 log L) = {c.delta_m2ll:.4g}, ΔBIC = {c.delta_bic:.4g}, "
-                     f"p = {c.lrt_p:.2g}{cv}; tip error {c.tip_error * 1e3:.3g} mm.")
+                     f"p = {c.lrt_p:.2g}{cv}; tip error {_mm(c.tip)}.{unconverged}")
+    for name, err in (failed or {}).items():
+        lines.append(f"{name}: its fit failed ({err}): it cannot be named.")
     if chosen:
-        others = [c for c in scored if c is not chosen]
+        others = [c for c in scored if c is not chosen and c.delta_bic <= chosen.delta_bic]
         runner = f" The next best, {others[0].effect}, explains less (ΔBIC {others[0].delta_bic:.4g})." if others else ""
         lines.append(f"Named: {chosen.effect}. Its improvement is clearly significant (ΔBIC ≥ {MIN_DELTA_BIC:g}, "
-                     f"p < {MAX_P:g}, better on held-out sweeps); the tip error falls from "
-                     f"{tip_error(base.predictions) * 1e3:.3g} mm to {chosen.tip_error * 1e3:.3g} mm.{runner}")
+                     f"p < {MAX_P:g}, better on held-out sweeps) and its fit converged; the tip error falls from "
+                     f"{_mm(tip_error_figure(base.predictions))} to {_mm(chosen.tip)}.{runner}")
     else:
         best = scored[0] if scored else None
-        why = (f" The best candidate, {best.effect}, gains ΔBIC = {best.delta_bic:.3g} (needs ≥ {MIN_DELTA_BIC:g}) "
-               f"at p = {best.lrt_p:.2g}" + ("" if best.delta_bic < MIN_DELTA_BIC or best.lrt_p >= MAX_P
-                                            else ", but does worse on held-out sweeps") + ".") if best else ""
-        lines.append("Named: none. No effect improves the fit clearly beyond what the noise explains." + why)
+        why = ""
+        if best is not None:
+            if best.delta_bic < MIN_DELTA_BIC or best.lrt_p >= MAX_P:
+                tail = ""
+            elif not best.significant(base_cv):
+                tail = ", but does worse on held-out sweeps"
+            else:
+                tail = f", but its fit did not converge ({best.unconverged_reason})"
+            why = (f" The best candidate, {best.effect}, gains ΔBIC = {best.delta_bic:.3g} (needs ≥ {MIN_DELTA_BIC:g}) "
+                   f"at p = {best.lrt_p:.2g}{tail}.")
+        lines.append("Named: none. No effect improves the fit clearly beyond what the noise explains"
+                     + (" with a converged fit" if any(c.significant(base_cv) for c in scored) else "") + "." + why)
     return "\n".join(lines)
 
 
 def discovery_json(d: Discovery) -> dict[str, object]:
-    """The JSON object of ``discover --json`` (docs/cli.md)."""
+    """The JSON object of ``discover --json`` (docs/cli.md).
+
+    Each error figure ``<name>_<unit>`` comes with ``<name>_rows`` (rows in the mean) and
+    ``<name>_left_out`` (measured rows the model could not compute). ``candidates`` holds every
+    effect tried: a fit that raised has only ``error`` (and ``converged``/``significant`` false).
+    """
     chosen = d.chosen
     return {
         "effect": d.effect,
         "params": chosen.params_public if chosen else {},
         "ei_nm2": d.augmented.ei,
         "ea_n": d.augmented.ea,
-        "error_before_mm": d.error_before * 1e3,
-        "error_after_mm": d.error_after * 1e3,
-        "force_error_before_n": d.force_error_before,
-        "force_error_after_n": d.force_error_after,
+        **d.tip_before.public("error_before_mm", 1e3),
+        **d.tip_after.public("error_after_mm", 1e3),
+        **d.force_before.public("force_error_before_n"),
+        **d.force_after.public("force_error_after_n"),
         "base": {"ei_nm2": d.base.ei, "ea_n": d.base.ea, "chi2": d.base.chi2, "dof": d.base.dof,
                  "p_value": d.base.p_value, "neg2_log_likelihood": d.base.neg2_log_likelihood,
                  "aic": d.base_aic, "bic": d.base_bic, "cv_neg2_log_likelihood": d.base_cv_m2ll},
-        "candidates": {
+        "candidates": {**{
             c.effect: {
                 "params": c.params_public,
                 "ci95": {p.key: [lo / p.to_si, hi / p.to_si] for p in get_effect(c.effect).params
                          for lo, hi in [c.fit.ci95[p.symbol]]},
                 "ei_nm2": c.fit.ei, "ea_n": c.fit.ea,
-                "error_mm": c.tip_error * 1e3, "force_error_n": c.force_error,
+                **c.tip.public("error_mm", 1e3), **c.force.public("force_error_n"),
                 "tip_shift_mm": c.tip_shift * 1e3,
                 "neg2_log_likelihood": c.fit.neg2_log_likelihood, "delta_neg2_log_likelihood": c.delta_m2ll,
                 "lrt_p": c.lrt_p, "aic": c.aic, "bic": c.bic, "delta_bic": c.delta_bic,
                 "cv_neg2_log_likelihood": c.cv_m2ll, "significant": c.significant(d.base_cv_m2ll),
+                "converged": c.converged, "optimizer_message": c.fit.message, "fit_notes": list(c.fit.notes),
             }
             for c in d.candidates
-        },
+        }, **{name: {"error": err, "converged": False, "significant": False} for name, err in d.failed.items()}},
         "sweeps": [{"sweep": b.label, "test": b.test, "rows": b.rows, "chi2": b.chi2, "n": b.n,
                     "p_value": b.p_value, "trend_with_pressure": b.trend} for b in d.breakdown],
         "reason": d.reason,
@@ -322,29 +390,32 @@ def discovery_json(d: Discovery) -> dict[str, object]:
 
 def discovery_report(d: Discovery, log: ExperimentLog, figures: Sequence[str] = ()) -> str:
     """A markdown report of the discovery, with the figures' file names."""
-    j = discovery_json(d)
+    tb, ta, fb, fa = d.tip_before, d.tip_after, d.force_before, d.force_after
     out = [f"# Discrepancy report: {log.path}", "", f"**Effect: `{d.effect}`**"]
     if d.chosen:
         out.append("; ".join(f"{k} = {v:.4g}" for k, v in d.chosen.params_public.items()))
     out += ["", "| | before | after |", "|---|---|---|",
-            f"| mean tip error (free rows) | {j['error_before_mm']:.3f} mm | {j['error_after_mm']:.3f} mm |",
-            f"| mean contact-force error | {j['force_error_before_n']:.4f} N | {j['force_error_after_n']:.4f} N |",
+            f"| mean tip error (free rows) | {tb.text(1e3, '.3f', 'mm')} | {ta.text(1e3, '.3f', 'mm')} |",
+            f"| mean contact-force error | {fb.text(1.0, '.4f', 'N')} | {fa.text(1.0, '.4f', 'N')} |",
             f"| EI | {d.base.ei:.5g} N·m² | {d.augmented.ei:.5g} N·m² |",
             f"| EA | {d.base.ea:.5g} N | {d.augmented.ea:.5g} N |", "", "## Why", ""]
     out += [f"- {line}" for line in d.reason.splitlines()]
     out += ["", "## Residuals of the base model by sweep", "",
             "| sweep | rows | χ² | n | p | trend with pressure |", "|---|---|---|---|---|---|"]
     out += [f"| {b.label} | {b.rows} | {b.chi2:.4g} | {b.n} | {b.p_value:.2g} | {b.trend:+.2f} |" for b in d.breakdown]
-    out += ["", "## Candidates", "", "| effect | parameters | Δ(−2 log L) | ΔBIC | p | held-out −2 log L | tip error |",
-            "|---|---|---|---|---|---|---|"]
+    out += ["", "## Candidates", "",
+            "| effect | parameters | Δ(−2 log L) | ΔBIC | p | held-out −2 log L | tip error | fit |",
+            "|---|---|---|---|---|---|---|---|"]
     for c in d.candidates:
         params = ", ".join(f"{k} = {v:.4g}" for k, v in c.params_public.items())
         cv = f"{c.cv_m2ll:.4g}" if c.cv_m2ll is not None else "—"
+        state = "converged" if c.converged else f"not converged: {c.unconverged_reason}"
         out.append(f"| {c.effect} | {params} | {c.delta_m2ll:.4g} | {c.delta_bic:.4g} | {c.lrt_p:.2g} | {cv} | "
-                   f"{c.tip_error * 1e3:.3g} mm |")
+                   f"{_mm(c.tip)} | {state} |")
+    for name, err in d.failed.items():
+        out.append(f"| {name} | — | — | — | — | — | — | failed: {err.replace('|', '/')} |")
     if d.base_cv_m2ll is not None:
         out.append(f"\nBase model held-out −2 log L: {d.base_cv_m2ll:.4g}.")
     if figures:
         out += ["", "## Figures", ""] + [f"![{f}]({f})" for f in figures]
     return "\n".join(out) + "\n"
-

@@ -53,12 +53,13 @@ from ..solvers.continuation import PathState, loading_path
 from ..solvers.sensitivity import sensitivity_columns_function
 from .logs import ExperimentLog, LogRow
 from .predict import (
+    ErrorFigure,
     RowPrediction,
-    angle_error,
-    force_error,
+    angle_error_figure,
+    force_error_figure,
     predict_log,
     tip_distances,
-    tip_error,
+    tip_error_figure,
 )
 
 KINDS: tuple[str, ...] = ("tip_x", "tip_y", "length", "bend_angle", "force", "contact_angle")
@@ -157,7 +158,8 @@ class PaperResult:
     ``ε``; ``ei``/``ea`` with their standard errors, 95 % intervals (the slopes' intervals,
     inverted) and correlation; ``endpoint_error`` is the paper's mean tip distance on the
     identification rows [m] (the model with the identified EI/EA at the logged pressures);
-    ``actuator`` is the identified actuator and ``predictions`` the model on every row of the log.
+    ``actuator`` is the identified actuator and ``predictions`` the model on every row of the log;
+    ``endpoint`` is ``endpoint_error`` with its rows and the rows left out (no solution).
     """
 
     ei: float
@@ -173,6 +175,7 @@ class PaperResult:
     endpoint_error: float
     actuator: Actuator
     predictions: tuple[RowPrediction, ...]
+    endpoint: ErrorFigure
 
     @property
     def values(self) -> dict[str, float]:
@@ -221,14 +224,13 @@ def identify_paper(act: Actuator, log: ExperimentLog) -> PaperResult:
     fitted = replace(act, ei=ei, ea=ea)
     preds = tuple(predict_log(fitted, log))
     id_index = {r.index for r in paper_rows(log)}
-    d = tip_distances([p for p in preds if p.row.index in id_index])
+    endpoint = ErrorFigure.of(tip_distances([p for p in preds if p.row.index in id_index]))
     return PaperResult(
         ei=ei, ea=ea,
         ei_stderr=ei * kfit.stderr / kfit.slope, ea_stderr=ea * efit.stderr / efit.slope,
         ei_ci95=invert(num_ei, kfit.ci95), ea_ci95=invert(num_ea, efit.ci95),
         correlation=corr, curvature=kfit, strain=efit, rows=paper_rows(log),
-        endpoint_error=float(np.nanmean(d)) if d.size else math.nan,
-        actuator=fitted, predictions=preds,
+        endpoint_error=endpoint.value, actuator=fitted, predictions=preds, endpoint=endpoint,
     )
 
 
@@ -321,6 +323,11 @@ class FitResult:
     whitened: np.ndarray = field(default_factory=lambda: np.zeros(0))
     whitened_jacobian: np.ndarray = field(default_factory=lambda: np.zeros((0, 0)))
     blocks: tuple[tuple[str, int, float], ...] = ()
+
+    @property
+    def converged(self) -> bool:
+        """Whether the optimiser converged and the effective-variance reweighting settled."""
+        return self.success and self.settled
 
     @property
     def ei(self) -> float:
@@ -845,15 +852,21 @@ def _residuals(rows, evals, weights) -> list[Residual]:
 # ---------------------------------------------------------------- errors and report
 
 
+def error_figures(preds: Sequence[RowPrediction]) -> dict[str, object]:
+    """The model's tip [mm], force [N] and contact-angle [deg] errors, each with ``_rows`` (the rows
+    it is the mean over) and ``_left_out`` (measured rows the model could not compute)."""
+    return {**tip_error_figure(preds).public("tip_error_mm", 1e3),
+            **force_error_figure(preds).public("force_error_n"),
+            **angle_error_figure(preds).public("contact_angle_error_deg", 180 / math.pi)}
+
+
 def sweep_errors(log: ExperimentLog, preds: Sequence[RowPrediction]) -> list[dict[str, object]]:
-    """Per sweep: label, test, rows, and the model's tip [mm], force [N] and contact-angle [deg] errors."""
+    """Per sweep: label, test, rows, and the model's errors with their rows (:func:`error_figures`)."""
     by_index = {p.row.index: p for p in preds}
     out = []
     for sweep in log.sweeps():
         ps = [by_index[r.index] for r in sweep.rows]
-        out.append({"sweep": sweep.label, "test": sweep.test, "rows": len(ps),
-                    "tip_error_mm": tip_error(ps) * 1e3, "force_error_n": force_error(ps),
-                    "contact_angle_error_deg": math.degrees(angle_error(ps))})
+        out.append({"sweep": sweep.label, "test": sweep.test, "rows": len(ps), **error_figures(ps)})
     return out
 
 
@@ -861,24 +874,23 @@ def _fmt_ci(ci: tuple[float, float]) -> str:
     return f"[{ci[0]:.6g}, {ci[1]:.6g}]"
 
 
+def _figure_parts(preds: Sequence[RowPrediction]) -> list[tuple[str, str]]:
+    """(quantity, "12.3 mm over 10 rows, none left out") for each error the rows measure."""
+    figs = (("tip", tip_error_figure(preds), 1e3, ".3f", "mm"), ("force", force_error_figure(preds), 1.0, ".4f", "N"),
+            ("angle", angle_error_figure(preds), 180 / math.pi, ".3f", "deg"))
+    return [(name, fig.text(f, spec, unit)) for name, fig, f, spec, unit in figs if fig.rows or fig.left_out]
+
+
 def _errors_block(log: ExperimentLog, preds: Sequence[RowPrediction]) -> list[str]:
     lines = ["[[Errors]] (model at the logged pressures)"]
-    te, fe, ae = tip_error(preds), force_error(preds), angle_error(preds)
-    if math.isfinite(te):
-        lines.append(f"    tip error (free rows with a measured tip): {te * 1e3:.3f} mm")
-    if math.isfinite(fe):
-        lines.append(f"    contact force error:                      {fe:.4f} N")
-    if math.isfinite(ae):
-        lines.append(f"    contact angle error:                      {math.degrees(ae):.3f} deg")
-    for s in sweep_errors(log, preds):
-        parts = []
-        if math.isfinite(s["tip_error_mm"]):
-            parts.append(f"tip {s['tip_error_mm']:.3f} mm")
-        if math.isfinite(s["force_error_n"]):
-            parts.append(f"force {s['force_error_n']:.4f} N")
-        if math.isfinite(s["contact_angle_error_deg"]):
-            parts.append(f"angle {s['contact_angle_error_deg']:.3f} deg")
-        lines.append(f"    {s['sweep']:<36} {s['rows']:3d} rows  " + ", ".join(parts or ["(nothing measured)"]))
+    label = {"tip": "tip error (free rows with a measured tip):", "force": "contact force error:",
+             "angle": "contact angle error:"}
+    lines += [f"    {label[name]:<42} {text}" for name, text in _figure_parts(preds)]
+    by_index = {p.row.index: p for p in preds}
+    for sweep in log.sweeps():
+        ps = [by_index[r.index] for r in sweep.rows]
+        parts = [f"{name} {text}" for name, text in _figure_parts(ps)]
+        lines.append(f"    {sweep.label:<36} {len(ps):3d} rows  " + "; ".join(parts or ["(nothing measured)"]))
     return lines
 
 
@@ -950,7 +962,8 @@ def paper_report(result: PaperResult, log: ExperimentLog | None = None) -> str:
         f"    EA:            {r.ea:.6g} +/- {r.ea_stderr:.3g} N ({100 * r.ea_stderr / r.ea:.2f}%)   95%: {_fmt_ci(r.ea_ci95)}",
         "[[Correlations]]",
         f"    C(EI, EA) = {r.correlation:+.4f}",
-        f"[[Endpoint error]] identification sweep, model at the logged pressures: {r.endpoint_error * 1e3:.3f} mm",
+        "[[Endpoint error]] identification sweep, model at the logged pressures: "
+        + r.endpoint.text(1e3, ".3f", "mm"),
     ]
     if log is not None:
         lines += _errors_block(log, r.predictions)
@@ -958,4 +971,4 @@ def paper_report(result: PaperResult, log: ExperimentLog | None = None) -> str:
 
 
 __all__ = ["KINDS", "Sigmas", "gauge_moments", "LinearFit", "PaperResult", "paper_rows", "paper_estimate",
-           "identify_paper", "Residual", "FitResult", "fit", "Evaluation", "evaluate", "sweep_errors", "fit_report", "paper_report"]
+           "identify_paper", "Residual", "FitResult", "fit", "Evaluation", "evaluate", "error_figures", "sweep_errors", "fit_report", "paper_report"]

@@ -27,10 +27,14 @@ Error measures (those of :mod:`usba_ctrl.experiments.predict`, docs/cli.md), per
 - tip error: mean distance between measured and model tip over the ``free`` rows with a measured
   tip;
 - force error: mean ``|model − measured|`` contact force over the ``contact`` rows with a measured
-  force; a model whose tip does not reach the plane at such a row (or has no solution there)
-  counts a force of 0 (the counts are reported: ``no_contact_rows``, ``failed_rows``);
+  force; a model whose tip does not reach the plane at such a row counts a force of 0 (the counts
+  are reported: ``no_contact_rows``, ``failed_rows``);
 - angle error: mean ``|model − measured|`` contact angle over the contact rows where the model is
   in contact and the angle was measured.
+
+Each figure comes with the rows it is the mean over and the measured rows left out because the
+model could not compute them (``tip_error_rows``, ``tip_error_left_out``, likewise ``force_error_*``
+and ``angle_error_*``; :class:`usba_ctrl.experiments.predict.ErrorFigure`).
 
 The tables, the markdown report, the figures (like the paper's Figs. 13 and 18) and the
 recording are in :mod:`usba_ctrl.tasks.compare_report`.
@@ -48,7 +52,13 @@ from scipy.optimize import least_squares
 
 from ..errors import ConvergenceError, NoSolutionError, UsageError
 from ..experiments.logs import ExperimentLog, LogRow, Sweep, sweep_key
-from ..experiments.predict import RowPrediction, angle_error, force_error, tip_error
+from ..experiments.predict import (
+    ErrorFigure,
+    RowPrediction,
+    angle_error_figure,
+    force_error_figure,
+    tip_error_figure,
+)
 from ..model.actuator import Actuator
 from ..model.effects import to_public
 from ..model.equilibrium import Condition, Equilibrium
@@ -303,8 +313,8 @@ class SweepErrors:
     ``tip_rows``: free rows with a measured tip; ``force_rows``: contact rows with a measured
     force; ``angle_rows``: contact rows with a measured angle where the model is in contact;
     ``no_contact_rows``: force rows where the model's tip does not reach the plane (force 0);
-    ``failed_rows``: rows where the model has no solution for another reason (a force row among
-    them also counts force 0).
+    ``failed_rows``: rows where the model has no solution for another reason. ``tip``, ``force``
+    and ``angle`` are the three errors with the rows in each mean and the rows left out.
     """
 
     label: str
@@ -318,15 +328,23 @@ class SweepErrors:
     angle_error: float
     no_contact_rows: int
     failed_rows: int
+    tip: ErrorFigure
+    force: ErrorFigure
+    angle: ErrorFigure
+
+    def figures(self) -> dict[str, Any]:
+        """The three errors with their ``_rows`` and ``_left_out``, in the CLI's units."""
+        return {**self.tip.public("tip_error_mm", 1e3), **self.force.public("force_error_n"),
+                **self.angle.public("angle_error_deg", 180 / math.pi)}
 
     def public(self) -> dict[str, Any]:
         """JSON-ready, in the CLI's units."""
         out: dict[str, Any] = {"test": self.test, "rows": self.rows}
         if self.test == "free":
-            out.update(tip_rows=self.tip_rows, tip_error_mm=self.tip_error * 1e3)
+            out.update(tip_rows=self.tip_rows, **self.tip.public("tip_error_mm", 1e3))
         else:
-            out.update(force_rows=self.force_rows, force_error_n=self.force_error,
-                       angle_rows=self.angle_rows, angle_error_deg=math.degrees(self.angle_error),
+            out.update(force_rows=self.force_rows, **self.force.public("force_error_n"),
+                       angle_rows=self.angle_rows, **self.angle.public("angle_error_deg", 180 / math.pi),
                        no_contact_rows=self.no_contact_rows)
         out["failed_rows"] = self.failed_rows
         return out
@@ -336,20 +354,22 @@ def _errors(label: str, test: str, preds: Sequence[RowPrediction], no_contact: s
     idx = {p.row.index for p in preds}
     tip_rows = sum(1 for p in preds if p.row.test == "free" and p.row.has_tip)
     force_preds = [p for p in preds if p.row.test == "contact" and p.row.force is not None]
-    angle_rows = sum(1 for p in preds if p.row.test == "contact" and p.row.contact_angle is not None and p.ok
-                     and p.result.contact_angle is not None)
+    tip, force, angle = tip_error_figure(preds), force_error_figure(preds), angle_error_figure(preds)
     return SweepErrors(
         label=label,
         test=test,
         rows=len(preds),
         tip_rows=tip_rows,
-        tip_error=tip_error(preds),
+        tip_error=tip.value,
         force_rows=len(force_preds),
-        force_error=force_error(preds),
-        angle_rows=angle_rows,
-        angle_error=angle_error(preds),
+        force_error=force.value,
+        angle_rows=angle.rows,
+        angle_error=angle.value,
         no_contact_rows=sum(1 for p in force_preds if p.row.index in no_contact),
         failed_rows=len(idx & failed),
+        tip=tip,
+        force=force,
+        angle=angle,
     )
 
 
@@ -402,9 +422,7 @@ class ModelComparison:
         return {
             "ei_nm2": self.ei,
             "ea_n": self.ea,
-            "tip_error_mm": o.tip_error * 1e3,
-            "force_error_n": o.force_error,
-            "angle_error_deg": math.degrees(o.angle_error),
+            **o.figures(),
             "tip_rows": o.tip_rows,
             "force_rows": o.force_rows,
             "angle_rows": o.angle_rows,
@@ -448,7 +466,9 @@ class ComparisonResult:
             from ..experiments.discover import discovery_json
 
             full = discovery_json(self.discovery)
-            out["discovery"] = {k: full[k] for k in ("effect", "params", "error_before_mm", "error_after_mm", "reason")}
+            out["discovery"] = {k: full[k] for k in ("effect", "params", "error_before_mm", "error_before_rows",
+                                                     "error_before_left_out", "error_after_mm", "error_after_rows",
+                                                     "error_after_left_out", "reason")}
         return out
 
     def sweeps(self) -> list[tuple[str, Sweep]]:

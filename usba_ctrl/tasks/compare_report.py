@@ -12,6 +12,7 @@ from typing import TYPE_CHECKING, Any, Sequence
 import numpy as np
 
 from ..errors import UsageError
+from ..experiments.predict import ErrorFigure
 from ..model.effects import to_public
 from ..output.atomic import atomic_directory, write_text_atomic
 from ..output.plots import finish_axes, new_figure, save_figure
@@ -31,38 +32,49 @@ def _fmt(v: float, spec: str) -> str:
     return format(v, spec) if math.isfinite(v) else "–"
 
 
+def _cell(fig: ErrorFigure, factor: float, spec: str) -> str:
+    """``"66.60 (42 rows)"``, or with rows left out ``"66.60 (41 rows, 1 left out)"``."""
+    out = f" ({fig.rows} rows" + (f", {fig.left_out} left out)" if fig.left_out else ")")
+    return _fmt(fig.value * factor, spec) + out
+
+
 def _sweep_rows(result: ComparisonResult) -> list[tuple[str, str, str, list[str]]]:
-    """(sweep label, quantity, rows, one cell per model) for the per-sweep table."""
+    """(sweep label, quantity, measured rows, one cell per model) for the per-sweep table."""
     out = []
     names = list(result.models)
     for label, sw in result.sweeps():
         errs = [result.models[n].sweeps[label] for n in names]
         if sw.test == "free":
             if errs[0].tip_rows:
-                out.append((label, "tip error [mm]", str(errs[0].tip_rows),
-                            [_fmt(e.tip_error * 1e3, ".2f") + (f" ({e.failed_rows} failed)" if e.failed_rows else "") for e in errs]))
+                out.append((label, "tip error [mm]", str(errs[0].tip_rows), [_cell(e.tip, 1e3, ".2f") for e in errs]))
         else:
             if errs[0].force_rows:
                 out.append((label, "force error [N]", str(errs[0].force_rows),
-                            [_fmt(e.force_error, ".4f") + (f" ({e.no_contact_rows} off)" if e.no_contact_rows else "")
-                             + (f" ({e.failed_rows} failed)" if e.failed_rows else "") for e in errs]))
-            if any(e.angle_rows for e in errs):
-                out.append((label, "angle error [deg]", "/".join(str(e.angle_rows) for e in errs),
-                            [_fmt(math.degrees(e.angle_error), ".2f") for e in errs]))
+                            [_cell(e.force, 1.0, ".4f") + (f" ({e.no_contact_rows} off)" if e.no_contact_rows else "")
+                             for e in errs]))
+            n_angle = errs[0].angle.rows + errs[0].angle.left_out
+            if any(e.angle.rows for e in errs):
+                out.append((label, "angle error [deg]", str(n_angle),
+                            [_cell(e.angle, 180 / math.pi, ".2f") for e in errs]))
     return out
 
 
 def format_table(result: ComparisonResult) -> str:
-    """The human-readable tables of ``compare``: one line per model, then one per sweep."""
-    lines = [f"{'model':<9} {'EI N·m²':>9} {'EA N':>9} {'tip err mm':>11} {'force err N':>12} "
-             f"{'angle err deg':>14} {'no contact':>11} {'failed':>7}"]
+    """The human-readable tables of ``compare``: one line per model, then one per sweep.
+
+    Every error shows the rows it is the mean over and the measured rows left out (no solution).
+    """
+    head = ["model", "EI N·m²", "EA N", "tip err mm", "force err N", "angle err deg", "no contact", "failed"]
+    body = []
     for name, m in result.models.items():
         o = m.overall
-        ea = f"{m.ea:9.4g}" + ("*" if "ea" in m.fit.at_bound else "")
-        ei = f"{m.ei:9.4g}" + ("*" if "ei" in m.fit.at_bound else "")
-        lines.append(f"{name:<9} {ei:>9} {ea:>9} {_fmt(o.tip_error * 1e3, '11.2f')} "
-                     f"{_fmt(o.force_error, '12.4f')} {_fmt(math.degrees(o.angle_error), '14.2f')} "
-                     f"{o.no_contact_rows:>5}/{o.force_rows:<5} {o.failed_rows:>7}")
+        ea = f"{m.ea:.4g}" + ("*" if "ea" in m.fit.at_bound else "")
+        ei = f"{m.ei:.4g}" + ("*" if "ei" in m.fit.at_bound else "")
+        body.append([name, ei, ea, _cell(o.tip, 1e3, ".2f"), _cell(o.force, 1.0, ".4f"),
+                     _cell(o.angle, 180 / math.pi, ".2f"), f"{o.no_contact_rows}/{o.force_rows}", str(o.failed_rows)])
+    widths = [max(len(r[i]) for r in [head] + body) for i in range(len(head))]
+    lines = ["  ".join(c.ljust(w) if i == 0 else c.rjust(w) for i, (c, w) in enumerate(zip(r, widths))).rstrip()
+             for r in [head] + body]
     rows = _sweep_rows(result)
     if rows:
         names = list(result.models)
@@ -126,8 +138,10 @@ def _notes(result: ComparisonResult) -> list[str]:
             notes.append(f"{name}: the tip does not reach the plane at {o.no_contact_rows} of {o.force_rows} "
                          "contact rows; they count a force of 0 N")
         if o.failed_rows:
-            notes.append(f"{name}: no solution at {o.failed_rows} row(s), left out of the tip and angle errors"
-                         " (a contact row among them counts force 0 N)")
+            out = [f"{fig.left_out} of the {what} error's {fig.rows + fig.left_out}"
+                   for fig, what in ((o.tip, "tip"), (o.force, "force"), (o.angle, "angle")) if fig.left_out]
+            notes.append(f"{name}: no solution at {o.failed_rows} row(s)"
+                         + (f"; left out: {', '.join(out)} rows" if out else ""))
     return notes
 
 
@@ -152,7 +166,8 @@ def report_markdown(result: ComparisonResult, figures: Sequence[str] = ()) -> st
         "Tip error: mean distance between measured and model tip over the free rows with a measured tip. "
         "Force error: mean |model − measured| force over the contact rows with a measured force; a model "
         "whose tip does not reach the plane counts 0 N there. Angle error: mean |model − measured| contact "
-        "angle over the rows where the model is in contact.",
+        "angle over the rows where the model is in contact. Each error gives the rows it is the mean over and "
+        "the measured rows left out because the model could not compute them.",
         "",
         "| model | EI [N·m²] | EA [N] | tip error [mm] | force error [N] | angle error [deg] | rows off the plane | failed rows |",
         "|---|---:|---:|---:|---:|---:|---:|---:|",
@@ -161,8 +176,8 @@ def report_markdown(result: ComparisonResult, figures: Sequence[str] = ()) -> st
         o = m.overall
         ei = f"{m.ei:.4g}" + (" (bound)" if "ei" in m.fit.at_bound else "")
         ea = f"{m.ea:.4g}" + (" (bound)" if "ea" in m.fit.at_bound else "")
-        out.append(f"| {name} | {ei} | {ea} | {_fmt(o.tip_error * 1e3, '.2f')} | {_fmt(o.force_error, '.4f')} | "
-                   f"{_fmt(math.degrees(o.angle_error), '.2f')} | {o.no_contact_rows}/{o.force_rows} | {o.failed_rows} |")
+        out.append(f"| {name} | {ei} | {ea} | {_cell(o.tip, 1e3, '.2f')} | {_cell(o.force, 1.0, '.4f')} | "
+                   f"{_cell(o.angle, 180 / math.pi, '.2f')} | {o.no_contact_rows}/{o.force_rows} | {o.failed_rows} |")
     rows = _sweep_rows(result)
     if rows:
         out += ["", "## Per sweep", "", "| sweep | quantity | rows | " + " | ".join(names) + " |",
@@ -237,7 +252,8 @@ def write_comparison_recording(result: ComparisonResult, path: str | os.PathLike
             tip_err = [math.hypot(p.result.tip_x - r.tip_x, p.result.tip_y - r.tip_y) * 1e3
                        if p.ok and r.test == "free" and r.has_tip else math.nan for p, r in zip(preds, rows)]
             force_err = [abs((p.result.force if p.ok and p.result.force is not None else 0.0) - r.force)
-                         if r.test == "contact" and r.force is not None else math.nan for p, r in zip(preds, rows)]
+                         if r.test == "contact" and r.force is not None and (p.ok or p.no_solution) else math.nan
+                         for p, r in zip(preds, rows)]
             extra = {n: np.array(v) for n, v in (("tip_error_mm", tip_err), ("force_error_n", force_err))
                      if np.any(np.isfinite(v))}
             curves.append(curves_from_equilibria(name, label, [p.result for p in preds], rows=[r.index for r in rows],
@@ -249,9 +265,9 @@ def write_comparison_recording(result: ComparisonResult, path: str | os.PathLike
     for name, mc in result.models.items():
         props[f"{name}_ei_nm2"] = mc.ei
         props[f"{name}_ea_n"] = mc.ea
-        for key, v in (("tip_error_mm", mc.tip_error * 1e3), ("force_error_n", mc.force_error)):
-            if math.isfinite(v):
-                props[f"{name}_{key}"] = v
+        for key, fig, f in (("tip_error_mm", mc.overall.tip, 1e3), ("force_error_n", mc.overall.force, 1.0)):
+            if math.isfinite(fig.value):
+                props.update({f"{name}_{k}": v for k, v in fig.public(key, f).items()})
     return write_recording(path, run, curves, measured, planes, sweeps=sweeps, properties=props)
 
 
