@@ -192,6 +192,7 @@ def test_identification_needs_measurements(tmp_path: Path) -> None:
 # ------------------------------------------------------------------------------------------
 
 
+@pytest.mark.slow  # discovery on two synthetic logs
 @pytest.mark.parametrize("source", ["synthetic", "fallback"])
 def test_the_proposed_model_is_the_most_accurate_on_a_synthetic_log(source: str, tmp_path: Path) -> None:
     log = _synthetic_log(source, tmp_path)
@@ -215,6 +216,7 @@ def test_the_proposed_model_is_the_most_accurate_on_a_synthetic_log(source: str,
         result.identification_rows = 0  # type: ignore[misc]
 
 
+@pytest.mark.slow  # discovery on two synthetic logs
 @pytest.mark.parametrize("effect,seed", [("base_compliance", 21), ("pressure_threshold", 22)])
 def test_with_a_hidden_effect_the_proposed_model_gets_it_and_stays_the_most_accurate(effect: str, seed: int) -> None:
     """A log the bare model cannot explain: discovery names the effect and the proposed model wins."""
@@ -265,7 +267,8 @@ def test_unknown_or_repeated_models_are_usage_errors() -> None:
 MODEL_KEYS = {"ei_nm2", "ea_n", "tip_error_mm", "force_error_n", "angle_error_deg", "sweeps", "no_contact_rows"}
 
 
-def test_cli_json_on_the_sample_log(capsys: pytest.CaptureFixture[str]) -> None:
+@pytest.mark.slow  # discovery on the sample (shared with the demo through the fixture)
+def test_cli_json_on_the_sample_log(capsys: pytest.CaptureFixture[str], shared_discovery) -> None:
     assert main(["compare", str(SAMPLE), "--json"]) == 0
     out = json.loads(capsys.readouterr().out)
     assert set(out["models"]) == set(MODELS)
@@ -328,7 +331,8 @@ def test_cli_missing_file_and_no_identification_rows_exit_2(tmp_path: Path, caps
     assert out["models"]["cbt"]["ei_nm2"] == 0.08 and out["models"]["pcc"]["ea_n"] == 300.0
 
 
-def test_cli_report_and_recording(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+@pytest.mark.slow  # discovery on the sample (shared)
+def test_cli_report_and_recording(tmp_path: Path, capsys: pytest.CaptureFixture[str], shared_discovery) -> None:
     report, rrd = tmp_path / "report", tmp_path / "runs" / "cmp.rrd"
     assert main(["compare", str(SAMPLE), "--json", "--report", str(report), "--log", str(rrd)]) == 0
     out = json.loads(capsys.readouterr().out)

@@ -166,6 +166,7 @@ def test_margins_match_an_independent_computation(which, grip_design, hold_desig
 # ---------------------------------------------------------------- closed loop
 
 
+@pytest.mark.slow  # closed-loop runs
 @pytest.mark.parametrize("which", ["grip", "hold"])
 def test_closed_loop_reaches_the_target(which, grip_design, hold_design, grip_step):
     design, start = (grip_design, 0.0) if which == "grip" else (hold_design, 0.050)
@@ -191,6 +192,7 @@ def test_small_step_follows_the_linear_prediction(grip_design):
     assert np.max(np.abs(resp.output - lin)) < 1e-3 * step  # measured 1.1e-4: the nonlinearity over 0.02 N
 
 
+@pytest.mark.slow  # closed-loop runs
 def test_reference_model_removes_the_overshoot(grip_design, grip_step):
     plain = grip_step
     shaped = uc.simulate_step(grip_design, 0.0, reference_model=True, duration=4.0, n_points=201)
@@ -202,6 +204,7 @@ def test_reference_model_removes_the_overshoot(grip_design, grip_step):
     assert np.max(np.abs(shaped.output - alone.output)) < 1e-3 * grip_design.target
 
 
+@pytest.mark.slow  # closed-loop runs
 @pytest.mark.parametrize("which", ["grip", "hold"])
 @pytest.mark.parametrize("ei_factor", [0.8, 1.2])
 def test_stiffness_error_feedforward_misses_feedback_does_not(which, ei_factor, grip_design, hold_design):

@@ -4,11 +4,14 @@ from __future__ import annotations
 
 import json
 
+import pytest
+
 from usba_ctrl.cli import main
 from usba_ctrl.output.recording import read_recording
 
 
-def test_demo_runs_end_to_end(tmp_path, capsys):
+@pytest.mark.slow
+def test_demo_runs_end_to_end(tmp_path, capsys, shared_discovery):
     rc = main(["demo", "--report", str(tmp_path / "rep"), "--log", str(tmp_path / "demo.rrd"), "--json"])
     assert rc == 0
     out = json.loads(capsys.readouterr().out)

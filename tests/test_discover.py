@@ -30,6 +30,7 @@ def _case(seed: int, effect: str | None, strength: float | None):
     return truth, log
 
 
+@pytest.mark.slow  # discovery on synthetic logs
 @pytest.mark.parametrize("strength", [1.0, 0.5])
 @pytest.mark.parametrize("effect", ["self_weight", "base_compliance", "pressure_stiffening", "pressure_threshold"])
 def test_hidden_effect_is_named_and_closes_the_gap(effect, strength):
@@ -46,6 +47,7 @@ def test_hidden_effect_is_named_and_closes_the_gap(effect, strength):
             assert abs(value - truth_value) < 5 * d.chosen.fit.stderr[sym] + 0.05 * abs(truth_value)
 
 
+@pytest.mark.slow  # discovery on synthetic logs
 @pytest.mark.parametrize("seed", [1, 2, 3])
 def test_no_effect_names_none(seed):
     truth, log = _case(seed, None, None)
@@ -55,6 +57,7 @@ def test_no_effect_names_none(seed):
     assert d.augmented.effects == {}
 
 
+@pytest.mark.slow  # discovery on a synthetic log
 def test_strong_self_weight_with_snap_through():
     truth = replace(START, ei=0.07).with_effect("self_weight", {"w": 3.0})
     syn = make_log(truth, plan=paper_plan(step_kpa=1.0, contacts_mm=(40.0,), weight_max_kpa=16.0), seed=5)
@@ -65,6 +68,7 @@ def test_strong_self_weight_with_snap_through():
     assert d.error_after < 0.25 * d.error_before
 
 
+@pytest.mark.slow  # discovery on a synthetic log
 def test_discover_cli_json_report_and_actuator(tmp_path, capsys):
     truth, log = _case(21, "pressure_threshold", 1.0)
     path = tmp_path / "log.csv"

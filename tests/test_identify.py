@@ -119,6 +119,7 @@ def test_paper_method_on_the_sample():
 # ---------------------------------------------------------------- the full fit
 
 
+@pytest.mark.slow  # long identification fits
 @pytest.mark.parametrize("seed,ei,ea", [(1, 0.060, 220.0), (2, 0.110, 420.0), (3, 0.072, 395.0), (4, 0.097, 245.0)])
 def test_full_fit_recovers_stiffness(seed, ei, ea):
     """Paper-like logs (all five sweeps), stiffness at the corners of the range; no hidden effect."""
@@ -131,6 +132,7 @@ def test_full_fit_recovers_stiffness(seed, ei, ea):
     assert 0.7 < r.reduced_chi2 < 1.35
 
 
+@pytest.mark.slow  # a coverage study over many synthetic logs
 def test_interval_coverage_over_seeds():
     """Coverage of the 95 % intervals over 30 seeds on a reduced log (random EI, EA per seed).
 
