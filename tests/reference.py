@@ -26,7 +26,7 @@ RAMP = dict(rtol=1e-10, tol=1e-10, max_iter=12)  # along the path; the final sta
 
 
 def shoot(mu0, reaction, *, l0, e0, a_in, ei, ea, p, fx=0.0, fy=0.0, qx=0.0, qy=0.0,
-          k_base=math.inf, beta=0.0, p0=0.0, rtol=1e-13, dense=False):
+          k_base=math.inf, beta=0.0, p0=0.0, taper=0.0, rtol=1e-13, dense=False):
     """Integrate the rod from the base with base moment μ(0) = mu0; returns the tip state."""
     p_eff = max(p - p0, 0.0)
     fp, mp = p_eff * a_in, p_eff * a_in * e0
@@ -37,7 +37,7 @@ def shoot(mu0, reaction, *, l0, e0, a_in, ei, ea, p, fx=0.0, fy=0.0, qx=0.0, qy=
         th, x, y, mu, s = st
         nx, ny = ftx + qx * (l0 - S), fty + qy * (l0 - S)
         str_ = 1 + (fp + nx * math.cos(th) + ny * math.sin(th)) / ea
-        return [str_ * (mp + mu) / ei_eff, str_ * math.cos(th), str_ * math.sin(th),
+        return [str_ * (mp + mu) / (ei_eff * (1 - taper * S / l0)), str_ * math.cos(th), str_ * math.sin(th),
                 -str_ * (math.cos(th) * ny - math.sin(th) * nx), str_]
 
     th0 = (mp + mu0) / k_base
@@ -112,13 +112,14 @@ def problem(act, cond) -> dict:
         w_tip = eff.get("tip_weight", {}).get("w_tip", 0.0)
         fx, fy = fx + w_tip * g[0], fy + w_tip * g[1]
     unknown = set(eff) - {"self_weight", "tip_weight", "base_compliance", "pressure_stiffening",
-                          "pressure_threshold"}
+                          "pressure_threshold", "stiffness_taper"}
     if unknown:
         raise NotImplementedError(f"the reference does not model {sorted(unknown)}")
     return dict(l0=act.l0, e0=act.e0, a_in=act.a_in, ei=act.ei, ea=act.ea, fx=fx, fy=fy, qx=qx, qy=qy,
                 k_base=eff.get("base_compliance", {}).get("k_base", math.inf),
                 beta=eff.get("pressure_stiffening", {}).get("beta", 0.0),
-                p0=eff.get("pressure_threshold", {}).get("p0", 0.0))
+                p0=eff.get("pressure_threshold", {}).get("p0", 0.0),
+                taper=eff.get("stiffness_taper", {}).get("taper", 0.0))
 
 
 def _scaled(kw: dict, lam: float) -> dict:

@@ -22,7 +22,8 @@ if TYPE_CHECKING:
 # The choices of --method and --effect, spelled here so that the parser needs no CasADi; they are
 # usba_ctrl.solvers.solve.METHODS and usba_ctrl.model.effects.EFFECT_NAMES (a test holds them equal).
 METHODS: tuple[str, ...] = ("rod", "elliptic")
-EFFECT_NAMES: tuple[str, ...] = ("self_weight", "base_compliance", "pressure_stiffening", "pressure_threshold")
+EFFECT_NAMES: tuple[str, ...] = ("self_weight", "base_compliance", "pressure_stiffening", "pressure_threshold",
+                                 "stiffness_taper", "tip_weight")
 
 
 def finite_float(text: str) -> float:

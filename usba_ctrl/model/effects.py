@@ -10,7 +10,7 @@ neutral parameter values, which leave the equations exactly as the base model's.
 
 Nothing here comes from a log or a truth. Each parameter's bounds are physical limits (the
 reasons are beside :data:`REGISTRY`); a fit starts from the effect switched off where that value
-is admissible (``w = 0``, ``β = 0``, ``P0 = 0``), else from the centre of the physical range
+is admissible (``w = 0``, ``β = 0``, ``P0 = 0``, ``taper = 0``, ``w_tip = 0``), else from the centre of the physical range
 (``k_base``: the geometric centre, √(0.5·10⁴) ≈ 71 N·m/rad, a stiff clamp), and moves in
 coordinates scaled by the range (:class:`EffectParam`).
 """
@@ -76,7 +76,8 @@ class RodTerms:
 
     ``pressure`` drives ``F_p = P·A_in`` and ``M_p = P·A_in·e0``; ``ei`` is the bending
     stiffness; ``q`` the distributed dead load per reference length (x, y); ``base_angle`` maps
-    the base bending moment ``m(0)`` to ``θ(0)``.
+    the base bending moment ``m(0)`` to ``θ(0)``; ``tip_force`` is the dead tip force (x, y);
+    ``taper`` makes the stiffness ``ei·(1 − taper·S/l0)`` along the reference length.
     """
 
     pressure: Any
@@ -86,6 +87,8 @@ class RodTerms:
     gauge_pressure: Any
     gravity_dir: Any
     gravity_on: Any
+    tip_force: tuple[Any, Any] = (0, 0)
+    taper: Any = 0
 
 
 @dataclass(frozen=True)
@@ -125,6 +128,18 @@ def _pressure_threshold(t: RodTerms, v: tuple[Any, ...]) -> RodTerms:
     return replace(t, pressure=ca.if_else(p0 > 0, ca.fmax(t.pressure - p0, 0), t.pressure))
 
 
+def _stiffness_taper(t: RodTerms, v: tuple[Any, ...]) -> RodTerms:
+    (taper,) = v
+    return replace(t, taper=taper)
+
+
+def _tip_weight(t: RodTerms, v: tuple[Any, ...]) -> RodTerms:
+    (w_tip,) = v
+    w_on = w_tip * t.gravity_on
+    fx, fy = t.tip_force
+    return replace(t, tip_force=(fx + w_on * ca.cos(t.gravity_dir), fy + w_on * ca.sin(t.gravity_dir)))
+
+
 # The bounds are physical limits for actuators like the paper's (docs/frame-and-units.md: A_in = 2668 mm²,
 # e0 = 14.3 mm, ρ_s = 1150 kg/m³, working ceiling 30 kPa), with water ρ_w = 1000 kg/m³.
 # self_weight, w [N/m], signed (docs/effects.md). The most buoyant actuator has its chamber full of air:
@@ -143,6 +158,14 @@ _BETA_MIN, _BETA_MAX = -3e-5, 2e-4
 # pressure_threshold, P0 [Pa]: a threshold is ≥ 0, and one above two thirds of the ceiling
 # would leave the actuator no range to bend in.
 _P0_MAX = 20e3
+# stiffness_taper, taper [–]: EI must stay positive to the tip (taper < 1). Above 0.9 the tip's
+# EI would be under a tenth of the base's: with EI ∝ wall³ a tip wall under 0.46 of the base's,
+# thinner than a moulded finger keeps; the curvature there would also outrun the fixed-step rod.
+_TAPER_MAX = 0.9
+# tip_weight, w_tip [N], signed (a buoyant cap, e.g. foam, pulls against gravity). The blocked
+# tip moment at the ceiling is P·A_in·e0 = 1.1 N·m: a dead tip force above M_p/l0 = 2.9 N for
+# the paper's l0 = 394 mm could not be lifted at all at any working pressure. Rounded out to 3 N.
+_W_TIP_MAX = 3.0
 
 REGISTRY: dict[str, Effect] = {
     e.name: e
@@ -171,6 +194,19 @@ REGISTRY: dict[str, Effect] = {
             "no drive below a threshold: P_eff = max(P − P0, 0)",
             (EffectParam("p0", "p0_kpa", "kPa", 1e3, 0.0, _P0_MAX, 0.0, 1.2e3),),
             _pressure_threshold,
+        ),
+        Effect(
+            "stiffness_taper",
+            "the bending stiffness falls linearly along the reference length: EI(S) = EI_eff·(1 − taper·S/l0)",
+            (EffectParam("taper", "taper", "–", 1.0, 0.0, _TAPER_MAX, 0.0, 0.3),),
+            _stiffness_taper,
+        ),
+        Effect(
+            "tip_weight",
+            "net weight in water of the end cap: a dead tip force along the in-plane gravity direction "
+            "(signed: w_tip < 0 is a buoyant cap), added to the logged load",
+            (EffectParam("w_tip", "w_tip_n", "N", 1.0, -_W_TIP_MAX, _W_TIP_MAX, 0.0, 0.2),),
+            _tip_weight,
         ),
     )
 }

@@ -150,9 +150,23 @@ def elliptic_params(act: Actuator, cond: Condition, pressure: float | None = Non
     """The numeric ``p`` of the elliptic functions (pressure effects applied)."""
     P = cond.pressure if pressure is None else pressure
     p_eff, ei = effective_pressure_and_ei(act, P)
-    fx, fy = cond.tip_force
+    fx, fy = dead_tip_force(act, cond)
     dy = 0.0 if cond.contact_dy is None else cond.contact_dy
-    return np.array([act.l0, p_eff * act.a_in, p_eff * act.a_in * act.e0, ei, act.ea, cond.load, fx, fy, dy])
+    return np.array([act.l0, p_eff * act.a_in, p_eff * act.a_in * act.e0, ei, act.ea, math.hypot(fx, fy), fx, fy, dy])
+
+
+def dead_tip_force(act: Actuator, cond: Condition) -> tuple[float, float]:
+    """The dead tip force [N]: the logged load plus ``tip_weight`` along the in-plane gravity direction."""
+    fx, fy = cond.tip_force
+    w_tip = act.effects.get("tip_weight", {}).get("w_tip", 0.0) if cond.gravity_dir is not None else 0.0
+    if w_tip:
+        fx, fy = fx + w_tip * math.cos(cond.gravity_dir), fy + w_tip * math.sin(cond.gravity_dir)
+    return fx, fy
+
+
+def _pure_contact(act: Actuator, cond: Condition) -> bool:
+    """A contact row with no dead tip force at all (the plane's reaction is the only tip load)."""
+    return cond.contact_dy is not None and dead_tip_force(act, cond) == (0.0, 0.0)
 
 
 def effective_pressure_and_ei(act: Actuator, P: float) -> tuple[float, float]:
@@ -196,7 +210,7 @@ def warm_solve(act: Actuator, cond: Condition, u0, base_sign: int, p: np.ndarray
     """One-call warm Newton solve; ``None`` if its answer is not a valid root."""
     contact = cond.contact_dy is not None
     p = elliptic_params(act, cond) if p is None else p
-    u, out = warm_function(contact, base_sign, contact and cond.load == 0)(np.asarray(u0, float), p)
+    u, out = warm_function(contact, base_sign, _pure_contact(act, cond))(np.asarray(u0, float), p)
     u = np.asarray(u).ravel()
     out = np.asarray(out).ravel()
     res = abs(out[0] - act.l0) + (abs(out[3] - cond.contact_dy) if contact else 0.0)
@@ -208,7 +222,7 @@ def warm_solve(act: Actuator, cond: Condition, u0, base_sign: int, p: np.ndarray
 def newton_elliptic(act: Actuator, cond: Condition, u0, base_sign: int, max_iter: int = 40) -> EllipticSolution:
     """Newton on the elliptic residual from ``u0``; raises :class:`ConvergenceError` on failure."""
     contact = cond.contact_dy is not None
-    pure = contact and cond.load == 0
+    pure = _pure_contact(act, cond)
     p = elliptic_params(act, cond)
     fast = warm_solve(act, cond, u0, base_sign, p)
     if fast is not None:
@@ -241,7 +255,7 @@ def newton_elliptic(act: Actuator, cond: Condition, u0, base_sign: int, max_iter
 def refine_elliptic(act: Actuator, cond: Condition, eq: Equilibrium) -> Equilibrium:
     """Solve the elliptic equations on the branch of the rod state ``eq`` and return their state."""
     for name in act.effects:
-        if name not in ("pressure_threshold", "pressure_stiffening", "self_weight"):
+        if name not in ("pressure_threshold", "pressure_stiffening", "self_weight", "tip_weight"):
             raise ConvergenceError(f"the elliptic form does not model {name}")
     kappa0 = eq.theta[1] - eq.theta[0]
     base_sign = 1 if kappa0 >= 0 else -1
@@ -255,12 +269,12 @@ def equilibrium_from_elliptic(act: Actuator, cond: Condition, sol: EllipticSolut
                               shape_type: str, notes: tuple[str, ...] = ()) -> Equilibrium:
     """The :class:`Equilibrium` of an elliptic root, with its neutral-axis curve."""
     contact = cond.contact_dy is not None
-    pure = contact and cond.load == 0
+    pure = _pure_contact(act, cond)
     p = elliptic_params(act, cond)
     nodes = np.asarray(elliptic_curve_function(contact, base_sign, pure)(np.array(sol.u), p))
     S, s, x, y, th = nodes.T
     _, s_t, x_t, y_t, th_t, _, _ = sol.out
-    fx, fy = cond.tip_force
+    fx, fy = dead_tip_force(act, cond)
     R = sol.u[1] if contact else 0.0
     total = (fx, fy - R)
     mu0 = x_t * total[1] - y_t * total[0]
@@ -272,4 +286,4 @@ def equilibrium_from_elliptic(act: Actuator, cond: Condition, sol: EllipticSolut
     )
 
 
-__all__ = ["elliptic_function", "newton_elliptic", "refine_elliptic", "effective_pressure_and_ei"]
+__all__ = ["elliptic_function", "newton_elliptic", "refine_elliptic", "effective_pressure_and_ei", "dead_tip_force"]

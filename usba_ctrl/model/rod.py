@@ -44,6 +44,7 @@ def rod_terms(c: ca.SX) -> tuple[RodTerms, dict[str, ca.SX]]:
         gauge_pressure=named["pressure"],
         gravity_dir=named["gravity_dir"],
         gravity_on=named["gravity_on"],
+        tip_force=(named["fx"], named["fy"]),
     )
     k = len(PARAM_NAMES)
     for eff in REGISTRY.values():
@@ -53,8 +54,12 @@ def rod_terms(c: ca.SX) -> tuple[RodTerms, dict[str, ca.SX]]:
     return terms, named
 
 
+K_SIZE = 10  # the step's constants k, as _step_terms builds them
+
+
 def _rhs(S: ca.SX, st: ca.SX, k: ca.SX) -> ca.SX:
-    fp, mp, ei, ea, l0, qx, qy, ftx, fty = (k[i] for i in range(9))
+    fp, mp, ei0, ea, l0, qx, qy, ftx, fty, taper = (k[i] for i in range(K_SIZE))
+    ei = ei0 * (1 - taper * S / l0)
     th, _, _, mu = st[0], st[1], st[2], st[3]
     cth, sth = ca.cos(th), ca.sin(th)
     nx = ftx + qx * (l0 - S)
@@ -67,7 +72,7 @@ def _rhs(S: ca.SX, st: ca.SX, k: ca.SX) -> ca.SX:
 @functools.lru_cache(maxsize=None)
 def _rk4_step() -> ca.Function:
     """One RK4 step ``(S, h, st, k) → st``; calling it on SX expands it in C++, not Python."""
-    S, h, st, k = ca.SX.sym("S"), ca.SX.sym("h"), ca.SX.sym("st", 5), ca.SX.sym("k", 9)
+    S, h, st, k = ca.SX.sym("S"), ca.SX.sym("h"), ca.SX.sym("st", 5), ca.SX.sym("k", K_SIZE)
     k1 = _rhs(S, st, k)
     k2 = _rhs(S + h / 2, st + h / 2 * k1, k)
     k3 = _rhs(S + h / 2, st + h / 2 * k2, k)
@@ -76,26 +81,17 @@ def _rk4_step() -> ca.Function:
 
 
 def _integrate(z: ca.SX, c: ca.SX, n_steps: int, keep_curve: bool):
-    terms, p = rod_terms(c)
-    mu0, reaction = z[0], z[1]
-    fp = terms.pressure * p["a_in"]
-    mp = fp * p["e0"]
-    ei, ea, l0 = terms.ei, p["ea"], p["l0"]
-    qx, qy = terms.q
-    ftx, fty = p["fx"], p["fy"] - reaction
-    h = l0 / n_steps
-    k = ca.vertcat(fp, mp, ei, ea, l0, qx, qy, ftx, fty)
+    k, st, h = _step_terms(c, z, n_steps)
+    mp, ei, taper, l0 = k[1], k[2], k[9], k[4]
+    th0 = st[0]
     step = _rk4_step()
-
-    th0 = terms.base_angle(mp + mu0)
-    st = ca.vertcat(th0, 0, 0, mu0, 0)
     curve = [st]
     for i in range(n_steps):
         st = step(i * h, h, st, k)
         if keep_curve:
             curve.append(st)
     out = ca.vertcat(st[3], st[1], st[2], st[0], st[4], th0)
-    return out, curve, (mp, ei)
+    return out, curve, (mp, ei, taper, l0)
 
 
 @functools.lru_cache(maxsize=None)
@@ -112,10 +108,38 @@ def rod_curve_function(n_steps: int = N_STEPS) -> ca.Function:
     """``rod_curve(z, c) → (n_steps+1) × 5`` nodes ``[θ, x, y, μ, s]`` from base to tip."""
     z = ca.SX.sym("z", 2)
     c = ca.SX.sym("c", N_PARAMS)
-    _, curve, (mp, ei) = _integrate(z, c, n_steps, keep_curve=True)
+    _, curve, (mp, ei, taper, l0) = _integrate(z, c, n_steps, keep_curve=True)
     nodes = ca.horzcat(*curve).T
-    kappa = (mp + nodes[:, 3]) / ei
+    s_ref = ca.DM(np.linspace(0.0, 1.0, n_steps + 1)) * l0
+    kappa = (mp + nodes[:, 3]) / (ei * (1 - taper * s_ref / l0))
     return ca.Function("rod_curve", [z, c], [ca.horzcat(nodes, kappa)], ["z", "c"], ["nodes"])
+
+
+def _step_terms(c: ca.SX, z: ca.SX, n_steps: int) -> tuple[ca.SX, ca.SX, ca.SX]:
+    """The RK4 step's constant vector ``k``, the base state ``[θ0, 0, 0, μ0, 0]`` and the step ``h``."""
+    terms, p = rod_terms(c)
+    fp = terms.pressure * p["a_in"]
+    mp = fp * p["e0"]
+    k = ca.vertcat(fp, mp, terms.ei, p["ea"], p["l0"], terms.q[0], terms.q[1],
+                   terms.tip_force[0], terms.tip_force[1] - z[1], terms.taper)
+    th0 = terms.base_angle(mp + z[0])
+    return k, ca.vertcat(th0, 0, 0, z[0], 0), p["l0"] / n_steps
+
+
+@functools.lru_cache(maxsize=None)
+def _rk4_sensitivity_step(n_unknowns: int) -> ca.Function:
+    """One RK4 step carrying the state's derivative in the unknowns (forward sensitivities).
+
+    ``(X, S, h, k, Dk) → X⁺`` with ``X = [st; vec(∂st/∂u)]`` and ``Dk = ∂k/∂u``: the same
+    arithmetic as :func:`_rk4_step`, plus its directional derivatives.
+    """
+    nu = n_unknowns
+    X, S, h = ca.SX.sym("X", 5 * (1 + nu)), ca.SX.sym("S"), ca.SX.sym("h")
+    k, dk = ca.SX.sym("k", K_SIZE), ca.SX.sym("Dk", K_SIZE, nu)
+    st, d = X[:5], ca.reshape(X[5:], 5, nu)
+    nxt = _rk4_step()(S, h, st, k)
+    dn = ca.jtimes(nxt, ca.vertcat(st, k), ca.vertcat(d, dk))
+    return ca.Function("rod_rk4_sensitivity", [X, S, h, k, dk], [ca.vertcat(nxt, ca.vec(dn))])
 
 
 @functools.lru_cache(maxsize=None)
@@ -124,20 +148,26 @@ def rod_newton_function(contact: bool, n_steps: int = N_STEPS) -> ca.Function:
 
     Free: unknowns ``[μ0]``, residual ``[μ_tip]``. Contact: unknowns ``[μ0, R]``, residual
     ``[μ_tip, y_tip − Δy]`` with ``Δy`` appended to ``c``.
+
+    Built for compilation (:func:`usba_ctrl.compiled.numeric`): the steps are a CasADi ``fold``
+    of one RK4 step with its forward sensitivities, so the generated C is a loop of a few
+    kilobytes rather than every step unrolled; the numbers are those of :func:`rod_function`.
     """
-    c = ca.SX.sym("c", N_PARAMS)
+    nu = 2 if contact else 1
+    u_s, c_s = ca.SX.sym("u", nu), ca.SX.sym("c", N_PARAMS)
+    k, st0, h = _step_terms(c_s, u_s if contact else ca.vertcat(u_s, 0), n_steps)
+    setup = ca.Function("rod_setup", [u_s, c_s], [ca.vertcat(st0, ca.vec(ca.jacobian(st0, u_s))), k, ca.jacobian(k, u_s), h])
+    u, c = ca.MX.sym("u", nu), ca.MX.sym("c", N_PARAMS)
+    x0, k, dk, h = setup(u, c)
+    x = _rk4_sensitivity_step(nu).fold(n_steps)(x0, ca.DM(np.arange(n_steps)).T * h, h, k, dk)
+    st, d, d0 = x[:5], ca.reshape(x[5:], 5, nu), ca.reshape(x0[5:], 5, nu)
+    out = ca.vertcat(st[3], st[1], st[2], st[0], st[4], x0[0])
     if contact:
-        u = ca.SX.sym("u", 2)
-        dy = ca.SX.sym("dy")
-        out, _, _ = _integrate(u, c, n_steps, keep_curve=False)
-        r = ca.vertcat(out[0], out[2] - dy)
-        cc = ca.vertcat(c, dy)
+        dy = ca.MX.sym("dy")
+        r, jac, cc = ca.vertcat(out[0], out[2] - dy), ca.vertcat(d[3, :], d[2, :]), ca.vertcat(c, dy)
     else:
-        u = ca.SX.sym("u", 1)
-        out, _, _ = _integrate(ca.vertcat(u, 0), c, n_steps, keep_curve=False)
-        r = out[0:1]
-        cc = c
-    return ca.Function("rod_newton", [u, cc], [r, ca.jacobian(r, u), out], ["u", "c"], ["r", "J", "out"])
+        r, jac, cc = out[0:1], d[3, :], c
+    return ca.Function("rod_newton", [u, cc], [r, jac, out], ["u", "c"], ["r", "J", "out"])
 
 
 def param_vector(act: Actuator, cond: Condition, pressure: float | None = None, load_scale: float = 1.0) -> np.ndarray:
@@ -147,6 +177,8 @@ def param_vector(act: Actuator, cond: Condition, pressure: float | None = None, 
     effects = dict(act.effects)
     if load_scale != 1.0 and "self_weight" in effects:
         effects["self_weight"] = {"w": effects["self_weight"]["w"] * load_scale}
+    if load_scale != 1.0 and "tip_weight" in effects:
+        effects["tip_weight"] = {"w_tip": effects["tip_weight"]["w_tip"] * load_scale}
     base = [act.l0, act.e0, act.a_in, act.ei, act.ea,
             cond.pressure if pressure is None else pressure,
             fx * load_scale, fy * load_scale,
@@ -156,7 +188,9 @@ def param_vector(act: Actuator, cond: Condition, pressure: float | None = None, 
 
 def moment_scale(act: Actuator, cond: Condition) -> float:
     """A bound on the base moment |μ(0)| from the dead loads alone [N·m]."""
-    w = act.effects.get("self_weight", {}).get("w", 0.0) if cond.gravity_dir is not None else 0.0
+    on = cond.gravity_dir is not None
+    w = act.effects.get("self_weight", {}).get("w", 0.0) if on else 0.0
+    w_tip = act.effects.get("tip_weight", {}).get("w_tip", 0.0) if on else 0.0
     stretch = 1.6
-    return (cond.load + w * act.l0 / 2) * act.l0 * stretch + 1e-12
+    return (cond.load + abs(w_tip) + abs(w) * act.l0 / 2) * act.l0 * stretch + 1e-12
 

@@ -17,6 +17,7 @@ import numpy as np
 
 from ..errors import ConvergenceError, NoSolutionError, UsageError
 from ..model.actuator import DEFAULT_ACTUATOR, Actuator
+from ..model.elliptic import dead_tip_force
 from ..model.equilibrium import HANGING, Condition, Equilibrium
 from ..model.rod import param_vector, rod_curve_function
 from .continuation import PathState, loading_path
@@ -159,6 +160,8 @@ def check_method(act: Actuator, cond: Condition, method: str) -> None:
             raise UsageError("the elliptic form covers tip loads only: self_weight needs --method rod")
         if "base_compliance" in act.effects:
             raise UsageError("the elliptic form assumes a rigid clamp: base_compliance needs --method rod")
+        if "stiffness_taper" in act.effects and act.effects["stiffness_taper"]["taper"] != 0:
+            raise UsageError("the elliptic form assumes a uniform EI: stiffness_taper needs --method rod")
 
 
 def equilibrium_from_state(act: Actuator, cond: Condition, state: PathState) -> Equilibrium:
@@ -169,11 +172,11 @@ def equilibrium_from_state(act: Actuator, cond: Condition, state: PathState) -> 
     theta, x, y, mu, s_def, kappa = nodes.T
     s_ref = np.linspace(0.0, act.l0, nodes.shape[0])
     reaction = u[1]
-    fx, fy = cond.tip_force
+    fx, fy = dead_tip_force(act, cond)
     w = act.effects.get("self_weight", {}).get("w", 0.0) if cond.gravity_dir is not None else 0.0
     gx, gy = (math.cos(cond.gravity_dir), math.sin(cond.gravity_dir)) if cond.gravity_dir is not None else (0.0, 0.0)
     total = (fx + w * gx * act.l0, fy - reaction + w * gy * act.l0)
-    loaded = cond.load != 0 or w != 0 or reaction != 0
+    loaded = fx != 0 or fy != 0 or w != 0 or reaction != 0
     notes = ("snapped to another stable state on the loading path (past a fold or a buckling point)",) \
         if state.snapped else ()
     return Equilibrium(
