@@ -58,6 +58,22 @@ def test_pure_pressure_is_circular_arc(method, p_kpa):
     assert eq.shape_type == "arc"
 
 
+def test_reference_loading_path_meets_the_closed_form_arc():
+    """The reference itself, checked where the answer is closed form: without load the path ends
+    on the arc, and a plane is touched where the arc's tip height reaches it."""
+    def arc_tip(P):
+        kappa = P * ACT.a_in * ACT.e0 / ACT.ei
+        ld = ACT.l0 * (1 + P * ACT.a_in / ACT.ea)
+        return math.sin(kappa * ld) / kappa, (1 - math.cos(kappa * ld)) / kappa, kappa * ld
+
+    ref = reference_loading_path(ACT, Condition(9e3))
+    x, y, th = arc_tip(9e3)
+    assert math.hypot(ref.x - x, ref.y - y) < 1e-11 and abs(ref.theta - th) < 1e-11
+    dy = 0.04
+    on = contact_onset(reference_loading_path(ACT, Condition(6e3, contact_dy=dy)).notes)
+    assert on == pytest.approx(brentq(lambda P: arc_tip(P)[1] - dy, 100.0, 6e3, xtol=1e-9), abs=1e-6)
+
+
 def _random_cases(seed, n):
     rng = np.random.default_rng(seed)
     cases = []
