@@ -19,6 +19,20 @@ sys.path.insert(0, str(Path(__file__).parent))  # tests/reference.py, the indepe
 SAMPLE_DIR = Path(str(files("usba_ctrl") / "data"))  # the sample ships as package data
 
 
+@pytest.fixture(scope="session", autouse=True)
+def _compiled_functions(tmp_path_factory: pytest.TempPathFactory) -> None:
+    """One cache of compiled functions for the session (subprocesses inherit it), warmed first,
+    so no test sees the one-time "compiling" line on its stderr."""
+    import os
+
+    os.environ.setdefault("USBA_CTRL_CACHE_DIR", str(tmp_path_factory.mktemp("jit")))
+    from usba_ctrl.compiled import numeric
+    from usba_ctrl.model.rod import rod_newton_function
+
+    for contact in (False, True):
+        numeric(rod_newton_function, contact)
+
+
 @pytest.fixture(autouse=True)
 def _private_dirs(tmp_path_factory: pytest.TempPathFactory, monkeypatch: pytest.MonkeyPatch) -> None:
     """Keep rerun's and matplotlib's config and caches out of the home directory."""

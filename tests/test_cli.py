@@ -99,7 +99,7 @@ def test_state_that_does_not_exist_exits_3(capsys):
     ("l0_mm = -394\ne0_mm = 14.3\na_in_mm2 = 2668\ndensity_kg_m3 = 1150\n", "positive"),
     ("l0_mm = 394\ne0_mm = 14.3\na_in_mm2 = 2668\ndensity_kg_m3 = 1150\n[effects]\ngravity = { g = 1 }\n", "unknown effect"),
     ("l0_mm = 394\ne0_mm = 14.3\na_in_mm2 = 2668\ndensity_kg_m3 = 1150\n[effects]\nself_weight = { w = 1 }\n", "no parameter"),
-    ("l0_mm = 394\ne0_mm = 14.3\na_in_mm2 = 2668\ndensity_kg_m3 = 1150\n[effects]\nself_weight = { w_n_per_m = -1 }\n", "outside"),
+    ("l0_mm = 394\ne0_mm = 14.3\na_in_mm2 = 2668\ndensity_kg_m3 = 1150\n[effects]\nself_weight = { w_n_per_m = 100 }\n", "outside"),
     ("l0_mm = = 3\n", "not valid TOML"),
 ])
 def test_malformed_actuator_file(tmp_path, capsys, text, fragment):

@@ -29,6 +29,7 @@ def fresh(monkeypatch, tmp_path):
     """A private, empty cache and a fresh in-process table of loaded functions."""
     monkeypatch.setenv("XDG_CACHE_HOME", str(tmp_path / "cache"))
     monkeypatch.delenv("USBA_CTRL_JIT", raising=False)
+    monkeypatch.delenv("USBA_CTRL_CACHE_DIR", raising=False)
     monkeypatch.setattr(jit, "_loaded", {})
     monkeypatch.setattr(jit, "_said", set())
     return tmp_path / "cache" / "usba-ctrl" / "jit"
@@ -97,9 +98,63 @@ def test_concurrent_processes_share_one_library(fresh, tmp_path):
             "import numpy as np; f = j.numeric(t.small_factory, 5); print(float(f(np.ones(3))[0][0]))") % str(
         __import__("pathlib").Path(__file__).parent)
     env = {**__import__("os").environ, "XDG_CACHE_HOME": str(tmp_path / "cache")}
+    env.pop("USBA_CTRL_CACHE_DIR", None)
     procs = [subprocess.Popen([sys.executable, "-c", code], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=env)
              for _ in range(2)]
     outs = [p.communicate(timeout=120) for p in procs]
     assert all(p.returncode == 0 for p in procs), outs
     assert outs[0][0] == outs[1][0]
     assert len(list(fresh.glob("small_5-*.so"))) == 1
+
+
+CASES = [  # (effects, condition) covering free, loaded, in contact, with effects
+    ({}, dict(pressure=10e3, load=0.49, load_dir=-np.pi / 2)),
+    ({"self_weight": {"w": 1.2}, "base_compliance": {"k_base": 5.0}},
+     dict(pressure=9e3, load=0.3, load_dir=-1.2, gravity_dir=-np.pi / 2)),
+    ({}, dict(pressure=12e3, contact_dy=0.04)),
+    ({"pressure_stiffening": {"beta": 5e-6}}, dict(pressure=12e3, load=0.05, load_dir=0.0, contact_dy=0.04)),  # β in 1/Pa
+]
+
+
+@pytest.mark.parametrize("effects,cond", CASES)
+def test_rod_newton_matches_the_unrolled_rod_and_its_jacobian(effects, cond):
+    """The compile-friendly rod (a fold of RK4 steps with forward sensitivities) against the
+    unrolled SX rod of the same steps and CasADi's symbolic Jacobian of that one."""
+    from usba_ctrl.model import rod
+    from usba_ctrl.model.actuator import DEFAULT_ACTUATOR
+    from usba_ctrl.model.equilibrium import Condition
+
+    act = DEFAULT_ACTUATOR
+    for name, params in effects.items():
+        act = act.with_effect(name, params)
+    c = rod.param_vector(act, Condition(**cond))
+    contact = "contact_dy" in cond
+    u = np.array([-0.05, 0.3]) if contact else np.array([-0.05])
+    cc = np.append(c, cond["contact_dy"]) if contact else c
+    r, J, out = (np.asarray(v) for v in rod.rod_newton_function(contact)(u, cc))
+    z = ca.SX.sym("z", 2)
+    unrolled = rod.rod_function()(z, ca.DM(c))
+    res = ca.vertcat(unrolled[0], unrolled[2] - cond["contact_dy"]) if contact else unrolled[0]
+    ref = ca.Function("ref", [z], [unrolled, ca.jacobian(res, z)])
+    out_ref, jac_ref = (np.asarray(v) for v in ref(u if contact else np.append(u, 0.0)))
+    np.testing.assert_allclose(out.ravel(), out_ref.ravel(), rtol=1e-12, atol=1e-14)
+    np.testing.assert_allclose(J, jac_ref[:, : u.size], rtol=1e-10, atol=1e-13)
+
+
+@needs_cc
+@pytest.mark.parametrize("effects,cond", CASES)
+def test_solve_compiled_and_virtual_machine_agree(effects, cond, monkeypatch, tmp_path):
+    """The public solve with the compiled functions and on CasADi's virtual machine: to round-off."""
+    from usba_ctrl.model.actuator import DEFAULT_ACTUATOR
+    from usba_ctrl.solvers.solve import solve
+
+    act = DEFAULT_ACTUATOR
+    for name, params in effects.items():
+        act = act.with_effect(name, params)
+    results = {}
+    for jit_on in ("1", "0"):
+        monkeypatch.setenv("USBA_CTRL_JIT", jit_on)
+        monkeypatch.setattr(jit, "_loaded", {})
+        eq = solve(cond["pressure"], actuator=act, **{k: v for k, v in cond.items() if k != "pressure"})
+        results[jit_on] = np.array([eq.tip_x, eq.tip_y, eq.tip_angle, eq.length, eq.force or 0.0])
+    np.testing.assert_allclose(results["1"], results["0"], rtol=1e-10, atol=1e-13)

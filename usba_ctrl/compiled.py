@@ -2,8 +2,8 @@
 
 :func:`compiled` takes a numeric CasADi ``Function`` and returns one that computes the same
 thing from a shared library: the function's C code (``Function.generate``) is compiled once with
-the system's C compiler and kept in the user's cache directory (``$XDG_CACHE_HOME/usba-ctrl/jit``,
-else ``~/.cache/usba-ctrl/jit``), under a name keyed by a hash of that code, the CasADi version
+the system's C compiler and kept in the user's cache directory (``$USBA_CTRL_CACHE_DIR``, else
+``$XDG_CACHE_HOME/usba-ctrl/jit``, else ``~/.cache/usba-ctrl/jit``), under a name keyed by a hash of that code, the CasADi version
 and the compiler command. Later processes load it from there (``casadi.external``). The first
 compilation in a process says so on stderr, once.
 
@@ -55,7 +55,9 @@ def compiler() -> list[str] | None:
 
 
 def cache_dir() -> Path:
-    """Where compiled libraries are kept (created on first use)."""
+    """Where compiled libraries are kept (created on first use): ``$USBA_CTRL_CACHE_DIR`` if set."""
+    if os.environ.get("USBA_CTRL_CACHE_DIR"):
+        return Path(os.environ["USBA_CTRL_CACHE_DIR"])
     base = os.environ.get("XDG_CACHE_HOME") or os.path.join(os.path.expanduser("~"), ".cache")
     return Path(base) / "usba-ctrl" / "jit"
 

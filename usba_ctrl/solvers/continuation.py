@@ -16,6 +16,7 @@ from dataclasses import dataclass, replace
 
 import numpy as np
 
+from ..compiled import numeric
 from ..errors import BranchEndError, ConvergenceError, NoSolutionError, UsageError
 from ..model.actuator import Actuator
 from ..model.equilibrium import Condition
@@ -57,7 +58,7 @@ def _c(act: Actuator, cond: Condition, pressure: float, load_scale: float = 1.0)
 
 def newton(mode: str, u0, c: np.ndarray) -> PathState | None:
     """Newton on the rod residual from ``u0``; ``None`` if it does not converge."""
-    fn = rod_newton_function(mode == "contact")
+    fn = numeric(rod_newton_function, mode == "contact")
     cc = c if mode == "contact" else c[: fn.size1_in(1)]
     u = np.array(u0, dtype=float)
     scale = np.array([TOL_MU, TOL_Y][: u.size])
