@@ -42,13 +42,14 @@ from dataclasses import dataclass, field, replace
 from typing import Callable, NamedTuple, Sequence
 
 import numpy as np
-from scipy import linalg, optimize, stats
+from scipy import optimize, stats
 
 from ..errors import ConvergenceError, NoSolutionError, UsageError
 from ..model.actuator import Actuator
 from ..model.effects import get_effect
 from ..model.equilibrium import Condition
 from ..model.rod import param_vector
+from ..compiled import numeric
 from ..solvers.continuation import PathState, loading_path
 from ..solvers.sensitivity import sensitivity_columns_function
 from .logs import ExperimentLog, LogRow
@@ -447,9 +448,9 @@ def _outputs(act: Actuator, cond: Condition, state: PathState, columns: tuple[st
     """Outputs :data:`usba_ctrl.solvers.sensitivity.OUTPUTS` of a rod state and their Jacobian in ``columns``."""
     c = param_vector(act, cond)
     if state.mode == "contact":
-        y, jac = sensitivity_columns_function(True, columns)(np.array(state.u[:2]), c, cond.contact_dy)
+        y, jac = numeric(sensitivity_columns_function, True, columns)(np.array(state.u[:2]), c, cond.contact_dy)
     else:
-        y, jac = sensitivity_columns_function(False, columns)(np.array(state.u[:1]), c)
+        y, jac = numeric(sensitivity_columns_function, False, columns)(np.array(state.u[:1]), c)
     return np.asarray(y).ravel(), np.asarray(jac)
 
 
@@ -559,6 +560,18 @@ def _weights(rows: list[_FitRow], evals, spread) -> tuple[list[np.ndarray], list
     return chol, bias
 
 
+def _lower_solve(L: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """``L⁻¹ b`` for a small lower-triangular ``L`` (a row's few measurements) by forward substitution.
+
+    For these 1–5-row systems this is ~100× faster than LAPACK's ``trsm``, whose threads spin on
+    a busy machine.
+    """
+    x = np.array(b, dtype=float)
+    for i in range(L.shape[0]):
+        x[i] = (x[i] - L[i, :i] @ x[:i]) / L[i, i]
+    return x
+
+
 def _whitened(rows, evals, weights, n_par: int) -> tuple[np.ndarray, np.ndarray]:
     res, jac = [], []
     for fr, ev, L, b in zip(rows, evals, *weights):
@@ -566,8 +579,8 @@ def _whitened(rows, evals, weights, n_par: int) -> tuple[np.ndarray, np.ndarray]
             res.append(np.full(len(fr.kinds), _FAILED_RESIDUAL))
             jac.append(np.zeros((len(fr.kinds), n_par)))
             continue
-        res.append(linalg.solve_triangular(L, ev[0] + b - fr.measured, lower=True))
-        jac.append(linalg.solve_triangular(L, ev[1], lower=True))
+        res.append(_lower_solve(L, ev[0] + b - fr.measured))
+        jac.append(_lower_solve(L, ev[1]))
     return np.concatenate(res), np.vstack(jac)
 
 

@@ -127,46 +127,61 @@ def _step_terms(c: ca.SX, z: ca.SX, n_steps: int) -> tuple[ca.SX, ca.SX, ca.SX]:
 
 
 @functools.lru_cache(maxsize=None)
-def _rk4_sensitivity_step(n_unknowns: int) -> ca.Function:
-    """One RK4 step carrying the state's derivative in the unknowns (forward sensitivities).
+def _rk4_sensitivity_step(n_dirs: int) -> ca.Function:
+    """One RK4 step carrying the state's derivatives in ``n_dirs`` directions (forward sensitivities).
 
-    ``(X, S, h, k, Dk) → X⁺`` with ``X = [st; vec(∂st/∂u)]`` and ``Dk = ∂k/∂u``: the same
+    ``(X, S, h, k, Dk) → X⁺`` with ``X = [st; vec(∂st/∂w)]`` and ``Dk = ∂k/∂w``: the same
     arithmetic as :func:`_rk4_step`, plus its directional derivatives.
     """
-    nu = n_unknowns
-    X, S, h = ca.SX.sym("X", 5 * (1 + nu)), ca.SX.sym("S"), ca.SX.sym("h")
-    k, dk = ca.SX.sym("k", K_SIZE), ca.SX.sym("Dk", K_SIZE, nu)
-    st, d = X[:5], ca.reshape(X[5:], 5, nu)
+    X, S, h = ca.SX.sym("X", 5 * (1 + n_dirs)), ca.SX.sym("S"), ca.SX.sym("h")
+    k, dk = ca.SX.sym("k", K_SIZE), ca.SX.sym("Dk", K_SIZE, n_dirs)
+    st, d = X[:5], ca.reshape(X[5:], 5, n_dirs)
     nxt = _rk4_step()(S, h, st, k)
     dn = ca.jtimes(nxt, ca.vertcat(st, k), ca.vertcat(d, dk))
     return ca.Function("rod_rk4_sensitivity", [X, S, h, k, dk], [ca.vertcat(nxt, ca.vec(dn))])
 
 
 @functools.lru_cache(maxsize=None)
-def rod_newton_function(contact: bool, n_steps: int = N_STEPS) -> ca.Function:
-    """Residual and Jacobian in the unknowns, in one call.
+def rod_tangent_function(contact: bool, columns: tuple[int, ...] = (), n_steps: int = N_STEPS) -> ca.Function:
+    """``(u, c) → (out, ∂out/∂[u; c[columns]])``: the rod's outputs and their exact derivatives.
 
-    Free: unknowns ``[μ0]``, residual ``[μ_tip]``. Contact: unknowns ``[μ0, R]``, residual
-    ``[μ_tip, y_tip − Δy]`` with ``Δy`` appended to ``c``.
-
+    ``u`` is ``[μ0, R]`` (contact) or ``[μ0]`` (free, ``R = 0``); ``out`` as :func:`rod_function`.
     Built for compilation (:func:`usba_ctrl.compiled.numeric`): the steps are a CasADi ``fold``
     of one RK4 step with its forward sensitivities, so the generated C is a loop of a few
     kilobytes rather than every step unrolled; the numbers are those of :func:`rod_function`.
     """
     nu = 2 if contact else 1
     u_s, c_s = ca.SX.sym("u", nu), ca.SX.sym("c", N_PARAMS)
+    w_s = ca.vertcat(u_s, *[c_s[i] for i in columns])
     k, st0, h = _step_terms(c_s, u_s if contact else ca.vertcat(u_s, 0), n_steps)
-    setup = ca.Function("rod_setup", [u_s, c_s], [ca.vertcat(st0, ca.vec(ca.jacobian(st0, u_s))), k, ca.jacobian(k, u_s), h])
+    setup = ca.Function("rod_setup", [u_s, c_s],
+                        [ca.vertcat(st0, ca.vec(ca.jacobian(st0, w_s))), k, ca.jacobian(k, w_s), h])
     u, c = ca.MX.sym("u", nu), ca.MX.sym("c", N_PARAMS)
     x0, k, dk, h = setup(u, c)
-    x = _rk4_sensitivity_step(nu).fold(n_steps)(x0, ca.DM(np.arange(n_steps)).T * h, h, k, dk)
-    st, d, d0 = x[:5], ca.reshape(x[5:], 5, nu), ca.reshape(x0[5:], 5, nu)
-    out = ca.vertcat(st[3], st[1], st[2], st[0], st[4], x0[0])
+    n_dirs = w_s.numel()
+    x = _rk4_sensitivity_step(n_dirs).fold(n_steps)(x0, ca.DM(np.arange(n_steps)).T * h, h, k, dk)
+    st, d, d0 = x[:5], ca.reshape(x[5:], 5, n_dirs), ca.reshape(x0[5:], 5, n_dirs)
+    order = [3, 1, 2, 0, 4]  # μ, x, y, θ, s at the tip, as OUTPUT_NAMES
+    out = ca.vertcat(*[st[i] for i in order], x0[0])
+    dout = ca.vertcat(*[d[i, :] for i in order], d0[0, :])
+    return ca.Function("rod_tangent", [u, c], [out, dout], ["u", "c"], ["out", "dout"])
+
+
+@functools.lru_cache(maxsize=None)
+def rod_newton_function(contact: bool, n_steps: int = N_STEPS) -> ca.Function:
+    """Residual and Jacobian in the unknowns, in one call (from :func:`rod_tangent_function`).
+
+    Free: unknowns ``[μ0]``, residual ``[μ_tip]``. Contact: unknowns ``[μ0, R]``, residual
+    ``[μ_tip, y_tip − Δy]`` with ``Δy`` appended to ``c``.
+    """
+    nu = 2 if contact else 1
+    u, c = ca.MX.sym("u", nu), ca.MX.sym("c", N_PARAMS)
+    out, dout = rod_tangent_function(contact, (), n_steps)(u, c)
     if contact:
         dy = ca.MX.sym("dy")
-        r, jac, cc = ca.vertcat(out[0], out[2] - dy), ca.vertcat(d[3, :], d[2, :]), ca.vertcat(c, dy)
+        r, jac, cc = ca.vertcat(out[0], out[2] - dy), ca.vertcat(dout[0, :], dout[2, :]), ca.vertcat(c, dy)
     else:
-        r, jac, cc = out[0:1], d[3, :], c
+        r, jac, cc = out[0:1], dout[0:1, :], c
     return ca.Function("rod_newton", [u, cc], [r, jac, out], ["u", "c"], ["r", "J", "out"])
 
 

@@ -13,10 +13,11 @@ import functools
 import casadi as ca
 import numpy as np
 
+from ..compiled import numeric
 from ..model.actuator import Actuator
 from ..model.effects import REGISTRY
 from ..model.equilibrium import Condition, Equilibrium
-from ..model.rod import N_PARAMS, PARAM_NAMES, param_vector, rod_function
+from ..model.rod import N_PARAMS, PARAM_NAMES, param_vector, rod_tangent_function
 
 OUTPUTS = ("tip_x", "tip_y", "tip_angle", "length", "force")
 
@@ -34,11 +35,6 @@ def param_index(name: str) -> int:
     return names.index(name)
 
 
-def sensitivity_function(contact: bool) -> ca.Function:
-    """``(u, c[, dy]) → (y, dy/dc)`` for a converged state (``u`` = ``[μ0]`` or ``[μ0, R]``), every column."""
-    return sensitivity_columns_function(contact, param_names())
-
-
 def sensitivities(act: Actuator, cond: Condition, eq: Equilibrium) -> tuple[np.ndarray, np.ndarray]:
     """Outputs :data:`OUTPUTS` of the rod state ``eq`` and their Jacobian ``(5, n_params)``.
 
@@ -46,9 +42,9 @@ def sensitivities(act: Actuator, cond: Condition, eq: Equilibrium) -> tuple[np.n
     """
     c = param_vector(act, cond)
     if eq.in_contact:
-        y, jac = sensitivity_function(True)(np.array(eq.unknowns[:2]), c, cond.contact_dy)
+        y, jac = numeric(sensitivity_columns_function, True, param_names())(np.array(eq.unknowns[:2]), c, cond.contact_dy)
     else:
-        y, jac = sensitivity_function(False)(np.array(eq.unknowns[:1]), c)
+        y, jac = numeric(sensitivity_columns_function, False, param_names())(np.array(eq.unknowns[:1]), c)
     return np.asarray(y).ravel(), np.asarray(jac)
 
 
@@ -56,22 +52,27 @@ def sensitivities(act: Actuator, cond: Condition, eq: Equilibrium) -> tuple[np.n
 def sensitivity_columns_function(contact: bool, columns: tuple[str, ...]) -> ca.Function:
     """``(u, c[, dy]) → (y, dy/dc[:, columns])``: outputs :data:`OUTPUTS` and their selected sensitivities.
 
-    Differentiating only with respect to the columns a fit needs keeps the call cheap.
+    Differentiating only with respect to the columns a fit needs keeps the call cheap. The
+    partial derivatives come from the rod's forward sensitivities (:func:`rod_tangent_function`),
+    so the function compiles to a small loop (:func:`usba_ctrl.compiled.numeric`).
     """
-    c = ca.SX.sym("c", N_PARAMS)
-    sel = ca.vertcat(*[c[param_index(name)] for name in columns])
-    rod = rod_function()
+    nu = 2 if contact else 1
+    u, c = ca.MX.sym("u", nu), ca.MX.sym("c", N_PARAMS)
+    out, d = rod_tangent_function(contact, tuple(param_index(name) for name in columns))(u, c)
+    # outputs tip x, y, angle, length, force and the residual r = [μ_tip(, y_tip − Δy)]
+    rows_y = [1, 2, 3, 4]
+    y = ca.vertcat(*[out[i] for i in rows_y], u[1] if contact else 0)
+    dy_all = ca.vertcat(*[d[i, :] for i in rows_y],
+                        ca.horzcat(0, 1, ca.MX(1, len(columns))) if contact else ca.MX(1, nu + len(columns)))
+    dr_all = ca.vertcat(d[0, :], d[2, :]) if contact else d[0:1, :]
+    dr_du, dr_dc = dr_all[:, :nu], dr_all[:, nu:]
     if contact:
-        u = ca.SX.sym("u", 2)
-        dy = ca.SX.sym("dy")
-        out = rod(u, c)
-        r = ca.vertcat(out[0], out[2] - dy)
-        y = ca.vertcat(out[1], out[2], out[3], out[4], u[1])
+        a, b, cc_, dd = dr_du[0, 0], dr_du[0, 1], dr_du[1, 0], dr_du[1, 1]
+        inv = ca.vertcat(ca.horzcat(dd, -b), ca.horzcat(-cc_, a)) / (a * dd - b * cc_)
     else:
-        u = ca.SX.sym("u", 1)
-        out = rod(ca.vertcat(u, 0), c)
-        r = out[0]
-        y = ca.vertcat(out[1], out[2], out[3], out[4], 0)
-    total = ca.jacobian(y, sel) - ca.jacobian(y, u) @ ca.solve(ca.jacobian(r, u), ca.jacobian(r, sel))
-    ins = [u, c, dy] if contact else [u, c]
-    return ca.Function("sensitivity_columns", ins, [y, total])
+        inv = 1 / dr_du
+    total = dy_all[:, nu:] - ca.mtimes(dy_all[:, :nu], ca.mtimes(inv, dr_dc))
+    if contact:
+        dy = ca.MX.sym("dy")
+        return ca.Function("sensitivity_columns", [u, c, dy], [y, total])
+    return ca.Function("sensitivity_columns", [u, c], [y, total])
