@@ -37,6 +37,7 @@ class Actuator:
     p_max : highest pressure the actuator may take [Pa], or ``None``
     pressure_tau : time constant of the pump/valve → chamber pressure loop [s], or ``None``
     effects : active effects, name → {symbol: SI value} (docs/effects.md)
+    dynamics : the optional ``[dynamics]`` table, {symbol: SI value} (docs/dynamics.md); missing → defaults
     """
 
     l0: float = 0.394
@@ -48,6 +49,7 @@ class Actuator:
     p_max: float | None = None
     pressure_tau: float | None = None
     effects: dict[str, dict[str, float]] = field(default_factory=dict)
+    dynamics: dict[str, float] = field(default_factory=dict)
 
     def __post_init__(self) -> None:
         for name in ("l0", "e0", "a_in", "density", "ei", "ea"):
@@ -117,8 +119,13 @@ def actuator_from_dict(data: dict[str, Any], where: str = "actuator") -> Actuato
                     raise UsageError(f"{where}: {exc}") from None
                 effects[name] = from_public(name, params, where)
             continue
+        if key == "dynamics":
+            from ..dynamics.params import dynamics_from_public
+
+            values["dynamics"] = dynamics_from_public(raw, where)
+            continue
         if key not in _KEYS:
-            raise UsageError(f"{where}: unknown key {key!r} (known: {', '.join(list(_KEYS) + ['effects'])})")
+            raise UsageError(f"{where}: unknown key {key!r} (known: {', '.join(list(_KEYS) + ['effects', 'dynamics'])})")
         attr, factor, _ = _KEYS[key]
         if isinstance(raw, bool) or not isinstance(raw, (int, float)) or not math.isfinite(raw) or raw <= 0:
             raise UsageError(f"{where}: {key} must be a positive finite number, got {raw!r}")
@@ -159,6 +166,10 @@ def actuator_to_toml(act: Actuator, comment: str | None = None) -> str:
                 pub = to_public(name, act.effects[name])
                 inner = ", ".join(f"{k} = {v!r}" for k, v in pub.items())
                 lines.append(f"{name} = {{ {inner} }}")
+    if act.dynamics:
+        from ..dynamics.params import dynamics_to_public
+
+        lines += ["", "[dynamics]"] + [f"{k} = {v!r}" for k, v in dynamics_to_public(act.dynamics).items()]
     return "\n".join(lines) + "\n"
 
 

@@ -1,0 +1,163 @@
+"""The dynamic model against what is known: the static model, Euler–Bernoulli, energy, a pressure step."""
+
+from __future__ import annotations
+
+import math
+from dataclasses import replace
+
+import numpy as np
+import pytest
+
+from usba_ctrl.dynamics.analysis import equilibrium, natural_frequencies
+from usba_ctrl.dynamics.model import (DEFAULT_N, build_model, dyn_index, dynamic_param_vector, state_from_shape,
+                                      straight_state)
+from usba_ctrl.dynamics.params import DYN_PARAMS
+from usba_ctrl.dynamics.simulate import energy_integrator, simulate
+from usba_ctrl.errors import UsageError
+from usba_ctrl.model.actuator import DEFAULT_ACTUATOR, actuator_from_dict, actuator_to_toml
+from usba_ctrl.model.equilibrium import HANGING, Condition
+from usba_ctrl.solvers.solve import solve_condition
+
+ACT = DEFAULT_ACTUATOR
+EB_BETA_L = (1.8751040687, 4.6940911330, 7.8547574382)  # roots of 1 + cos βL cosh βL = 0
+
+
+def _dynamic_equilibrium(n, act, cond, contact_k=None):
+    """The dynamic model's rest state at ``cond`` by Newton, started from the static shape."""
+    eq = solve_condition(act, cond)
+    model = build_model(n)
+    kw = {} if contact_k is None else {"contact_k": contact_k}
+    p = dynamic_param_vector(act, cond, **kw)
+    x0 = state_from_shape(model, act, eq.s_ref, eq.x, eq.y, cond.pressure)
+    return eq, equilibrium(model, p, cond.pressure, x0)
+
+
+def _errors(eq, d):
+    """Tip x, tip y, tip angle and contact force of ``d`` relative to the static ``eq``'s scale."""
+    scale = math.hypot(eq.tip_x, eq.tip_y)
+    out = [(d.tip_x - eq.tip_x) / scale, (d.tip_y - eq.tip_y) / scale, (d.tip_angle - eq.tip_angle) / abs(eq.tip_angle)]
+    if eq.force is not None:
+        out.append((d.force - eq.force) / eq.force)
+    return np.array(out)
+
+
+CASES = {
+    "free_loaded": (ACT, Condition(10e3, 0.3, HANGING)),
+    "contact": (ACT, Condition(15e3, 0.0, HANGING, 0.04)),
+    "effects": (ACT.with_effect("self_weight", {"w": 1.8}).with_effect("base_compliance", {"k_base": 3.0})
+                .with_effect("pressure_stiffening", {"beta": 2e-5}),
+                Condition(12e3, 0.2, 0.0, None, HANGING)),
+}
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("case", list(CASES))
+def test_equilibria_converge_to_the_static_model(case):
+    """Second order in N (error ratio 4 per halving of h); Richardson from N = 32, 64 agrees to 1e-6 relative."""
+    act, cond = CASES[case]
+    k = 1e9 if cond.contact_dy is not None else None  # penetration R/k below 1e-8 of the tip's distance
+    errs = {}
+    for n in (16, 32, 64):
+        eq, d = _dynamic_equilibrium(n, act, cond, k)
+        errs[n] = _errors(eq, d)
+        if eq.force is not None:
+            # the penalty: the tip sits R/k above the plane, independently of N
+            assert d.tip_y - cond.contact_dy == pytest.approx(d.force / k, rel=1e-6)
+            errs[n] = np.delete(errs[n], 1)
+    assert np.all(np.abs(errs[32]) < 1e-3)
+    ratio = np.abs(errs[32]) / np.abs(errs[64])
+    assert np.all((ratio > 3.6) & (ratio < 4.4)), ratio
+    richardson = (4 * errs[64] - errs[32]) / 3
+    assert np.all(np.abs(richardson) < 1e-6), richardson
+
+
+def test_natural_frequencies_match_euler_bernoulli():
+    """In vacuum, no pressure, damping or drag: β_n L within 1 % at the default N; second order in N."""
+    rel = {}
+    for n in (16, DEFAULT_N):
+        model = build_model(n)
+        p = dynamic_param_vector(ACT, vacuum=True, overrides={"damping": 0.0})
+        mu = p[dyn_index("mass_per_length")]
+        w = natural_frequencies(model, p, straight_state(model, ACT), 3)
+        eb = np.array(EB_BETA_L) ** 2 / ACT.l0 ** 2 * math.sqrt(ACT.ei / mu)
+        rel[n] = w / eb - 1
+    assert DEFAULT_N == 32
+    assert np.all(np.abs(rel[DEFAULT_N]) < 0.01), rel
+    order = np.log2(np.abs(rel[16]) / np.abs(rel[DEFAULT_N]))
+    assert np.all((order > 1.8) & (order < 2.2)), order
+
+
+def test_added_mass_lowers_frequencies_by_the_mass_ratio():
+    """Water's added mass (normal to the rod) scales every bending frequency by √(m/(m + m_a)) about the straight rod."""
+    model = build_model(16)
+    pv = dynamic_param_vector(ACT, vacuum=True, overrides={"damping": 0.0})
+    pw = dynamic_param_vector(ACT, overrides={"damping": 0.0, "cd_normal": 0.0, "cd_tangential": 0.0})
+    x = straight_state(model, ACT)
+    m, ma = pw[dyn_index("mass_per_length")], pw[dyn_index("added_mass_per_length")]
+    assert ma == pytest.approx(1000.0 * math.pi * 0.070 ** 2 / 4)
+    ratio = natural_frequencies(model, pw, x) / natural_frequencies(model, pv, x)
+    assert np.allclose(ratio, math.sqrt(m / (m + ma)), rtol=1e-9)
+
+
+@pytest.mark.slow
+def test_energy_conserved_without_damping_and_decays_with_it():
+    """Released from a loaded shape in vacuum: E − W constant to the integrator's tolerance; with damping E falls."""
+    model = build_model(8)
+    rtol = 1e-10
+    for eta in (0.0, 0.01):
+        over = {"damping": eta}
+        loaded = dynamic_param_vector(ACT, Condition(0.0, 0.2, math.pi / 2), vacuum=True, overrides=over)
+        start = equilibrium(model, loaded, 0.0, straight_state(model, ACT)).x
+        p = dynamic_param_vector(ACT, vacuum=True, overrides=over)
+        F = energy_integrator(model, 0.05, rtol=rtol, atol=1e-14)
+        e0 = float(model.energy(start, 0.0, p)[0])
+        x = np.append(start, 0.0)
+        energies, balance = [e0], []
+        for _ in range(40):  # 2 s, several periods of the first mode (≈ 0.4 s)
+            x = np.asarray(F(x0=x, p=np.concatenate([[0.0], p]))["xf"]).ravel()
+            e = float(model.energy(x[:-1], 0.0, p)[0])
+            energies.append(e)
+            balance.append(e - x[-1] - e0)
+        if eta == 0.0:
+            assert max(abs(b) for b in balance) < 1e3 * rtol * e0
+            assert max(energies) - min(energies) < 0.01 * e0  # and the motion is real, not damped
+        else:
+            assert np.all(np.diff(energies) < 0)
+            assert energies[-1] < 0.9 * e0
+
+
+@pytest.mark.slow
+def test_pressure_step_settles_on_the_static_answer():
+    """A 0 → 10 kPa step (fixed-step ROS2 and CVODES) ends at the static state, within the N = 16 discretisation error."""
+    n = 16
+    model = build_model(n)
+    cond = Condition(10e3)
+    p = dynamic_param_vector(ACT, cond, overrides={"damping": 0.3})  # ζ₁ ≈ 0.35: settled in 15 s
+    x0 = straight_state(model, ACT)
+    steps = 3000  # 15 s at 5 ms
+    X = simulate(model, x0, np.full(steps, cond.pressure), p, 5e-3)
+    eq = solve_condition(ACT, cond)
+    tip = X[-1, 2 * n - 2:2 * n]
+    dyn_eq = equilibrium(model, p, cond.pressure, X[-1])
+    assert np.max(np.abs(X[-1, 2 * n:4 * n])) < 1e-4  # at rest
+    assert np.allclose(tip, [dyn_eq.tip_x, dyn_eq.tip_y], atol=2e-5)
+    assert np.allclose(tip, [eq.tip_x, eq.tip_y], atol=1e-3)  # N = 16 is 2.5e-4 m off the static model
+    Xc = simulate(model, x0, np.full(15, cond.pressure), p, 1.0, method="cvodes")
+    assert np.allclose(Xc[-1, 2 * n - 2:2 * n], tip, atol=5e-5)
+
+
+def test_dynamics_table_round_trips_and_old_files_load():
+    base = {"l0_mm": 394.0, "e0_mm": 14.3, "a_in_mm2": 2668.0, "density_kg_m3": 1150.0}
+    old = actuator_from_dict(base)
+    assert old.dynamics == {}
+    act = actuator_from_dict({**base, "dynamics": {"cd_normal": 1.5, "damping_s": 0.02, "outer_diameter_mm": 60.0}})
+    assert act.dynamics == {"cd_normal": 1.5, "damping": 0.02, "outer_diameter": 0.06}
+    import tomllib
+
+    again = actuator_from_dict(tomllib.loads(actuator_to_toml(act)))
+    assert again.dynamics == pytest.approx(act.dynamics)
+    for bad in ({"cd_norm": 1.0}, {"cd_normal": -1.0}, {"damping_s": float("nan")}, {"cd_normal": True}):
+        with pytest.raises(UsageError):
+            actuator_from_dict({**base, "dynamics": bad})
+    p = dynamic_param_vector(replace(act, dynamics={}))
+    assert p[dyn_index("cd_normal")] == next(q.default for q in DYN_PARAMS if q.symbol == "cd_normal")

@@ -1,0 +1,106 @@
+"""Time integration of the dynamic model (docs/dynamics.md#integrators).
+
+- :func:`cvodes_integrator`: CasADi's CVODES (BDF, adaptive, tolerances given), for reference
+  runs and the energy checks.
+- :func:`ros2_step` / :func:`fixed_step_simulator`: a fixed-step, linearly implicit Rosenbrock
+  scheme (ROS2, second order, L-stable; Verwer et al. 1999) with the exact CasADi Jacobian,
+  compiled with ``mapaccum`` into one function over many steps. Kelvin–Voigt damping on the
+  short segments makes the model stiff (eigenvalues to ~7·10⁴ 1/s at the defaults), which rules
+  out explicit schemes at a useful step; ROS2 costs one Jacobian, one sparse LU pair and two
+  right-hand sides per step, no Newton iteration.
+"""
+
+from __future__ import annotations
+
+import functools
+import math
+
+import casadi as ca
+import numpy as np
+
+from .model import DynamicModel
+
+ROS2_GAMMA = 1.0 + 1.0 / math.sqrt(2.0)
+DEFAULT_DT = 5e-3
+"""Fixed step [s]: at the defaults the tip after a 10 kPa step is within 2e-5 m of CVODES at rtol 1e-8."""
+
+
+def cvodes_integrator(model: DynamicModel, dt: float, *, rtol: float = 1e-8, atol: float = 1e-10,
+                      extra: ca.SX | None = None) -> ca.Function:
+    """CVODES over one interval ``dt`` [s] with ``u`` held: ``(x0, p=[u; p]) → xf``."""
+    x = ca.SX.sym("x", model.nx)
+    up = ca.SX.sym("up", 1 + model.np)
+    ode = model.f(x, up[0], up[1:])
+    return ca.integrator("usba_cvodes", "cvodes", {"x": x, "p": up, "ode": ode}, 0.0, dt,
+                         {"reltol": rtol, "abstol": atol, "max_num_steps": 200000})
+
+
+def energy_integrator(model: DynamicModel, dt: float, *, rtol: float = 1e-10, atol: float = 1e-12) -> ca.Function:
+    """CVODES on the state augmented by ``W = ∫P_nc dt``, the work of every force the energy ``E`` does not hold.
+
+    ``(x0=[x; 0], p=[u; p]) → xf=[x; W]``: ``E(x) − W`` is constant along an exact solution, so its
+    drift measures the integration error alone (docs/dynamics.md#energy).
+    """
+    x = ca.SX.sym("x", model.nx)
+    w = ca.SX.sym("w")
+    up = ca.SX.sym("up", 1 + model.np)
+    _, p_nc = model.energy(x, up[0], up[1:])
+    ode = ca.vertcat(model.f(x, up[0], up[1:]), p_nc)
+    return ca.integrator("usba_energy_int", "cvodes", {"x": ca.vertcat(x, w), "p": up, "ode": ode}, 0.0, dt,
+                         {"reltol": rtol, "abstol": atol, "max_num_steps": 500000})
+
+
+@functools.lru_cache(maxsize=None)
+def _jacobian_function(model: DynamicModel) -> ca.Function:
+    x = ca.SX.sym("x", model.nx)
+    u = ca.SX.sym("u")
+    p = ca.SX.sym("p", model.np)
+    f = model.f(x, u, p)
+    return ca.Function("usba_dyn_jac", [x, u, p], [f, ca.jacobian(f, x)])
+
+
+@functools.lru_cache(maxsize=None)
+def ros2_step(model: DynamicModel, dt: float) -> ca.Function:
+    """One ROS2 step ``(x, u, p) → x⁺`` of length ``dt`` [s] (``u`` held over the step)."""
+    x = ca.MX.sym("x", model.nx)
+    u = ca.MX.sym("u")
+    p = ca.MX.sym("p", model.np)
+    f0, J = _jacobian_function(model)(x, u, p)
+    W = ca.MX.eye(model.nx) - ROS2_GAMMA * dt * J
+    k1 = ca.solve(W, f0, "qr")
+    f1 = model.f(x + dt * k1, u, p)
+    k2 = ca.solve(W, f1 - 2 * k1, "qr")
+    xn = x + dt * (1.5 * k1 + 0.5 * k2)
+    return ca.Function("usba_ros2", [x, u, p], [xn], ["x", "u", "p"], ["xn"])
+
+
+@functools.lru_cache(maxsize=None)
+def fixed_step_simulator(model: DynamicModel, dt: float, steps: int) -> ca.Function:
+    """``steps`` ROS2 steps in one call: ``(x0, U[1×steps], p) → X[nx×steps]`` (the state after each step)."""
+    step = ros2_step(model, dt)
+    x = ca.MX.sym("x", model.nx)
+    u = ca.MX.sym("u")
+    p = ca.MX.sym("p", model.np)
+    acc = ca.Function("usba_ros2_acc", [x, u, p], [step(x, u, p)]).mapaccum("usba_ros2_many", steps, [0], [0])
+    return acc
+
+
+def simulate(model: DynamicModel, x0: np.ndarray, u: np.ndarray, p: np.ndarray, dt: float = DEFAULT_DT,
+             method: str = "ros2", **opts) -> np.ndarray:
+    """States after each of ``len(u)`` steps of ``dt`` [s] with the command ``u[k]`` held over step ``k``.
+
+    ``method``: ``"ros2"`` (fixed step) or ``"cvodes"`` (``opts``: ``rtol``, ``atol``).
+    Returns an array ``(len(u) + 1) × nx`` starting with ``x0``.
+    """
+    u = np.asarray(u, dtype=float).ravel()
+    if method == "ros2":
+        sim = fixed_step_simulator(model, float(dt), len(u))
+        X = np.asarray(sim(x0, u.reshape(1, -1), p))
+        return np.vstack([np.asarray(x0, dtype=float)[None, :], X.T])
+    if method == "cvodes":
+        F = cvodes_integrator(model, dt, **opts)
+        out = [np.asarray(x0, dtype=float)]
+        for uk in u:
+            out.append(np.asarray(F(x0=out[-1], p=np.concatenate([[uk], p]))["xf"]).ravel())
+        return np.vstack(out)
+    raise ValueError(f"unknown method {method!r} (ros2, cvodes)")
