@@ -161,3 +161,45 @@ def test_dynamics_table_round_trips_and_old_files_load():
             actuator_from_dict({**base, "dynamics": bad})
     p = dynamic_param_vector(replace(act, dynamics={}))
     assert p[dyn_index("cd_normal")] == next(q.default for q in DYN_PARAMS if q.symbol == "cd_normal")
+
+
+# ---------------------------------------------------------------- identification
+
+
+def test_step_log_parses_and_rejects_bad_input(tmp_path):
+    from usba_ctrl.dynamics.identify import StepLog, parse_step_log, read_step_log, write_step_log
+
+    log = StepLog(np.array([0.0, 0.01, 0.02]), np.array([0.0, 5e3, 5e3]), np.array([0.394, 0.39, np.nan]),
+                  np.array([0.0, 0.01, 0.02]))
+    path = tmp_path / "step.csv"
+    write_step_log(path, log)
+    again = read_step_log(path)
+    assert np.allclose(again.command, log.command) and np.isnan(again.tip_x[2])
+    assert again.dt == pytest.approx(0.01)
+    head = "time_s,pressure_kpa,tip_x_mm,tip_y_mm\n"
+    for bad, words in ((head.replace("time_s", "t") + "0,0,1,1\n0.1,0,1,1\n", "header"),
+                       (head + "0,0,1,1\n0.1,-1,1,1\n", "negative"),
+                       (head + "0,0,1,1\n0.1,x,1,1\n", "not a number"),
+                       (head + "0,0,1,1\n0,0,1,1\n", "increase"),
+                       (head + "0,0,1,1\n0.1,0,1,1\n0.3,0,1,1\n", "uniform"),
+                       (head + "0,,1,1\n0.1,0,1,1\n", "empty")):
+        with pytest.raises(UsageError, match=words):
+            parse_step_log(bad, "s.csv")
+
+
+@pytest.mark.slow
+def test_fit_recovers_damping_and_drag_within_their_intervals():
+    """Synthetic step (10 kPa, 0.3 mm tip noise), truth away from the defaults the fit starts from."""
+    from usba_ctrl.dynamics.identify import fit_dynamic, synthetic_step_log
+
+    cond = Condition(0.0)
+    truth = {"damping": 0.03, "cd_normal": 2.0}
+    log = synthetic_step_log(ACT, cond, truth, noise_m=3e-4, seed=1, duration=3.0)
+    fit = fit_dynamic(ACT, cond, log)
+    assert fit.converged
+    for name, value in truth.items():
+        assert fit.start[name] != value
+        lo, hi = fit.intervals[name]
+        assert lo <= value <= hi, (name, fit.intervals)
+        assert hi - lo < 0.2 * value  # an informative interval, not a vacuous one
+    assert fit.rms_m == pytest.approx(3e-4, rel=0.1)
