@@ -95,7 +95,7 @@ def test_a_failing_compiler_falls_back_with_one_line(fresh, monkeypatch, capsys)
 def test_concurrent_processes_share_one_library(fresh, tmp_path):
     """Two processes compiling the same function at once both succeed and leave one library."""
     code = ("import sys; sys.path.insert(0, %r); import test_compiled as t; from usba_ctrl import compiled as j; "
-            "import numpy as np; f = j.numeric(t.small_factory, 5); print(float(f(np.ones(3))[0][0]))") % str(
+            "import numpy as np; f = j.numeric(t.small_factory, 5); print(float(f(np.ones(3))[0][0, 0]))") % str(
         __import__("pathlib").Path(__file__).parent)
     env = {**__import__("os").environ, "XDG_CACHE_HOME": str(tmp_path / "cache")}
     env.pop("USBA_CTRL_CACHE_DIR", None)
@@ -158,3 +158,21 @@ def test_solve_compiled_and_virtual_machine_agree(effects, cond, monkeypatch, tm
         eq = solve(cond["pressure"], actuator=act, **{k: v for k, v in cond.items() if k != "pressure"})
         results[jit_on] = np.array([eq.tip_x, eq.tip_y, eq.tip_angle, eq.length, eq.force or 0.0])
     np.testing.assert_allclose(results["1"], results["0"], rtol=1e-10, atol=1e-13)
+
+
+def test_fast_function_returns_what_the_ordinary_call_does():
+    """Buffers instead of DM conversions: the same numbers, shapes, and structural zeros filled."""
+    x = ca.SX.sym("x", 3)
+    y = ca.SX.sym("y", 2, 2)
+    f = ca.Function("f", [x, y], [ca.vertcat(x[0] * y[0, 1], ca.sin(x[2])), ca.jacobian(ca.vertcat(x[0] ** 2, x[2]), x),
+                                  ca.mtimes(y, y)])
+    fast = jit.FastFunction(f)
+    xv, yv = np.array([0.5, -1.0, 2.0]), np.array([[1.0, 2.0], [3.0, 4.0]])
+    for a, b in zip(fast(xv, yv), f(xv, yv)):
+        assert a.shape == np.asarray(b).shape
+        np.testing.assert_array_equal(a, np.asarray(b))
+    first = fast(xv, yv)[0]
+    fast(2 * xv, yv)
+    assert first[0, 0] == 0.5 * 2.0  # results are copies, not views of the buffers
+    with pytest.raises(TypeError):
+        fast(np.ones(4), yv)

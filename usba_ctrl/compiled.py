@@ -33,7 +33,9 @@ from typing import Callable
 
 import casadi as ca
 
-__all__ = ["compiled", "numeric", "jit_enabled", "cache_dir", "compiler"]
+import numpy as np
+
+__all__ = ["compiled", "numeric", "FastFunction", "jit_enabled", "cache_dir", "compiler"]
 
 _CFLAGS = ("-O2", "-fPIC", "-shared")
 _said: set[str] = set()
@@ -151,11 +153,64 @@ def _source_fingerprint() -> str:
     return h.hexdigest()
 
 
-_loaded: dict[tuple, ca.Function] = {}
+class FastFunction:
+    """A numeric CasADi Function called through preallocated buffers (``Function.buffer``).
+
+    Calling a Function from Python converts every argument and result to and from ``DM``, about
+    40 µs a call here, more than a compiled rod takes to integrate. This wrapper copies the
+    arguments into fixed numpy buffers and returns the results as new numpy arrays shaped as
+    ``numpy.asarray(DM)`` would be (dense, 2-D), about 2 µs of overhead.
+    """
+
+    def __init__(self, fn: ca.Function):
+        self.function = fn
+        self._args = [np.zeros(fn.nnz_in(i)) for i in range(fn.n_in())]
+        self._res = [np.zeros(fn.nnz_out(i)) for i in range(fn.n_out())]
+        self._direct = not all(fn.sparsity_in(i).is_dense() for i in range(fn.n_in()))
+        self._out = []
+        for i in range(fn.n_out()):
+            sp = fn.sparsity_out(i)
+            rows, cols = sp.get_triplet()
+            self._out.append((sp.size1(), sp.size2(), sp.is_dense(), np.array(rows, int), np.array(cols, int)))
+        self._buffer, self._trigger = fn.buffer()
+        for i, a in enumerate(self._args):
+            self._buffer.set_arg(i, memoryview(a))
+        for i, r in enumerate(self._res):
+            self._buffer.set_res(i, memoryview(r))
+
+    def __call__(self, *args):
+        if self._direct:  # a sparse input: the ordinary call
+            outs = [np.asarray(v) for v in self.function(*args)] if self.function.n_out() > 1 \
+                else [np.asarray(self.function(*args))]
+            return outs[0] if len(outs) == 1 else tuple(outs)
+        if len(args) != len(self._args):
+            raise TypeError(f"{self.function.name()} takes {len(self._args)} arguments, got {len(args)}")
+        for i, (buf, a) in enumerate(zip(self._args, args)):
+            a = np.asarray(a, dtype=float)
+            if a.size != buf.size:
+                raise TypeError(f"{self.function.name()}: argument {i} has {a.size} entries, expected {buf.size}")
+            buf[:] = a.ravel(order="F")
+        self._trigger()
+        outs = []
+        for res, (n1, n2, dense, rows, cols) in zip(self._res, self._out):
+            if dense:
+                outs.append(res.reshape((n1, n2), order="F").copy())
+            else:
+                full = np.zeros((n1, n2))
+                full[rows, cols] = res
+                outs.append(full)
+        return outs[0] if len(outs) == 1 else tuple(outs)
+
+    def __getattr__(self, name):
+        return getattr(self.function, name)
 
 
-def numeric(factory: Callable[..., ca.Function], *args) -> ca.Function:
-    """``factory(*args)`` compiled (:func:`compiled`), loaded from the cache without building it when possible.
+_loaded: dict[tuple, FastFunction] = {}
+
+
+def numeric(factory: Callable[..., ca.Function], *args) -> FastFunction:
+    """``factory(*args)`` compiled (:func:`compiled`), loaded from the cache without building it when
+    possible, and called through buffers (:class:`FastFunction`).
 
     ``factory`` is a module-level function of hashable arguments that returns a CasADi Function
     and depends on nothing but its arguments and the package's source.
@@ -187,5 +242,5 @@ def numeric(factory: Callable[..., ca.Function], *args) -> ca.Function:
             except (OSError, RuntimeError) as exc:
                 _failed(symbolic.name(), exc)
                 fn = symbolic
-    _loaded[key] = fn
-    return fn
+    _loaded[key] = FastFunction(fn)
+    return _loaded[key]
