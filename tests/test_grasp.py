@@ -1,0 +1,196 @@
+"""Contact with rigid objects anywhere on the body (usba_ctrl.contact), checked against
+independent references: the closed-form geometry of the objects, the scipy shooting solver of
+tests/reference.py for the tip on a plane, a DOP853 integration of the rod equations under the
+reported node forces, and statics."""
+
+from __future__ import annotations
+
+import json
+import math
+
+import numpy as np
+import pytest
+from scipy.integrate import solve_ivp
+
+from reference import problem, reference_loading_path
+from usba_ctrl.cli import main
+from usba_ctrl.contact import Disc, HalfPlane, parse_object
+from usba_ctrl.errors import UsageError
+from usba_ctrl.model.actuator import DEFAULT_ACTUATOR as ACT
+from usba_ctrl.model.equilibrium import Condition
+
+
+# ---------------------------------------------------------------- objects (quick)
+
+def test_parse_objects_in_mm_and_degrees():
+    d = parse_object("disc:150,200,30")
+    assert d == Disc(0.15, 0.2, 0.03)
+    p = parse_object("plane:0,100,0")
+    assert p == HalfPlane(0.0, 0.1, 0.0)
+    q = parse_object(" Plane : 10 , -20 , 45 ")
+    assert q.angle == pytest.approx(math.pi / 4)
+
+
+@pytest.mark.parametrize("text", ["disc:1,2", "disc:1,2,3,4", "disc:a,2,3", "disc:100,0,-5", "disc:100,0,0",
+                                  "disc:10,0,30", "plane:0,0,0", "cube:1,2,3", "disc", "disc:nan,1,1",
+                                  "plane:5,5,45"])
+def test_bad_objects_are_usage_errors(text):
+    with pytest.raises(UsageError):
+        parse_object(text)
+
+
+def test_gap_and_normal_against_geometry():
+    d = Disc(0.1, 0.2, 0.05)
+    for x, y in [(0.0, 0.0), (0.1, 0.26), (0.3, 0.2), (0.1, 0.15)]:
+        g, nx, ny = Disc.gap_normal(d.params(), x, y)
+        dist = math.hypot(x - 0.1, y - 0.2)
+        assert g == pytest.approx(dist - 0.05, abs=1e-15)
+        assert (nx, ny) == pytest.approx(((x - 0.1) / dist, (y - 0.2) / dist), abs=1e-15)
+    # a disc of 1e6 m keeps the digits of a point 1 µm below its lowest point (to the 1.2e-10 m
+    # resolution of its centre's height), where the textbook d − r loses all of them
+    big = Disc(0.0, 0.1 + 1e6, 1e6)
+    g, _, _ = Disc.gap_normal(big.params(), 0.0, 0.1 - 1e-6)
+    assert g == pytest.approx(1e-6, abs=2e-10)
+    # half-plane: the solid is on the side away from the base, the normal points to the base
+    for pl, pt, gap in [(HalfPlane(0.0, 0.1, 0.0), (0.3, 0.04), 0.06),
+                        (HalfPlane(0.0, -0.1, 0.0), (0.3, 0.04), 0.14),
+                        (HalfPlane(0.2, 0.0, math.pi / 2), (0.05, 1.0), 0.15),
+                        (HalfPlane(0.2, 0.0, math.radians(45)), (0.0, 0.0), 0.2 / math.sqrt(2))]:
+        g, nx, ny = HalfPlane.gap_normal(pl.params(), *pt)
+        assert g == pytest.approx(gap, abs=1e-15)
+        g0, _, _ = HalfPlane.gap_normal(pl.params(), 0.0, 0.0)
+        assert g0 > 0  # the base is outside the solid
+
+
+def _run(capsys, *argv):
+    try:
+        rc = main(list(argv))
+    except SystemExit as exc:
+        rc = exc.code
+    out = capsys.readouterr()
+    return rc, out.out, out.err
+
+
+@pytest.mark.parametrize("spec", ["disc:0,0,30", "disc:10,5,-3", "plane:1,2", "disc:x,1,1"])
+def test_cli_bad_object_exit_2_one_line(capsys, spec):
+    rc, out, err = _run(capsys, "solve", "--pressure-kpa", "10", "--object", spec)
+    assert rc == 2 and out == ""
+    assert len(err.strip().splitlines()) == 1 and "Traceback" not in err
+
+
+# ---------------------------------------------------------------- contact states (slow)
+
+def _rod_under_node_forces(eq, obj_geometry):
+    """Integrate the rod equations (docs/model.md) with DOP853 from the clamp, applying at each
+    node the reported force magnitude along the normal computed here from the object's geometry,
+    starting from the reported base reactions. Returns the tip state ``[θ, x, y, μ, nx, ny]``."""
+    kw = problem(ACT, eq.condition)
+    p = eq.condition.pressure
+    fp, mp = p * ACT.a_in, p * ACT.a_in * ACT.e0
+    n_nodes = eq.lam.shape[0]
+    h = ACT.l0 / n_nodes
+
+    def rhs(S, st):
+        th, x, y, mu, nx, ny = st
+        c, s = math.cos(th), math.sin(th)
+        k = 1 + (fp + nx * c + ny * s) / ACT.ea
+        return [k * (mp + mu) / ACT.ei, k * c, k * s, -k * (c * ny - s * nx), -kw["qx"], -kw["qy"]]
+
+    st = np.array([0.0, 0.0, 0.0, -eq.base_moment, -eq.base_force[0], -eq.base_force[1]])
+    for j in range(n_nodes):
+        st = solve_ivp(rhs, (j * h, (j + 1) * h), st, method="DOP853", rtol=1e-13, atol=1e-15).y[:, -1]
+        for k, geo in enumerate(obj_geometry):
+            nu = geo(st[1], st[2])
+            st[4:6] -= eq.lam[j, k] * np.asarray(nu)
+    return st
+
+
+def _disc_normal(d):
+    def nu(x, y):
+        r = math.hypot(x - d.xc, y - d.yc)
+        return ((x - d.xc) / r, (y - d.yc) / r)
+    return nu
+
+
+@pytest.mark.slow
+def test_tip_on_plane_and_huge_disc_reproduce_todays_contact_state():
+    from usba_ctrl.contact.body import solve_contact
+
+    P, D = 15e3, 0.1
+    ref = reference_loading_path(ACT, Condition(P, contact_dy=D))
+    for obj in (HalfPlane(0.0, D, 0.0), Disc(0.0, D + 1e6, 1e6)):
+        eq = solve_contact(P, [obj])
+        assert [c.kind for c in eq.contacts] == ["tip"]
+        assert eq.force == pytest.approx(ref.force, rel=1e-6)
+        assert eq.contact_angle == pytest.approx(ref.theta, rel=1e-6)
+        assert eq.tip_x == pytest.approx(ref.x, rel=1e-6)
+        assert eq.contacts[0].tangential_force == 0.0
+
+
+@pytest.mark.slow
+def test_object_out_of_reach_gives_the_free_state():
+    from usba_ctrl.contact.body import solve_contact
+
+    P = 10e3
+    eq = solve_contact(P, [Disc(-0.3, -0.3, 0.05), HalfPlane(0.0, 0.6, 0.0)])
+    ref = reference_loading_path(ACT, Condition(P))
+    assert eq.contacts == () and eq.force is None
+    assert np.all(eq.lam == 0)
+    assert (eq.tip_x, eq.tip_y) == pytest.approx((ref.x, ref.y), abs=1e-8)
+    assert eq.tip_angle == pytest.approx(ref.theta, abs=1e-8)
+
+
+@pytest.mark.slow
+def test_body_contact_with_a_disc_satisfies_rod_equations_statics_and_complementarity():
+    from usba_ctrl.contact.body import dense_points, solve_contact
+
+    disc = Disc(0.15, 0.2, 0.03)
+    eq = solve_contact(20e3, [disc])
+    assert [c.kind for c in eq.contacts] == ["body"]
+    assert eq.force is None  # the tip is free
+    n_nodes = eq.lam.shape[0]
+    lam = eq.lam[:, 0]
+    xs, ys = eq.x[1:], eq.y[1:]
+    gaps = np.hypot(xs - disc.xc, ys - disc.yc) - disc.r  # geometry, not the solver's gaps
+    # complementarity at the nodes: forces push, no penetration, force only where touching
+    assert np.all(lam >= 0)
+    assert np.all(gaps >= -1e-12)
+    assert np.max(lam * np.abs(gaps)) <= 1e-12
+    assert lam.sum() > 0.1
+    # statics: the clamp balances the node forces (along the disc's normal) and moments
+    nu = np.stack([(xs - disc.xc), (ys - disc.yc)], axis=1) / (gaps + disc.r)[:, None]
+    f = lam[:, None] * nu
+    assert np.array(eq.base_force) + f.sum(axis=0) == pytest.approx([0.0, 0.0], abs=1e-9)
+    moment = np.sum(xs * f[:, 1] - ys * f[:, 0])
+    assert eq.base_moment + moment == pytest.approx(0.0, abs=1e-9)
+    # the reported contact sums the node forces
+    assert eq.contacts[0].normal_force == pytest.approx(lam.sum(), rel=1e-12)
+    # the rod equations: the free end of the tip holds under the reported forces
+    tip = _rod_under_node_forces(eq, [_disc_normal(disc)])
+    assert tip[3] == pytest.approx(0.0, abs=1e-7)  # μ(l0), N·m, to the RK4 discretisation
+    # (the normals follow the DOP853 positions here, 1e-7 m from the RK4 nodes)
+    assert tip[4:6] == pytest.approx([0.0, 0.0], abs=1e-6)
+    assert (tip[1], tip[2]) == pytest.approx((eq.tip_x, eq.tip_y), abs=1e-7)
+    # no penetration at 2,000 points along the body, within the discretisation's bound h²/8·(κ + 1/r)
+    pts = dense_points(eq, sub=17)
+    assert pts.shape[0] > 2000
+    h = ACT.l0 / n_nodes
+    kappa = np.max(np.abs(np.diff(eq.theta) / np.diff(eq.s)))
+    bound = h**2 / 8 * (kappa + 1 / disc.r) * 1.5
+    dense_gap = np.hypot(pts[:, 1] - disc.xc, pts[:, 2] - disc.yc) - disc.r
+    assert dense_gap.min() >= -bound
+    assert bound < 1e-4
+
+
+@pytest.mark.slow
+def test_cli_solve_with_object_prints_contacts(capsys):
+    rc, out, err = _run(capsys, "solve", "--pressure-kpa", "15", "--object", "plane:0,100,0", "--json")
+    assert rc == 0, err
+    d = json.loads(out)
+    ref = reference_loading_path(ACT, Condition(15e3, contact_dy=0.1))
+    for key in ("tip_x_mm", "tip_y_mm", "tip_angle_deg", "length_mm", "shape_type", "contacts"):
+        assert key in d
+    (c,) = d["contacts"]
+    assert c["kind"] == "tip" and set(c) >= {"s_mm", "x_mm", "y_mm", "normal_force_n", "tangential_force_n"}
+    assert c["normal_force_n"] == pytest.approx(ref.force, rel=1e-6)
+    assert c["y_mm"] == pytest.approx(100.0, abs=1e-9)
