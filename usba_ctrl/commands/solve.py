@@ -52,6 +52,9 @@ def condition_from_args(args: argparse.Namespace, pressure_pa: float, contact_dy
 def add_arguments(p: argparse.ArgumentParser) -> None:
     add_condition_options(p)
     p.add_argument("--contact-dy-mm", type=finite_float, metavar="D", help="frictionless plane y = D [mm] the tip presses on")
+    p.add_argument("--object", action="append", default=[], metavar="SPEC",
+                   help="rigid object touched anywhere on the body: disc:XC,YC,R or plane:X,Y,ANGLE_DEG "
+                        "(mm, deg; repeatable; with it --contact-dy-mm D is plane:0,D,0); adds 'contacts'")
     p.add_argument("--cold", action="store_true",
                    help="solve the elliptic form cold, with the paper's PSO start then IPOPT, instead of following "
                         "the loading path (tip loads only; where several equilibria exist it may find another one)")
@@ -87,6 +90,10 @@ def run(args: argparse.Namespace) -> int:
     from ..solvers.solve import solve_condition
 
     act = actuator_from_args(args)
+    if args.object:
+        from ..contact.cli import run_objects
+
+        return run_objects(args, act)
     cond = condition_from_args(args, args.pressure_kpa * 1e3, args.contact_dy_mm)
     if args.cold:
         from ..solvers.paper_solver import solve_pso_ipopt
