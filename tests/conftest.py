@@ -34,6 +34,15 @@ def _compiled_functions(tmp_path_factory: pytest.TempPathFactory) -> None:
 
 
 @pytest.fixture(autouse=True)
+def _fresh_paths() -> None:
+    """Every test starts without remembered loading paths (the public solve's memo), so that a
+    test that patches the solver sees its own path from zero."""
+    from usba_ctrl.solvers.solve import clear_path_cache
+
+    clear_path_cache()
+
+
+@pytest.fixture(autouse=True)
 def _private_dirs(tmp_path_factory: pytest.TempPathFactory, monkeypatch: pytest.MonkeyPatch) -> None:
     """Keep rerun's and matplotlib's config and caches out of the home directory."""
     home = tmp_path_factory.mktemp("home")

@@ -22,7 +22,7 @@ from usba_ctrl.errors import NoSolutionError
 from usba_ctrl.model import rod
 from usba_ctrl.model.actuator import DEFAULT_ACTUATOR as ACT
 from usba_ctrl.model.equilibrium import Condition
-from usba_ctrl.solvers.solve import solve
+from usba_ctrl.solvers.solve import clear_path_cache, solve
 
 INEXTENSIBLE = replace(ACT, ea=1e13)
 GEOM = dict(l0=ACT.l0, e0=ACT.e0, a_in=ACT.a_in, ei=ACT.ei, ea=ACT.ea)
@@ -370,6 +370,7 @@ def test_contact_onset_is_located_when_newton_fails_in_the_bisection(monkeypatch
     p_on = brentq(lambda P: solve(P, F).tip_y - dy, 0.5e3, 12e3, xtol=1e-9)
     good = solve(p_on + 50.0, F, contact_dy=dy)
     failed, starts = _newton_failing_in_the_event_search(monkeypatch, fail_calls=1)
+    clear_path_cache()  # the path from zero again, through the event search
     eq = solve(p_on + 50.0, F, contact_dy=dy)
     assert failed[0] == 1
     onset = starts[0]

@@ -5,11 +5,16 @@
 for the same branch: the rod's loading path picks the branch and shape type, then Newton on the
 elliptic unknowns (tip angle, and contact force) converges to the elliptic form's own root. It
 applies to tip loads only (no ``self_weight`` in plane, no ``base_compliance``).
+
+The loading path of each actuator and loads is remembered (the last :data:`PATH_CACHE_SIZE`):
+a later ``solve`` at a higher pressure continues from the highest remembered state below it,
+which is the state the path from zero passes through, instead of starting again from zero.
 """
 
 from __future__ import annotations
 
 import math
+from collections import OrderedDict
 from dataclasses import replace
 from typing import Sequence
 
@@ -23,6 +28,36 @@ from ..model.rod import param_vector, rod_curve_function
 from .continuation import PathState, loading_path
 
 METHODS = ("rod", "elliptic")
+PATH_CACHE_SIZE = 64
+
+_PATHS: "OrderedDict[tuple, list[PathState]]" = OrderedDict()
+
+
+def clear_path_cache() -> None:
+    """Forget every remembered loading path."""
+    _PATHS.clear()
+
+
+def _path_key(act: Actuator, cond: Condition) -> tuple:
+    return param_vector(act, cond, 0.0).tobytes(), cond.contact_dy
+
+
+def _path_state(act: Actuator, cond: Condition) -> PathState:
+    """The loading path's state at ``cond``, continued from the highest remembered state below it."""
+    key = _path_key(act, cond)
+    states = _PATHS.get(key, [])
+    below = [s for s in states if s.pressure <= cond.pressure]
+    start = max(below, key=lambda s: s.pressure) if below else None
+    state = loading_path(act, cond, start)
+    if start is not None and start.snapped:
+        state = replace(state, snapped=True)
+    if all(s.pressure != state.pressure for s in states):
+        states = sorted([*states, state], key=lambda s: s.pressure)[-256:]
+    _PATHS[key] = states
+    _PATHS.move_to_end(key)
+    while len(_PATHS) > PATH_CACHE_SIZE:
+        _PATHS.popitem(last=False)
+    return state
 
 
 def solve(
@@ -59,7 +94,7 @@ def solve(
 def solve_condition(act: Actuator, cond: Condition, *, method: str = "rod", start: PathState | None = None) -> Equilibrium:
     """:func:`solve` for a :class:`Condition`, optionally continuing from ``start``."""
     check_method(act, cond, method)
-    state = loading_path(act, cond, start)
+    state = _path_state(act, cond) if start is None else loading_path(act, cond, start)
     eq = equilibrium_from_state(act, cond, state)
     if method == "elliptic":
         from ..model.elliptic import refine_elliptic
