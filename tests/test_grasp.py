@@ -12,6 +12,7 @@ import numpy as np
 import pytest
 from scipy.integrate import solve_ivp
 
+from reference import contact_onset as reference_onset
 from reference import problem, reference_loading_path
 from usba_ctrl.cli import main
 from usba_ctrl.contact import Disc, HalfPlane, parse_object
@@ -125,6 +126,19 @@ def test_tip_on_plane_and_huge_disc_reproduce_todays_contact_state():
         assert eq.contact_angle == pytest.approx(ref.theta, rel=1e-6)
         assert eq.tip_x == pytest.approx(ref.x, rel=1e-6)
         assert eq.contacts[0].tangential_force == 0.0
+
+
+@pytest.mark.slow
+def test_contact_onset_on_a_plane_and_a_huge_disc():
+    from usba_ctrl.contact.body import contact_onset
+
+    P, D = 6e3, 0.1
+    p_ref = reference_onset(reference_loading_path(ACT, Condition(P, contact_dy=D)).notes)
+    # the disc's lowest point sits where the reference's free tip is at its onset (sag-free there)
+    x_on = reference_loading_path(ACT, Condition(p_ref)).x
+    for obj in (HalfPlane(0.0, D, 0.0), Disc(x_on, D + 1e6, 1e6)):
+        assert contact_onset(ACT, Condition(P), [obj], P) == pytest.approx(p_ref, rel=1e-6)
+    assert contact_onset(ACT, Condition(P), [HalfPlane(0.0, 0.3, 0.0)], P) is None
 
 
 @pytest.mark.slow

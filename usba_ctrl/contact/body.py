@@ -462,3 +462,54 @@ def dense_points(eq: ContactEquilibrium, act: Actuator = DEFAULT_ACTUATOR, sub: 
     kinds = tuple(o.kind for o in eq.objects)
     fn = dense_function(kinds, eq.gaps.shape[0], sub)
     return np.asarray(fn(eq.unknowns, param_vector(act, eq.condition), _op(eq.objects)))
+
+
+def _free_newton(fn: ca.Function, u: np.ndarray, c: np.ndarray, op: np.ndarray) -> np.ndarray | None:
+    """Newton on ``μ(l0) = 0, n(l0) = F_tip`` with every contact force held at zero."""
+    u = np.array(u, dtype=float)
+    u[3:] = 0.0
+    for _ in range(MAX_NEWTON):
+        r, J, _, _ = fn(u, c, op)
+        r, J = np.asarray(r).ravel()[:3], np.asarray(J)[:3, :3]
+        if abs(r[0]) <= TOL_MU and np.all(np.abs(r[1:]) <= TOL_F):
+            return u
+        u[:3] += np.linalg.solve(J, -r)
+    return None
+
+
+def contact_onset(act: Actuator, cond: Condition, objects: Sequence[Object], p_max: float,
+                  *, n_nodes: int = N_NODES, tol: float = 1e-6) -> float | None:
+    """The pressure [Pa] at which the free actuator first touches one of ``objects`` on the way
+    to ``p_max``, or ``None`` if it does not: the free state's smallest node gap is followed in
+    steps and its first zero located by bisection to ``tol`` Pa."""
+    objects = tuple(objects)
+    kinds = tuple(o.kind for o in objects)
+    fn = contact_function(kinds, n_nodes)
+    op = _op(objects)
+    u = _zero_pressure_start(act, cond, len(objects), n_nodes)
+
+    def gap(p: float, start: np.ndarray) -> tuple[float, np.ndarray]:
+        sol = _free_newton(fn, start, param_vector(act, cond, p), op)
+        if sol is None:
+            raise ConvergenceError(f"the free state is lost near {p / 1e3:.5g} kPa")
+        return float(np.min(np.asarray(fn(sol, param_vector(act, cond, p), op)[3]))), sol
+
+    g0, u = gap(0.0, u)
+    if g0 <= 0:
+        raise UsageError("an object overlaps the actuator at zero pressure")
+    p, step = 0.0, 250.0
+    while p < p_max:
+        p_next = min(p + step, p_max)
+        g1, u1 = gap(p_next, u)
+        if g1 <= 0:
+            lo, hi, ulo = p, p_next, u
+            while hi - lo > tol:
+                mid = 0.5 * (lo + hi)
+                gm, um = gap(mid, ulo)
+                if gm > 0:
+                    lo, ulo = mid, um
+                else:
+                    hi = mid
+            return 0.5 * (lo + hi)
+        p, u = p_next, u1
+    return None
