@@ -9,8 +9,9 @@ ratios of times measured in this same run, so a noisy machine affects both sides
 * ``forward_warm_us``: one warm-started elliptic solve (one compiled CasADi call from Python,
   started from the state 0.1 kPa below).
 * ``forward_cold_ms``: a cold solve of the tip state, the PSO start (space-filling swarm, loose
-  tolerance, coarse quadrature) + IPOPT + a Newton polish (``paper_solver.cold_solve``);
-  ``_cold_pso_newton_ms`` (stderr) is the same start refined by Newton alone, for comparison.
+  tolerance, coarse quadrature) refined by one compiled Newton solve (``paper_solver.cold_solve``);
+  ``forward_cold_ipopt_ms``: the same start refined by IPOPT (the paper's path, ``refine="ipopt"``);
+  ``cold_wrong_root``: problems where the cold path lands off the loading path's state.
 * ``forward_error_mm``: worst tip error of those answers against a high-accuracy solution
   (scipy DOP853 shooting at rtol 1e-13).
 * ``pso_only_ms``, ``pso_only_error_mm``: the paper's PSO alone with its stopping rule (fitness
@@ -26,9 +27,17 @@ ratios of times measured in this same run, so a noisy machine affects both sides
   answered with a state more than ``WRONG_ROOT_MM`` from the reference tip (another
   equilibrium, or none); their times count all the same.
 * ``inverse_force_ms``: the pressure for a grip force (``usba_ctrl.tasks.inverse.inverse_force``) on a
-  plane whose pressure sweep is cached; ``_inverse_force_new_plane_ms`` (stderr) includes the sweep.
+  plane whose pressure sweep is cached; ``inverse_new_plane_ms`` on a plane seen for the first time.
+* ``api_solve_free_ms``, ``api_solve_contact_ms``, ``api_sweep_100_ms``: the public ``solve()`` on
+  new loads or a new plane, and ``solve_sweep`` over 100 pressures (see :func:`bench_api`);
+  ``api_first_solve_s``: import and first ``solve()`` in a new process; ``compile_s``: building
+  every compiled function into an empty cache.
+* ``identify_s``: the full fit (EI, EA) of the 70-row log of ``discover_s``.
+* ``demo_s``: ``usba-ctrl demo`` as a whole process (``--no-demo`` leaves it out).
 * ``batch_solves_per_s``: a grid of ≥ 10 000 conditions solved by one mapped CasADi call.
 * ``discover_s``: the discrepancy workflow on a 70-row synthetic paper-like log.
+* ``discover_two_effects_s``: the same on a paper-like log with two hidden effects (self-weight
+  and a compliant clamp, typical sizes), forward selection and backward check included.
 * ``cli_help_s``, ``cli_solve_s``: whole processes, ``usba-ctrl --help`` and ``usba-ctrl solve
   --pressure-kpa 10`` (interpreter start-up, imports, building the CasADi functions, the solve),
   medians of ``CLI_RUNS`` runs.
@@ -56,7 +65,7 @@ from scipy.optimize import fsolve
 from usba_ctrl.model.actuator import DEFAULT_ACTUATOR as ACT
 from usba_ctrl.model.elliptic import elliptic_params, warm_function, warm_solve
 from usba_ctrl.model.equilibrium import Condition
-from usba_ctrl.solvers.paper_solver import START_NODES, cold_solve, cold_start, pso_start
+from usba_ctrl.solvers.paper_solver import START_NODES, cold_solve, pso_start
 from usba_ctrl.solvers.solve import solve_condition
 
 WRONG_ROOT_MM = 1.0  # the paper's camera accuracy: an answer farther away is another state
@@ -120,8 +129,8 @@ def _tip_error_mm(x: float, y: float, ref: dict[str, float]) -> float:
 
 
 def bench_forward(repeats: int) -> dict[str, float]:
-    warm_t, cold_t, pso_t, shoot_t, cold_newton_t = [], [], [], [], []
-    err, pso_err, pso_wrong, shoot_fail = 0.0, 0.0, 0, 0
+    warm_t, cold_t, pso_t, shoot_t, cold_ipopt_t = [], [], [], [], []
+    err, pso_err, pso_wrong, shoot_fail, cold_wrong = 0.0, 0.0, 0, 0, 0
     pso_errs, shoot_errs = [], []
     for cond in PROBLEMS:
         ref = reference(cond)
@@ -141,9 +150,12 @@ def bench_forward(repeats: int) -> dict[str, float]:
         t, (sol, _, _) = _timed(lambda: cold_solve(ACT, cond), repeats)
         cold_t.append(t)
         err = max(err, _tip_error_mm(sol.out[2], sol.out[3], ref))
+        path = solve_condition(ACT, cond)  # the loading path's state: the cold path must find it
+        cold_wrong += math.hypot(sol.out[2] - path.tip_x, sol.out[3] - path.tip_y) * 1e3 > WRONG_ROOT_MM
 
-        t, _ = _timed(lambda: _pso_newton(cond), repeats)
-        cold_newton_t.append(t)
+        t, (sol_ip, _, _) = _timed(lambda: cold_solve(ACT, cond, refine="ipopt"), repeats)
+        cold_ipopt_t.append(t)
+        err = max(err, _tip_error_mm(sol_ip.out[2], sol_ip.out[3], ref))
 
         t, (res, br) = _timed(lambda: pso_start(ACT, cond, nodes=START_NODES), repeats)
         pso_t.append(t)
@@ -163,16 +175,20 @@ def bench_forward(repeats: int) -> dict[str, float]:
         shoot_errs.append(e)
         shoot_fail += e > WRONG_ROOT_MM
     cold = statistics.median(cold_t)
+    cold_ipopt = statistics.median(cold_ipopt_t)
     pso = statistics.median(pso_t)
     shoot = statistics.median(shoot_t)
     return {
         "forward_warm_us": statistics.median(warm_t) * 1e6,
         "forward_cold_ms": cold * 1e3,
+        "forward_cold_ipopt_ms": cold_ipopt * 1e3,
+        "cold_wrong_root": cold_wrong,
         "forward_error_mm": err,
         "pso_only_ms": pso * 1e3,
         "pso_only_error_mm": pso_err,
         "pso_only_wrong_root": pso_wrong,
         "speedup_vs_pso": pso / cold,
+        "speedup_vs_pso_ipopt": pso / cold_ipopt,
         "shooting_ms": shoot * 1e3,
         "shooting_wrong_root": shoot_fail,
         "speedup_vs_shooting": shoot / cold,
@@ -183,7 +199,6 @@ def bench_forward(repeats: int) -> dict[str, float]:
         "_pso_only_error_per_problem_mm": pso_errs,
         "_shooting_error_per_problem_mm": shoot_errs,
         "_pso_only_nodes": START_NODES,
-        "_cold_pso_newton_ms": statistics.median(cold_newton_t) * 1e3,
     }
 
 
@@ -213,15 +228,6 @@ def bench_cli(runs: int = CLI_RUNS) -> tuple[float, float]:
             times.append(time.perf_counter() - t)
         out.append(statistics.median(times))
     return out[0], out[1]
-
-
-def _pso_newton(cond: Condition):
-    """For comparison only: the same PSO start refined by one-call CasADi Newton, without IPOPT."""
-    res, branch = cold_start(ACT, cond)
-    sol = warm_solve(ACT, cond, res.x, branch)
-    if sol is None:
-        raise RuntimeError(f"PSO + Newton failed on {cond}")
-    return sol
 
 
 def bench_inverse(repeats: int) -> tuple[float, float]:
@@ -283,6 +289,93 @@ def bench_batch(n_p: int = 100, n_f: int = 101, jit: bool = True) -> tuple[float
     return ok / t, P.size, ok
 
 
+def bench_api(repeats: int) -> dict[str, float]:
+    """The public API as a user calls it, in this (warm) process.
+
+    ``api_solve_free_ms`` / ``api_solve_contact_ms``: ``solve()`` on conditions not seen before
+    (new loads or a new plane, so the loading path runs from zero); ``_api_solve_known_loads_ms``:
+    new pressures under loads already solved (the remembered path continues);
+    ``api_sweep_100_ms``: ``solve_sweep`` over 100 pressures.
+    """
+    from usba_ctrl.solvers.solve import clear_path_cache, solve, solve_sweep
+
+    rng = np.random.default_rng(11)
+    solve(10e3, load=0.49)
+    solve(10e3, contact_dy=0.04)
+    clear_path_cache()
+    free, contact, known = [], [], []
+    for _ in range(max(20, 4 * repeats)):
+        p, f = rng.uniform(4e3, 14e3), rng.uniform(0.1, 1.0)
+        t = time.perf_counter()
+        solve(p, load=f)
+        free.append(time.perf_counter() - t)
+        t = time.perf_counter()
+        solve(rng.uniform(4e3, 14e3), load=f)
+        known.append(time.perf_counter() - t)
+    for _ in range(max(10, 2 * repeats)):
+        t = time.perf_counter()
+        solve(rng.uniform(12e3, 16e3), contact_dy=rng.uniform(0.03, 0.08))
+        contact.append(time.perf_counter() - t)
+    conds = [Condition(p, W50) for p in np.linspace(0.14e3, 14e3, 100)]
+    sweep, _ = _timed(lambda: solve_sweep(ACT, conds), max(3, repeats))
+    return {"api_solve_free_ms": statistics.median(free) * 1e3, "api_solve_contact_ms": statistics.median(contact) * 1e3,
+            "_api_solve_known_loads_ms": statistics.median(known) * 1e3, "api_sweep_100_ms": sweep * 1e3}
+
+
+def _subprocess_seconds(code: str, runs: int, env: dict | None = None) -> float:
+    """Median of what ``code`` (run in a new interpreter) prints: its own elapsed seconds."""
+    times = []
+    for _ in range(runs):
+        res = subprocess.run([sys.executable, "-c", code], check=True, capture_output=True, text=True,
+                             env={**os.environ, **(env or {})})
+        times.append(float(res.stdout.strip().splitlines()[-1]))
+    return statistics.median(times)
+
+
+_FIRST_SOLVE = ("import time; t = time.perf_counter(); from usba_ctrl import solve; solve(10e3, load=0.49); "
+                "print(time.perf_counter() - t)")
+_COMPILE_ALL = ("import time; t = time.perf_counter(); from usba_ctrl.compiled import numeric; "
+                "from usba_ctrl.model.rod import rod_newton_function; "
+                "from usba_ctrl.solvers.sensitivity import param_names, sensitivity_columns_function; "
+                "[numeric(rod_newton_function, c) for c in (False, True)]; "
+                "[numeric(sensitivity_columns_function, c, ('ei', 'ea', 'pressure')) for c in (False, True)]; "
+                "[numeric(sensitivity_columns_function, c, param_names()) for c in (False, True)]; "
+                "print(time.perf_counter() - t)")
+
+
+def bench_startup() -> tuple[float, float]:
+    """``api_first_solve_s`` (import and the first ``solve()`` in a new process, warm cache) and
+    ``compile_s`` (every compiled function built into an empty cache)."""
+    import tempfile
+
+    first = _subprocess_seconds(_FIRST_SOLVE, 3)
+    with tempfile.TemporaryDirectory() as tmp:
+        compile_s = _subprocess_seconds(_COMPILE_ALL, 1, {"USBA_CTRL_CACHE_DIR": tmp})
+    return first, compile_s
+
+
+def bench_identify() -> float:
+    """The full fit (EI, EA) of the 70-row log of :func:`bench_discover`."""
+    from usba_ctrl.experiments.identify import fit
+    from usba_ctrl.experiments.synthetic import make_log
+
+    log = make_log(ACT.with_effect("self_weight", {"w": 1.5}), seed=3).experiment_log()
+    t = time.perf_counter()
+    fit(ACT, log)
+    return time.perf_counter() - t
+
+
+def bench_demo() -> float:
+    """``usba-ctrl demo`` as a whole process (warm cache), into a temporary folder."""
+    import tempfile
+
+    with tempfile.TemporaryDirectory() as tmp:
+        t = time.perf_counter()
+        subprocess.run(_cli() + ["demo", "--report", os.path.join(tmp, "demo"), "--log", os.path.join(tmp, "demo.rrd")],
+                       check=True, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, cwd=tmp)
+        return time.perf_counter() - t
+
+
 def bench_discover() -> float:
     from usba_ctrl.experiments.discover import discover
     from usba_ctrl.experiments.synthetic import make_log
@@ -293,30 +386,57 @@ def bench_discover() -> float:
     return time.perf_counter() - t
 
 
+def bench_discover_two_effects() -> tuple[float, int, list[str]]:
+    from usba_ctrl.experiments.discover import discover
+    from usba_ctrl.experiments.synthetic import effect_values, make_log
+
+    truth = ACT.with_effect("self_weight", effect_values("self_weight")).with_effect(
+        "base_compliance", effect_values("base_compliance"))
+    log = make_log(truth, seed=4).experiment_log()
+    t = time.perf_counter()
+    d = discover(ACT.without_effects(), log)
+    return time.perf_counter() - t, len(log.rows), list(d.effects)
+
+
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--json", action="store_true", help="print one JSON object with the results")
     ap.add_argument("--repeats", type=int, default=5, help="repeats per timing (median)")
+    ap.add_argument("--no-demo", action="store_true", help="leave out demo_s (the demo as a whole process)")
     args = ap.parse_args(argv)
     say = (lambda m: print(m, file=sys.stderr, flush=True))
     say("command line ...")
     cli_help, cli_solve = bench_cli()
     say("forward solves ...")
     res = bench_forward(args.repeats)
+    say("public API ...")
+    res.update(bench_api(args.repeats))
+    res["api_first_solve_s"], res["compile_s"] = bench_startup()
     say("inverse ...")
-    res["inverse_force_ms"], res["_inverse_force_new_plane_ms"] = bench_inverse(args.repeats)
+    res["inverse_force_ms"], res["inverse_new_plane_ms"] = bench_inverse(args.repeats)
+    say("identify ...")
+    res["identify_s"] = bench_identify()
     say("batch ...")
     rate, n, ok = bench_batch()
     res["batch_solves_per_s"] = rate
     res["_batch_conditions"], res["_batch_converged"] = n, ok
     say("discover ...")
     res["discover_s"] = bench_discover()
+    say("discover, two effects ...")
+    res["discover_two_effects_s"], res["_discover_two_effects_rows"], res["_discover_two_effects_named"] = \
+        bench_discover_two_effects()
     res["cli_help_s"], res["cli_solve_s"] = cli_help, cli_solve
+    if not args.no_demo:
+        say("demo ...")
+        res["demo_s"] = bench_demo()
     res["_machine"] = f"{platform.machine()}, {os.cpu_count()} cores, Python {platform.python_version()}"
-    keys = ["forward_warm_us", "forward_cold_ms", "forward_error_mm", "pso_only_ms", "pso_only_error_mm",
-            "pso_only_wrong_root", "speedup_vs_pso", "shooting_ms", "shooting_wrong_root", "speedup_vs_shooting",
-            "inverse_force_ms", "batch_solves_per_s", "discover_s", "cli_help_s", "cli_solve_s",
+    keys = ["forward_warm_us", "forward_cold_ms", "forward_cold_ipopt_ms", "cold_wrong_root", "forward_error_mm",
+            "pso_only_ms", "pso_only_error_mm", "pso_only_wrong_root", "speedup_vs_pso", "speedup_vs_pso_ipopt",
+            "shooting_ms", "shooting_wrong_root", "speedup_vs_shooting", "api_solve_free_ms", "api_solve_contact_ms",
+            "api_first_solve_s", "api_sweep_100_ms", "inverse_force_ms", "inverse_new_plane_ms", "batch_solves_per_s",
+            "identify_s", "discover_s", "discover_two_effects_s", "compile_s", "cli_help_s", "cli_solve_s", "demo_s",
             "problems", "forward_cold_per_problem_ms", "pso_only_per_problem_ms", "shooting_per_problem_ms"]
+    keys = [k for k in keys if k in res]
     if args.json:
         print(json.dumps({k: res[k] for k in keys}))
         say(json.dumps({k: v for k, v in res.items() if k.startswith("_")}))

@@ -56,8 +56,12 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                    help="rigid object touched anywhere on the body: disc:XC,YC,R or plane:X,Y,ANGLE_DEG "
                         "(mm, deg; repeatable; with it --contact-dy-mm D is plane:0,D,0); adds 'contacts'")
     p.add_argument("--cold", action="store_true",
-                   help="solve the elliptic form cold, with the paper's PSO start then IPOPT, instead of following "
-                        "the loading path (tip loads only; where several equilibria exist it may find another one)")
+                   help="solve the elliptic form cold, with the paper's PSO start then a refinement, instead of "
+                        "following the loading path (tip loads only; where several equilibria exist it may find "
+                        "another one)")
+    p.add_argument("--refine", choices=("newton", "ipopt"), default="newton",
+                   help="the cold solve's refinement: Newton, with IPOPT where it fails (default), or the paper's "
+                        "IPOPT")
     p.add_argument("--shape", action="store_true", help="include the neutral-axis curve (x_mm, y_mm) in the output")
     add_actuator_options(p)
     add_log_option(p, "solve")
@@ -96,11 +100,11 @@ def run(args: argparse.Namespace) -> int:
         return run_objects(args, act)
     cond = condition_from_args(args, args.pressure_kpa * 1e3, args.contact_dy_mm)
     if args.cold:
-        from ..solvers.paper_solver import solve_pso_ipopt
+        from ..solvers.paper_solver import solve_cold
         from ..solvers.solve import check_method
 
         check_method(act, cond, "elliptic")
-        eq = solve_pso_ipopt(act, cond)
+        eq = solve_cold(act, cond, refine=args.refine)
     else:
         eq = solve_condition(act, cond, method=args.method)
     path = log_path(args, "solve")

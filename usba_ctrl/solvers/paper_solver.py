@@ -21,7 +21,7 @@ from dataclasses import replace
 import casadi as ca
 import numpy as np
 
-from ..errors import ConvergenceError, NoSolutionError
+from ..errors import ConvergenceError, NoSolutionError, UsageError
 from ..model.actuator import Actuator
 from ..model.elliptic import (
     EllipticSolution,
@@ -30,6 +30,7 @@ from ..model.elliptic import (
     equilibrium_from_elliptic,
     newton_elliptic,
     symbolic_state,
+    warm_solve,
 )
 from ..model.elliptic_integrals import NODES
 from ..model.equilibrium import Condition, Equilibrium
@@ -162,12 +163,33 @@ def cold_start(act: Actuator, cond: Condition, *, seed: int = 0) -> tuple[PSORes
                      n_particles=START_PARTICLES, spread=True, nodes=START_NODES)
 
 
-def cold_solve(act: Actuator, cond: Condition, *, seed: int = 0) -> tuple[EllipticSolution, int, PSOResult]:
-    """The tip state from nothing: :func:`cold_start`, then IPOPT. Returns the root, its branch
-    (±1) and the swarm's result."""
+REFINERS = ("newton", "ipopt")
+
+
+def cold_solve(act: Actuator, cond: Condition, *, seed: int = 0, refine: str = "newton"
+               ) -> tuple[EllipticSolution, int, PSOResult]:
+    """The tip state from nothing: :func:`cold_start`, then the refinement. Returns the root, its
+    branch (±1) and the swarm's result.
+
+    ``refine="newton"`` (the default): the system is square, so one compiled Newton solve from the
+    swarm's best (:func:`usba_ctrl.model.elliptic.warm_solve`); IPOPT takes over where Newton fails
+    or leaves the admissible region (a contact reaction below zero). ``refine="ipopt"``: the
+    paper's path, IPOPT from the swarm's best, with the reaction bounded ``R ≥ 0``.
+    """
+    sol, branch, res, _ = _cold(act, cond, seed, refine)
+    return sol, branch, res
+
+
+def _cold(act: Actuator, cond: Condition, seed: int, refine: str) -> tuple[EllipticSolution, int, PSOResult, str]:
+    if refine not in REFINERS:
+        raise UsageError(f"unknown refinement {refine!r} (choose from {', '.join(REFINERS)})")
     res, branch = cold_start(act, cond, seed=seed)
+    if refine == "newton":
+        sol = warm_solve(act, cond, res.x, branch)
+        if sol is not None and (cond.contact_dy is None or sol.u[1] >= 0):
+            return sol, branch, res, "Newton"
     try:
-        return ipopt_refine(act, cond, tuple(res.x), branch), branch, res
+        return ipopt_refine(act, cond, tuple(res.x), branch), branch, res, "IPOPT"
     except ConvergenceError as exc:
         if res.converged:
             raise
@@ -176,12 +198,17 @@ def cold_solve(act: Actuator, cond: Condition, *, seed: int = 0) -> tuple[Ellipt
                               f"misses the equations by {res.fitness * 1e3:.3g} mm, and IPOPT stops with {status}") from None
 
 
-def solve_pso_ipopt(act: Actuator, cond: Condition, *, seed: int = 0) -> Equilibrium:
+def solve_cold(act: Actuator, cond: Condition, *, seed: int = 0, refine: str = "newton") -> Equilibrium:
     """Cold solve of the elliptic form (:func:`cold_solve`) and the equilibrium's shape."""
-    sol, branch, res = cold_solve(act, cond, seed=seed)
+    sol, branch, res, how = _cold(act, cond, seed, refine)
     eq = equilibrium_from_elliptic(act, cond, sol, branch, "type1")
     kappa = np.gradient(eq.theta, eq.s_ref)
     loaded = cond.load != 0 or eq.in_contact
-    note = f"cold start: PSO ({res.iterations} iterations, fitness {res.fitness:.2g}) then IPOPT"
+    note = f"cold start: PSO ({res.iterations} iterations, fitness {res.fitness:.2g}) then {how}"
     return replace(eq, shape_type=shape_type(kappa, loaded), method="elliptic", notes=(note,),
                    iterations=res.iterations + sol.iterations)
+
+
+def solve_pso_ipopt(act: Actuator, cond: Condition, *, seed: int = 0) -> Equilibrium:
+    """The paper's literal cold path: :func:`solve_cold` with IPOPT as the refinement."""
+    return solve_cold(act, cond, seed=seed, refine="ipopt")
