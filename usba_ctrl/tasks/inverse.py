@@ -50,10 +50,18 @@ import casadi as ca
 import numpy as np
 from scipy.optimize import brentq
 
+from ..compiled import numeric
 from ..errors import ConvergenceError, NoSolutionError, UsageError
 from ..model.actuator import Actuator
 from ..model.equilibrium import HANGING, Condition, Equilibrium
-from ..model.rod import N_PARAMS, PARAM_NAMES, moment_scale, param_vector, rod_function
+from ..model.rod import (
+    N_PARAMS,
+    PARAM_NAMES,
+    moment_scale,
+    param_vector,
+    rod_function,
+    rod_tangent_function,
+)
 from ..solvers.continuation import (
     TOL_MU,
     TOL_Y,
@@ -145,10 +153,19 @@ def branch_function(contact: bool) -> ca.Function:
 
     ``r`` is the equilibrium residual (``[μ_tip]``, or ``[μ_tip, y_tip − Δy]`` in contact),
     ``out`` the rod outputs ``[μ_tip, x_tip, y_tip, θ_tip, length, θ_base]``; the pressure entry
-    of ``c`` is ignored (it is ``v[0]``).
+    of ``c`` is ignored (it is ``v[0]``). The derivatives are the rod's forward sensitivities
+    (:func:`usba_ctrl.model.rod.rod_tangent_function`), so the function compiles to a small loop.
     """
-    v, c, dy, out, r = _symbols(contact)
-    return ca.Function("inverse_branch", [v, c, dy], [r, ca.jacobian(r, v), out, ca.jacobian(out, v)])
+    nv = 3 if contact else 2
+    v, c, dy = ca.MX.sym("v", nv), ca.MX.sym("c", N_PARAMS), ca.MX.sym("dy")
+    cc = ca.vertcat(c[:_IP], v[0], c[_IP + 1:])
+    out, d = rod_tangent_function(contact, (_IP,))(v[1:], cc)  # columns [u, P]
+    dout = ca.horzcat(d[:, nv - 1], d[:, : nv - 1])
+    if contact:
+        r, dr = ca.vertcat(out[0], out[2] - dy), ca.vertcat(dout[0, :], dout[2, :])
+    else:
+        r, dr = out[0], dout[0, :]
+    return ca.Function("inverse_branch", [v, c, dy], [r, dr, out, dout])
 
 
 def _symbols(contact: bool):
@@ -277,7 +294,7 @@ class Branch:
 
 
 def _eval(mode: str, v: np.ndarray, c: np.ndarray, dy: float):
-    r, J, out, Jout = branch_function(mode == "contact")(v, c, dy)
+    r, J, out, Jout = numeric(branch_function, mode == "contact")(v, c, dy)
     return (np.asarray(r).ravel(), np.asarray(J), np.asarray(out).ravel(), np.asarray(Jout))
 
 
