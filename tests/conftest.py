@@ -28,9 +28,13 @@ def _compiled_functions(tmp_path_factory: pytest.TempPathFactory) -> None:
     os.environ.setdefault("USBA_CTRL_CACHE_DIR", str(tmp_path_factory.mktemp("jit")))
     from usba_ctrl.compiled import numeric
     from usba_ctrl.model.rod import rod_newton_function
+    from usba_ctrl.solvers.sensitivity import sensitivity_columns_function
+    from usba_ctrl.tasks.inverse import branch_function
 
     for contact in (False, True):
         numeric(rod_newton_function, contact)
+        numeric(branch_function, contact)
+        numeric(sensitivity_columns_function, contact, ("ei", "ea", "pressure"))
 
 
 @pytest.fixture(autouse=True)
