@@ -283,7 +283,8 @@ class FitResult:
     residuals : every residual, by row and kind
     actuator : the fitted actuator
     predictions : the fitted model at every row of the log, at the logged pressures
-    free_effect : the effect whose parameters were free, or ``None``
+    free_effect : the (first) effect whose parameters were free, or ``None``
+    free_effects : every effect whose parameters were free, in order
     success, message : whether the optimiser converged, and its message
     settled : whether the effective-variance reweighting settled (the last pass moved the estimate
         less than 0.05 σ); if not, the best pass is reported and the fit has not converged
@@ -324,6 +325,7 @@ class FitResult:
     whitened: np.ndarray = field(default_factory=lambda: np.zeros(0))
     whitened_jacobian: np.ndarray = field(default_factory=lambda: np.zeros((0, 0)))
     blocks: tuple[tuple[str, int, float], ...] = ()
+    free_effects: tuple[str, ...] = ()
 
     @property
     def converged(self) -> bool:
@@ -342,8 +344,12 @@ class FitResult:
 
     @property
     def effect_params(self) -> dict[str, float]:
-        """The free effect's fitted parameters (SI, by symbol); empty without one."""
+        """The free effects' fitted parameters (SI, by symbol); empty without one."""
         return {n: self.values[n] for n in self.names[2:]}
+
+    def params_of(self, effect: str) -> dict[str, float]:
+        """One free effect's fitted parameters (SI, by symbol)."""
+        return {p.symbol: self.values[p.symbol] for p in get_effect(effect).params}
 
     def correlations(self) -> dict[tuple[str, str], float]:
         """Pairwise correlations ``{(a, b): r}`` for ``a`` before ``b`` in ``names``."""
@@ -378,10 +384,20 @@ class _Param:
         return self.coord(self.lower), self.coord(self.upper)
 
 
-def _params(free_effect: str | None) -> list[_Param]:
+def _effect_names(free_effect: str | Sequence[str] | None) -> tuple[str, ...]:
+    """The free effects as a tuple: ``None`` → none, a name → one, a sequence → those, each known."""
+    names = () if free_effect is None else (free_effect,) if isinstance(free_effect, str) else tuple(free_effect)
+    for name in names:
+        get_effect(name)
+    if len(set(names)) != len(names):
+        raise UsageError(f"an effect is freed twice: {', '.join(names)}")
+    return names
+
+
+def _params(free_effect: str | Sequence[str] | None) -> list[_Param]:
     out = [_Param("ei", True, 1.0, 1e-5, 10.0), _Param("ea", True, 1.0, 1e-1, 1e6)]
-    if free_effect is not None:
-        for p in get_effect(free_effect).params:
+    for name in _effect_names(free_effect):
+        for p in get_effect(name).params:
             out.append(_Param(p.symbol, p.log_scaled, p.scale, p.lower, p.upper))
     return out
 
@@ -480,8 +496,8 @@ class _Model:
     def actuator(self, t: np.ndarray) -> Actuator:
         v = {p.name: p.value(float(x)) for p, x in zip(self.params, t)}
         act = replace(self.act, ei=v["ei"], ea=v["ea"])
-        if self.free_effect is not None:
-            act = act.with_effect(self.free_effect, {p.name: v[p.name] for p in self.params[2:]})
+        for name in _effect_names(self.free_effect):
+            act = act.with_effect(name, {p.symbol: v[p.symbol] for p in get_effect(name).params})
         return act
 
     def evaluate(self, t: np.ndarray) -> list[tuple[np.ndarray, np.ndarray, np.ndarray] | None]:
@@ -604,7 +620,7 @@ def _covariance(J: np.ndarray) -> tuple[np.ndarray, list[int]]:
 def fit(
     act: Actuator,
     log: ExperimentLog,
-    free_effect: str | None = None,
+    free_effect: str | Sequence[str] | None = None,
     *,
     sigmas: Sigmas = Sigmas(),
     start: dict[str, float] | None = None,
@@ -620,7 +636,8 @@ def fit(
     act : geometry, the starting EI/EA, and effects held fixed (an effect named ``free_effect`` is
         freed, starting from its value in ``act``)
     log : the experiment log; every measured cell of every row is a residual
-    free_effect : an effect name from :data:`usba_ctrl.model.effects.REGISTRY` whose parameters are also
+    free_effect : an effect name from :data:`usba_ctrl.model.effects.REGISTRY` (or a sequence of them)
+        whose parameters are also
         fitted, or ``None``
     sigmas : sensor noise and gauge half-width
     start : starting values (SI, by name: ``"ei"``, ``"ea"``, effect symbols) overriding ``act``;
@@ -640,8 +657,9 @@ def fit(
     """
     t0 = time.perf_counter()
     say = progress or (lambda msg: None)
-    if free_effect is not None:
-        get_effect(free_effect)
+    free_effect = _effect_names(free_effect) or None
+    if free_effect is not None and len(free_effect) == 1:
+        free_effect = free_effect[0]
     params = _params(free_effect)
     t, bounds = _start_coordinates(act, log, free_effect, params, start, start_from_paper)
     rows = _fit_rows(log, sigmas)
@@ -659,7 +677,56 @@ def fit(
     return replace(result, nfev=model.nfev, elapsed=elapsed)
 
 
-def _start_coordinates(act: Actuator, log: ExperimentLog, free_effect: str | None, params: list[_Param],
+def linearised_gains(act: Actuator, log: ExperimentLog, free_effects: Sequence[str], candidates: Sequence[str],
+                     values: dict[str, float], *, sigmas: Sigmas = Sigmas()) -> dict[str, float]:
+    """The χ² each candidate effect would remove, to first order, from the model ``values`` (a screen).
+
+    The model is ``act`` with EI, EA and ``free_effects`` at ``values`` (SI, by name), every
+    candidate at its neutral start (:attr:`EffectParam.start`, inside the bounds). One evaluation of
+    the whitened residual ``r`` and Jacobian ``J`` there (effective-variance weights taken at that
+    point) gives, per candidate, ``min ‖r + J_cur δ‖² − min ‖r + J_{cur+c} δ‖²`` over steps ``δ`` that
+    keep every parameter inside its bounds (a one-sided test where the effect is off at a bound).
+    The projection depends only on the direction of a candidate's columns, not on its scale.
+    Rows without a solution at that point are left out.
+    """
+    free_effects, candidates = tuple(free_effects), tuple(c for c in candidates if c not in free_effects)
+    every = free_effects + candidates
+    params = _params(every or None)
+    rows = _fit_rows(log, sigmas)
+    model = _Model(act, log, rows, params, every or None, sigmas.gauge)
+    init = dict(values)
+    for name in candidates:
+        for p in get_effect(name).params:
+            init[p.symbol] = p.start
+    lo, hi = np.array([p.bounds() for p in params]).T
+    t = np.array([p.coord(min(max(init[p.name], p.lower), p.upper)) for p in params])
+    t = np.clip(t, lo + 1e-9 * (hi - lo), hi - 1e-9 * (hi - lo))
+    evals = model.evaluate(t)
+    keep = [i for i, ev in enumerate(evals) if ev is not None]
+    if not keep:
+        return {c: math.nan for c in candidates}
+    rows = [rows[i] for i in keep]
+    evals = [evals[i] for i in keep]
+    spread = model.gauge_spread(t) if _GAUGE_NODES else None
+    spread = [spread[i] for i in keep] if spread is not None else None
+    r, J = _whitened(rows, evals, _weights(rows, evals, spread), len(params))
+    n_cur = 2 + sum(len(get_effect(e).params) for e in free_effects)
+
+    def best(cols: list[int]) -> float:
+        sol = optimize.lsq_linear(J[:, cols], -r, bounds=(lo[cols] - t[cols], hi[cols] - t[cols]), method="bvls")
+        e = r + J[:, cols] @ sol.x
+        return float(e @ e)
+
+    current = best(list(range(n_cur)))
+    out, k = {}, n_cur
+    for name in candidates:
+        n = len(get_effect(name).params)
+        out[name] = max(current - best(list(range(n_cur)) + list(range(k, k + n))), 0.0)
+        k += n
+    return out
+
+
+def _start_coordinates(act: Actuator, log: ExperimentLog, free_effect: str | Sequence[str] | None, params: list[_Param],
                        start: dict[str, float] | None, start_from_paper: bool
                        ) -> tuple[np.ndarray, tuple[np.ndarray, np.ndarray]]:
     """The fit's starting point in scaled coordinates (inside the bounds) and those bounds."""
@@ -668,9 +735,9 @@ def _start_coordinates(act: Actuator, log: ExperimentLog, free_effect: str | Non
         kfit, efit = paper_estimate(act, log)
         if kfit.slope > 0 and efit.slope > 0:
             init.update(ei=act.a_in * act.e0 / kfit.slope, ea=act.a_in / efit.slope)
-    if free_effect is not None:
-        given = act.effects.get(free_effect, {})
-        for p in get_effect(free_effect).params:
+    for name in _effect_names(free_effect):
+        given = act.effects.get(name, {})
+        for p in get_effect(name).params:
             init[p.symbol] = given.get(p.symbol, p.start)
     for k, v in (start or {}).items():
         if k not in init:
@@ -809,7 +876,8 @@ def _result_at(model: "_Model", rows: list[_FitRow], best: _Pass, bounds, log: E
         ci95={n: (values[n] - z * s, values[n] + z * s) for n, s in zip(names, map(float, sd))},
         covariance=cov, correlation=corr, chi2=chi2, dof=dof, reduced_chi2=red, p_value=p_value,
         inflation=inflation, neg2_log_likelihood=chi2 + logdet, n_data=n_data, n_rows=len(rows),
-        residuals=tuple(residuals), actuator=fitted, predictions=preds, free_effect=model.free_effect,
+        residuals=tuple(residuals), actuator=fitted, predictions=preds,
+        free_effect=(_effect_names(model.free_effect) or (None,))[0], free_effects=_effect_names(model.free_effect),
         success=best.success, message=best.message, settled=best.settled, nfev=model.nfev, n_outer=best.n_outer,
         elapsed=0.0,
         sigmas=sigmas, notes=tuple(notes), whitened=r, whitened_jacobian=J, blocks=blocks,
@@ -910,12 +978,13 @@ def _errors_block(log: ExperimentLog, preds: Sequence[RowPrediction]) -> list[st
 _PUBLIC = {"ei": ("EI", 1.0, "N·m²"), "ea": ("EA", 1.0, "N")}
 
 
-def _public_name(name: str, free_effect: str | None) -> tuple[str, float, str]:
+def _public_name(name: str, free_effect: str | Sequence[str] | None) -> tuple[str, float, str]:
     if name in _PUBLIC:
         return _PUBLIC[name]
-    for p in get_effect(free_effect).params:
-        if p.symbol == name:
-            return p.key, 1 / p.to_si, p.unit
+    for effect in _effect_names(free_effect):
+        for p in get_effect(effect).params:
+            if p.symbol == name:
+                return p.key, 1 / p.to_si, p.unit
     return name, 1.0, ""
 
 
@@ -925,7 +994,7 @@ def fit_report(result: FitResult, log: ExperimentLog | None = None) -> str:
     lines = [
         "[[Fit Statistics]]",
         "    method             = full (rod model, least squares, effective variance)",
-        f"    free effect        = {r.free_effect or 'none'}",
+        f"    free effect        = {', '.join(r.free_effects) or r.free_effect or 'none'}",
         f"    rows / residuals   = {r.n_rows} / {r.n_data}",
         f"    parameters         = {len(r.names)}",
         f"    degrees of freedom = {r.dof}",
@@ -938,7 +1007,7 @@ def fit_report(result: FitResult, log: ExperimentLog | None = None) -> str:
         "[[Variables]]",
     ]
     for n in r.names:
-        label, f, unit = _public_name(n, r.free_effect)
+        label, f, unit = _public_name(n, r.free_effects or r.free_effect)
         v, s = r.values[n] * f, r.stderr[n] * abs(f)
         lo, hi = sorted((r.ci95[n][0] * f, r.ci95[n][1] * f))
         rel = f" ({100 * s / abs(v):.2f}%)" if v else ""
@@ -947,7 +1016,7 @@ def fit_report(result: FitResult, log: ExperimentLog | None = None) -> str:
     if corr:
         lines.append("[[Correlations]]")
         for (a, b), c in sorted(corr.items(), key=lambda kv: -abs(kv[1])):
-            lines.append(f"    C({_public_name(a, r.free_effect)[0]}, {_public_name(b, r.free_effect)[0]}) = {c:+.4f}")
+            lines.append(f"    C({_public_name(a, r.free_effects or r.free_effect)[0]}, {_public_name(b, r.free_effects or r.free_effect)[0]}) = {c:+.4f}")
     lines.append("[[Residuals]] (rms of normalized residuals, by kind)")
     for kind in KINDS:
         a = r.residual_array(kind)
@@ -984,4 +1053,4 @@ def paper_report(result: PaperResult, log: ExperimentLog | None = None) -> str:
 
 
 __all__ = ["KINDS", "Sigmas", "gauge_moments", "LinearFit", "PaperResult", "paper_rows", "paper_estimate",
-           "identify_paper", "Residual", "FitResult", "fit", "Evaluation", "evaluate", "error_figures", "sweep_errors", "fit_report", "paper_report"]
+           "identify_paper", "Residual", "FitResult", "fit", "linearised_gains", "Evaluation", "evaluate", "error_figures", "sweep_errors", "fit_report", "paper_report"]
