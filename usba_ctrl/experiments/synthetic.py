@@ -55,6 +55,9 @@ class SweepPlan:
     contact_dy_mm : the contact plane (contact sweeps)
     measured : the measured columns; ``None`` picks the paper's: tip, length and bend angle on a
         zero-load horizontal sweep, the tip on other free sweeps, force and contact angle in contact
+    ei_factor : the truth's EI is multiplied by this on this sweep's rows: physics no effect of the
+        registry holds (e.g. a stiffness that differs on the way down, with ``pressures_kpa``
+        falling in a sweep of its own that continues the rising one)
     """
 
     name: str
@@ -65,12 +68,15 @@ class SweepPlan:
     gravity_dir_deg: float | None = None
     contact_dy_mm: float | None = None
     measured: tuple[str, ...] | None = None
+    ei_factor: float = 1.0
 
     def __post_init__(self) -> None:
         if self.test not in ("free", "contact"):
             raise ValueError(f"sweep {self.name!r}: test must be free or contact, got {self.test!r}")
         if (self.test == "contact") != (self.contact_dy_mm is not None):
             raise ValueError(f"sweep {self.name!r}: a contact sweep needs contact_dy_mm, a free sweep has none")
+        if not (math.isfinite(self.ei_factor) and self.ei_factor > 0):
+            raise ValueError(f"sweep {self.name!r}: ei_factor must be positive, got {self.ei_factor!r}")
         if any(p < 0 for p in self.pressures_kpa):
             raise ValueError(f"sweep {self.name!r}: negative pressure")
         for c in self.measured or ():
@@ -130,6 +136,21 @@ def paper_plan(
         plan.append(SweepPlan(f"contact_{d:g}mm", "contact", _steps(0.0, contact_max_kpa, step_kpa),
                               gravity_dir_deg=-90.0, contact_dy_mm=d))
     return tuple(plan)
+
+
+def up_down_plan(plan: Sequence[SweepPlan], down_ei_factor: float, tests: tuple[str, ...] = ("free",)) -> tuple[SweepPlan, ...]:
+    """Each sweep of ``plan`` whose test is in ``tests`` goes up, then back down through the same set
+    points (the top one not repeated), with the truth's EI times ``down_ei_factor`` on the way down.
+
+    In the log the way down continues the same sweep (same test, load, plane), rows in file order.
+    """
+    out: list[SweepPlan] = []
+    for sw in plan:
+        out.append(sw)
+        if sw.test in tests and len(sw.pressures_kpa) > 1:
+            down = tuple(reversed(sw.pressures_kpa[:-1]))
+            out.append(replace(sw, name=f"{sw.name}_down", pressures_kpa=down, ei_factor=down_ei_factor))
+    return tuple(out)
 
 
 PAPER_PLAN: tuple[SweepPlan, ...] = paper_plan()
@@ -238,7 +259,8 @@ def make_log(
     for sweep in plan:
         logged = np.asarray(sweep.pressures_kpa, dtype=float)
         true = np.maximum(logged + rng.uniform(-h_kpa, h_kpa, logged.size), 0.0) if h_kpa > 0 else logged.copy()
-        results = solve_sweep(actuator_truth, [sweep.condition(p * 1e3) for p in true])
+        truth_here = actuator_truth if sweep.ei_factor == 1.0 else replace(actuator_truth, ei=actuator_truth.ei * sweep.ei_factor)
+        results = solve_sweep(truth_here, [sweep.condition(p * 1e3) for p in true])
         for p_log, p_true, res in zip(logged, true, results):
             if isinstance(res, (NoSolutionError, ConvergenceError)):
                 skipped.append({"sweep": sweep.name, "pressure_kpa_logged": float(p_log),
@@ -285,6 +307,25 @@ def make_log(
     return SyntheticLog(tuple(rows), truth, actuator_truth)
 
 
+def with_outliers(synth: SyntheticLog, n: int, seed: int = 0, size_mm: float = 25.0) -> SyntheticLog:
+    """A copy of ``synth`` with ``n`` gross outliers: ``n`` free rows with a measured tip (chosen by
+    ``seed``) get their ``tip_y_mm`` moved by ``±size_mm`` (random sign): a mis-tracked marker.
+
+    ``truth["outliers"]`` lists them as ``{"row", "line", "columns"}`` (``line``: the CSV line, the
+    header being line 1).
+    """
+    rng = np.random.default_rng(seed)
+    eligible = [i for i, r in enumerate(synth.rows) if r["test"] == "free" and r.get("tip_y_mm") is not None]
+    if n > len(eligible):
+        raise ValueError(f"only {len(eligible)} free rows with a measured tip, asked for {n} outliers")
+    picked = sorted(int(i) for i in rng.choice(eligible, size=n, replace=False))
+    rows = [dict(r) for r in synth.rows]
+    for i in picked:
+        rows[i]["tip_y_mm"] = float(rows[i]["tip_y_mm"] + rng.choice([-1.0, 1.0]) * size_mm)
+    truth = {**synth.truth, "outliers": [{"row": i, "line": i + 2, "columns": ["tip_y_mm"]} for i in picked]}
+    return SyntheticLog(tuple(rows), truth, synth.actuator)
+
+
 def effect_values(name: str, strength: float = 1.0) -> dict[str, float]:
     """SI values of effect ``name`` at ``strength`` × its typical size (1: realistic, 0.5: half).
 
@@ -322,5 +363,5 @@ def random_actuator(
     return act
 
 
-__all__ = ["SweepPlan", "paper_plan", "PAPER_PLAN", "Noise", "PAPER_NOISE", "NO_NOISE", "SyntheticLog",
+__all__ = ["SweepPlan", "paper_plan", "up_down_plan", "with_outliers", "PAPER_PLAN", "Noise", "PAPER_NOISE", "NO_NOISE", "SyntheticLog",
            "make_log", "effect_values", "random_actuator"]
