@@ -19,7 +19,8 @@ from .common import (
     progress,
 )
 
-HELP = "find where model and log disagree, name the missing effect, add it and show the gap shrink"
+HELP = ("find where model and log disagree, name the missing effects (or say the log is unexplained), "
+        "add them and show the gap shrink")
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
@@ -72,6 +73,15 @@ def run(args: argparse.Namespace) -> int:
 
         # the folder is built aside and replaces the old report whole only once complete
         with atomic_directory(report_dir) as tmp:
+            step_figures: dict[int, str] = {}
+            outlier_rows = [o.row for o in d.outliers]
+            for k, step in enumerate(d.steps, 1):
+                if step.after is step.before:
+                    continue
+                what = f"step {k}: {'add' if step.action == 'add' else 'remove'} {step.effect}"
+                name = f"step_{k}_residuals.png"
+                plots.save_figure(plots.step_residuals_figure(step.before, step.after, what, outlier_rows), tmp / name)
+                step_figures[k] = name
             for name, fig in (("residuals.png", plots.residuals_figure(d, log)),
                               ("tip_paths.png", plots.tip_paths_figure(log, [("base", d.predictions_before),
                                                                              ("augmented", d.predictions_after)]))):
@@ -79,8 +89,11 @@ def run(args: argparse.Namespace) -> int:
                     plots.save_figure(fig, tmp / name)
                     written.append(name)
             out = relocate(args.out, report_dir, tmp) if args.out else tmp / "actuator_augmented.toml"
-            save_actuator(d.augmented, out, comment=f"identified by usba-ctrl discover from {args.log}; effect: {d.effect}")
-            write_text_atomic(tmp / "discover.md", discovery_report(d, log, written))
+            effects = ", ".join(d.effects) or "none"
+            mark = ("; verdict: unexplained: this model does NOT explain the log within the noise (see discover.md)"
+                    if d.verdict == "unexplained" else f"; verdict: {d.verdict}")
+            save_actuator(d.augmented, out, comment=f"identified by usba-ctrl discover from {args.log}; effects: {effects}{mark}")
+            write_text_atomic(tmp / "discover.md", discovery_report(d, log, written, step_figures))
     path = log_path(args, "discover")
     if path is not None:
         from ..output.recording import log_predictions
@@ -94,7 +107,11 @@ def run(args: argparse.Namespace) -> int:
         return 0
     print(d.reason)
     print()
-    print(f"effect: {d.effect}  " + ("  ".join(f"{k} = {v:.4g}" for k, v in (d.chosen.params_public.items() if d.chosen else []))))
+    print(f"verdict: {d.verdict}")
+    for e in d.effects or ("none",):
+        print(f"effect: {e}  " + ("  ".join(f"{k} = {v:.4g}" for k, v in d.params_public(e).items()) if d.effects else ""))
+    for o in d.outliers:
+        print(f"outlier: line {o.line} ({', '.join(o.columns)})")
     print(f"EI {d.augmented.ei:.5g} N·m², EA {d.augmented.ea:.5g} N")
     print(f"mean tip error   {d.tip_before.text(1e3, '.3f', 'mm')} -> {d.tip_after.text(1e3, '.3f', 'mm')}")
     if d.force_before.rows or d.force_before.left_out:

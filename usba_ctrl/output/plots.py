@@ -10,7 +10,8 @@ touches no matplotlib cache.
 - :func:`identification_figure`, :func:`endpoints_figure`, :func:`contact_figure` — the figures
   ``identify --plot`` writes; :func:`save_figure` writes one atomically.
 - :func:`residuals_figure`, :func:`tip_paths_figure` — what ``discover`` shows: residuals against
-  pressure per sweep before and after, and tip paths measured, base and augmented.
+  pressure per sweep before and after, and tip paths measured, base and augmented;
+  :func:`step_residuals_figure` — the residuals before and after one selection step.
 """
 
 from __future__ import annotations
@@ -28,6 +29,7 @@ if TYPE_CHECKING:  # pragma: no cover
     from matplotlib.figure import Figure
 
     from ..experiments.discover import Discovery
+    from ..experiments.identify import FitResult
     from ..experiments.logs import ExperimentLog
     from ..experiments.predict import RowPrediction
 
@@ -152,7 +154,9 @@ def contact_figure(log: "ExperimentLog", preds: Sequence["RowPrediction"]) -> "F
 def residuals_figure(d: "Discovery", log: "ExperimentLog") -> "Figure":
     """Normalized residuals (measured − model, in effective σ) against pressure per sweep, base vs augmented."""
     sweeps = [s.label for s in log.sweeps()]
-    fits = [("base model", d.base)] + ([(f"with {d.effect}", d.chosen.fit)] if d.chosen else [])
+    final = getattr(d, "final", None) or (d.chosen.fit if d.chosen else None)
+    effects = ", ".join(getattr(d, "effects", ()) or ((d.effect,) if d.chosen else ()))
+    fits = [("base model", d.base)] + ([(f"with {effects}", final)] if final is not None and effects else [])
     fig, axes = new_figure(len(fits), 1, size=(6.0 * len(fits), 4.5))
     for ax, (title, fit) in zip(axes, fits):
         for k, label in enumerate(sweeps):
@@ -163,6 +167,26 @@ def residuals_figure(d: "Discovery", log: "ExperimentLog") -> "Figure":
         ax.axhspan(-2, 2, color="0.85", zorder=0, label="±2σ (noise)")
         finish_axes(ax, "pressure [kPa]", "residual / effective σ", f"{title}: χ² = {fit.chi2:.4g} on {fit.dof} dof",
                      legend_size="x-small")
+    return fig
+
+
+def step_residuals_figure(before: "FitResult", after: "FitResult", title: str,
+                          outlier_rows: Sequence[int] = ()) -> "Figure":
+    """Normalized residuals against pressure per sweep before and after one selection step (two panels)."""
+    fig, axes = new_figure(2, 1, size=(12.0, 4.5))
+    sweeps = list(dict.fromkeys(r.sweep for r in (*before.residuals, *after.residuals)))
+    for ax, (label, fit) in zip(axes, (("before", before), ("after", after))):
+        for k, sweep in enumerate(sweeps):
+            res = [r for r in fit.residuals if r.sweep == sweep]
+            if res:
+                ax.plot([r.pressure / 1e3 for r in res], [r.normalized for r in res], "o", ms=3.5,
+                        color=f"C{k % 10}", label=sweep)
+        ax.axhspan(-2, 2, color="0.85", zorder=0, label="±2σ (noise)")
+        finish_axes(ax, "pressure [kPa]", "residual / effective σ",
+                    f"{title}, {label}: χ² = {fit.chi2:.4g} on {fit.dof} dof", legend_size="x-small")
+    if outlier_rows:
+        axes[0].text(0.01, 0.01, f"{len(outlier_rows)} outlier rows left out", transform=axes[0].transAxes,
+                     fontsize="x-small")
     return fig
 
 
