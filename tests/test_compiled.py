@@ -156,7 +156,7 @@ def test_solve_compiled_and_virtual_machine_agree(effects, cond, monkeypatch, tm
         monkeypatch.setenv("USBA_CTRL_JIT", jit_on)
         monkeypatch.setattr(jit, "_loaded", {})
         eq = solve(cond["pressure"], actuator=act, **{k: v for k, v in cond.items() if k != "pressure"})
-        results[jit_on] = np.array([eq.tip_x, eq.tip_y, eq.tip_angle, eq.length, eq.force or 0.0])
+        results[jit_on] = np.concatenate([[eq.tip_x, eq.tip_y, eq.tip_angle, eq.length, eq.force or 0.0], eq.x, eq.y])
     np.testing.assert_allclose(results["1"], results["0"], rtol=1e-10, atol=1e-13)
 
 

@@ -105,11 +105,21 @@ def rod_function(n_steps: int = N_STEPS) -> ca.Function:
 
 @functools.lru_cache(maxsize=None)
 def rod_curve_function(n_steps: int = N_STEPS) -> ca.Function:
-    """``rod_curve(z, c) → (n_steps+1) × 5`` nodes ``[θ, x, y, μ, s]`` from base to tip."""
-    z = ca.SX.sym("z", 2)
-    c = ca.SX.sym("c", N_PARAMS)
-    _, curve, (mp, ei, taper, l0) = _integrate(z, c, n_steps, keep_curve=True)
-    nodes = ca.horzcat(*curve).T
+    """``rod_curve(z, c) → (n_steps+1) × 6`` nodes ``[θ, x, y, μ, s, κ]`` from base to tip.
+
+    The steps are a CasADi ``mapaccum`` of one RK4 step (the arithmetic of :func:`rod_function`),
+    so the function compiles to a small loop (:func:`usba_ctrl.compiled.numeric`).
+    """
+    z_s, c_s = ca.SX.sym("z", 2), ca.SX.sym("c", N_PARAMS)
+    k_s, st0_s, h_s = _step_terms(c_s, z_s, n_steps)
+    setup = ca.Function("rod_curve_setup", [z_s, c_s], [k_s, st0_s, h_s])
+    st, S, h, k = ca.SX.sym("st", 5), ca.SX.sym("S"), ca.SX.sym("h"), ca.SX.sym("k", K_SIZE)
+    step = ca.Function("rod_curve_step", [st, S, h, k], [_rk4_step()(S, h, st, k)])
+    z, c = ca.MX.sym("z", 2), ca.MX.sym("c", N_PARAMS)
+    k, st0, h = setup(z, c)
+    states = step.mapaccum(n_steps)(st0, ca.DM(np.arange(n_steps)).T * h, h, k)
+    nodes = ca.horzcat(st0, states).T
+    mp, ei, l0, taper = k[1], k[2], k[4], k[9]
     s_ref = ca.DM(np.linspace(0.0, 1.0, n_steps + 1)) * l0
     kappa = (mp + nodes[:, 3]) / (ei * (1 - taper * s_ref / l0))
     return ca.Function("rod_curve", [z, c], [ca.horzcat(nodes, kappa)], ["z", "c"], ["nodes"])

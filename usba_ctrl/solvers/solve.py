@@ -20,6 +20,7 @@ from typing import Sequence
 
 import numpy as np
 
+from ..compiled import numeric
 from ..errors import ConvergenceError, NoSolutionError, UsageError
 from ..model.actuator import DEFAULT_ACTUATOR, Actuator
 from ..model.elliptic import dead_tip_force
@@ -203,7 +204,7 @@ def equilibrium_from_state(act: Actuator, cond: Condition, state: PathState) -> 
     """The :class:`Equilibrium` (with its shape) of a converged rod state."""
     u = (state.u[0], state.u[1] if state.mode == "contact" else 0.0)
     c = param_vector(act, cond, cond.pressure)
-    nodes = np.asarray(rod_curve_function()(np.array(u), c))
+    nodes = numeric(rod_curve_function)(np.array(u), c)
     theta, x, y, mu, s_def, kappa = nodes.T
     s_ref = np.linspace(0.0, act.l0, nodes.shape[0])
     reaction = u[1]
