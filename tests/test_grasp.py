@@ -208,3 +208,18 @@ def test_cli_solve_with_object_prints_contacts(capsys):
     assert c["kind"] == "tip" and set(c) >= {"s_mm", "x_mm", "y_mm", "normal_force_n", "tangential_force_n"}
     assert c["normal_force_n"] == pytest.approx(ref.force, rel=1e-6)
     assert c["y_mm"] == pytest.approx(100.0, abs=1e-9)
+
+
+@pytest.mark.slow
+def test_tip_contact_on_a_disc_does_not_depend_on_the_steps_asked_for():
+    """Semismooth Newton from a 250 Pa-old state once landed on another branch (a tip force of
+    1.09 N against 0.07 N followed in 20 Pa steps): the path must not jump."""
+    from usba_ctrl.contact.body import contact_path
+
+    disc = (Disc(0.25, 0.35, 0.075),)
+    coarse = contact_path(ACT, Condition(8.5e3), disc, pressures=[8.25e3, 8.5e3])
+    fine = contact_path(ACT, Condition(8.5e3), disc, pressures=list(np.arange(8.2e3, 8.5e3, 20.0)) + [8.5e3])
+    assert coarse[-1].force == pytest.approx(fine[-1].force, rel=1e-9)
+    assert coarse[-1].tip_angle == pytest.approx(fine[-1].tip_angle, rel=1e-9)
+    forces = [e.force or 0.0 for e in fine]
+    assert max(np.diff(forces)) < 5 * (forces[-1] - forces[-2]) + 1e-12  # no step in the force

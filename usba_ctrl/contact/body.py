@@ -44,7 +44,7 @@ TOL_MU = 1e-13  # N·m, tip moment
 TOL_F = 1e-12  # N, tip force balance and complementarity
 MAX_STEP = 1000.0  # Pa
 MIN_STEP = 1.0  # Pa
-MAX_TURN = 0.6  # rad: a step that turns the tip more than this is refined
+MAX_CORRECTION = 0.05  # rad: a step whose solution turns the tip this far from the prediction is refined
 _CLASSES = {"disc": Disc, "plane": HalfPlane}
 
 
@@ -239,7 +239,13 @@ def _q(act: Actuator, cond: Condition) -> tuple[float, float]:
 
 def newton(kinds: tuple[str, ...], n_nodes: int, u0: np.ndarray, c: np.ndarray,
            op: np.ndarray) -> tuple[np.ndarray, int, float] | None:
-    """Semismooth Newton with a backtracking line search on ``max |r|``; ``None`` if it fails."""
+    """Semismooth Newton: full steps first (an active-set change may raise ``|r|`` on the way),
+    then, if that fails, with a backtracking line search on ``max |r|``; ``None`` if both fail."""
+    return _newton(kinds, n_nodes, u0, c, op, False) or _newton(kinds, n_nodes, u0, c, op, True)
+
+
+def _newton(kinds: tuple[str, ...], n_nodes: int, u0: np.ndarray, c: np.ndarray,
+            op: np.ndarray, line_search: bool) -> tuple[np.ndarray, int, float] | None:
     fn = contact_function(kinds, n_nodes)
     res = residual_function(kinds, n_nodes)
     u = np.array(u0, dtype=float)
@@ -260,13 +266,14 @@ def newton(kinds: tuple[str, ...], n_nodes: int, u0: np.ndarray, c: np.ndarray,
         if du is None:
             return None
         t = 1.0
-        for _ in range(8):
+        for _ in range(8 if line_search else 0):
             rn = np.asarray(res(u + t * du, c, op)).ravel()
             if merit < 1e4 or (np.all(np.isfinite(rn)) and np.max(np.abs(rn) / scale) < merit * (1 - 1e-4 * t)):
                 break
             t /= 2
         else:
-            return None
+            if line_search:
+                return None
         u = u + t * du
         r, J, _, _ = fn(u, c, op)
         r = np.asarray(r).ravel()
@@ -379,11 +386,8 @@ def contact_path(act: Actuator, cond: Condition, objects: tuple[Object, ...], *,
                 # one change of the contact set per step: contacts are followed node by node
                 if len(_active(sol[0]) ^ _active(u)) > 1:
                     sol = None
-            if sol is not None:
-                tip_now = float(np.asarray(fn(u, param_vector(act, cond, p), op)[2])[-1, 0])
-                tip_next = float(np.asarray(fn(sol[0], c, op)[2])[-1, 0])
-                if abs(tip_next - tip_now) > MAX_TURN:
-                    sol = None
+            if sol is not None and step > MIN_STEP and not _near(fn, guess, sol[0], c, op):
+                sol = None  # Newton went far from the prediction: perhaps another branch; refine
             if sol is None:
                 if step <= MIN_STEP:
                     raise ConvergenceError(f"the contact state is lost near {p / 1e3:.5g} kPa (no converged state "
@@ -397,6 +401,15 @@ def contact_path(act: Actuator, cond: Condition, objects: tuple[Object, ...], *,
         out.append(_result(act, replace_pressure(cond, target), objects, fn, u, c=param_vector(act, cond, target),
                            op=op, iterations=its, residual=res))
     return out
+
+
+def _near(fn: ca.Function, guess: np.ndarray, u: np.ndarray, c: np.ndarray, op: np.ndarray) -> bool:
+    """Whether the solution ``u`` stays near the prediction ``guess``: the tip angle within
+    :data:`MAX_CORRECTION` and the base moment within 5 % (a guard against landing on another
+    branch, which a semismooth Newton step can do)."""
+    th_g = float(np.asarray(fn(guess, c, op)[2])[-1, 0])
+    th_u = float(np.asarray(fn(u, c, op)[2])[-1, 0])
+    return abs(th_u - th_g) <= MAX_CORRECTION and abs(u[0] - guess[0]) <= 0.05 * abs(guess[0]) + 1e-3
 
 
 def replace_pressure(cond: Condition, pressure: float) -> Condition:
