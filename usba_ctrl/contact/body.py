@@ -297,6 +297,8 @@ def _newton_step(J: np.ndarray, r: np.ndarray) -> np.ndarray | None:
     Those rows give ``Δλ_j = −r_j`` directly; only the core and the contact rows are solved.
     """
     n = r.size
+    if not np.all(np.isfinite(J)):
+        return None
     eye_rows = np.zeros(n, dtype=bool)
     idx = np.arange(3, n)
     eye_rows[3:] = (J[idx, idx] == 1.0) & (np.count_nonzero(J[3:], axis=1) == 1)
