@@ -57,44 +57,57 @@ def _c(act: Actuator, cond: Condition, pressure: float, load_scale: float = 1.0)
 
 
 def newton(mode: str, u0, c: np.ndarray) -> PathState | None:
-    """Newton on the rod residual from ``u0``; ``None`` if it does not converge."""
+    """Newton on the rod residual from ``u0``; ``None`` if it does not converge.
+
+    One or two unknowns: the arithmetic is on Python floats (a 2×2 solve by Cramer's rule), which
+    here costs less than numpy's per-call overhead.
+    """
     fn = numeric(rod_newton_function, mode == "contact")
     cc = c if mode == "contact" else c[: fn.size1_in(1)]
-    u = np.array(u0, dtype=float)
-    scale = np.array([TOL_MU, TOL_Y][: u.size])
+    u = [float(v) for v in u0]
+    scale = (TOL_MU, TOL_Y)[: len(u)]
     norms: list[float] = []
     for it in range(MAX_NEWTON):
         r, J, out = fn(u, cc)
-        r = np.asarray(r).ravel()
-        J = np.asarray(J)
-        if not np.all(np.isfinite(r)) or not np.all(np.isfinite(J)):
+        rl, jl = r.ravel().tolist(), J.ravel().tolist()
+        if not all(map(math.isfinite, rl)) or not all(map(math.isfinite, jl)):
             return None
-        if np.all(np.abs(r) <= scale):
-            return _state(mode, c, u, J, out, it, r)
-        norms.append(float(np.max(np.abs(r) / scale)))
+        ratio = max(abs(a) / s for a, s in zip(rl, scale))
+        if ratio <= 1.0:
+            return _state(mode, c, u, J, out, it, rl)
+        norms.append(ratio)
         if it >= 5 and norms[-1] > 0.1 * norms[-4]:
             return None  # not converging: let the caller shorten the step
-        try:
-            du = np.linalg.solve(J, -r)
-        except np.linalg.LinAlgError:
+        du = _newton_step(jl, rl)
+        if du is None:
             return None
         lim = 0.5 * (abs(u[0]) + 0.05)
         if abs(du[0]) > lim:
-            du = du * (lim / abs(du[0]))
-        u = u + du
-        if it > 2 and np.all(np.abs(du) <= 1e-15 * (1 + np.abs(u))):
+            du = [d * (lim / abs(du[0])) for d in du]
+        u = [a + d for a, d in zip(u, du)]
+        if it > 2 and all(abs(d) <= 1e-15 * (1 + abs(a)) for a, d in zip(u, du)):
             r, J, out = fn(u, cc)
-            r = np.asarray(r).ravel()
-            J = np.asarray(J)
-            if np.all(np.abs(r) <= 100 * scale):
-                return _state(mode, c, u, J, out, it, r)
+            rl = r.ravel().tolist()
+            if all(abs(a) <= 100 * s for a, s in zip(rl, scale)):
+                return _state(mode, c, u, J, out, it, rl)
     return None
 
 
+def _newton_step(jac: list[float], r: list[float]) -> list[float] | None:
+    """``−J⁻¹ r`` for the 1×1 or 2×2 row-major Jacobian ``jac``; ``None`` if it is singular."""
+    if len(r) == 1:
+        return None if jac[0] == 0.0 else [-r[0] / jac[0]]
+    a, b, c, d = jac
+    det = a * d - b * c
+    if det == 0.0 or not math.isfinite(det):
+        return None
+    return [-(d * r[0] - b * r[1]) / det, -(a * r[1] - c * r[0]) / det]
+
+
 def _state(mode, c, u, J, out, it, r) -> PathState:
-    out = tuple(float(v) for v in np.asarray(out).ravel())
-    jac = float(J[0, 0]) if mode == "free" else float(np.linalg.det(J))
-    return PathState(mode, float(c[5]), tuple(float(v) for v in u), out, jac, it, float(np.max(np.abs(r))))
+    out = tuple(np.asarray(out).ravel().tolist())
+    jac = float(J[0, 0]) if mode == "free" else float(J[0, 0] * J[1, 1] - J[0, 1] * J[1, 0])
+    return PathState(mode, float(c[5]), tuple(float(v) for v in u), out, jac, it, max(abs(v) for v in r))
 
 
 def apply_loads(act: Actuator, cond: Condition) -> PathState:
