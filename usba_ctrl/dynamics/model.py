@@ -49,6 +49,8 @@ DEFAULT_CONTACT_K = 2e4
 """Penalty stiffness [N/m]: 1 N presses the tip 0.05 mm into the plane."""
 DEFAULT_CONTACT_C = 20.0
 """Penalty damping [N·s/m]."""
+CONTACT_NEAR = 2e-3
+"""Distance [m] from the plane within which the integrator's W matrix carries the penalty's stiffness."""
 DRAG_EPS = 1e-4
 """Velocity [m/s] that smooths ``|v|`` at rest in the drag law (``√(v² + ε²)``)."""
 
@@ -80,6 +82,9 @@ class DynamicModel:
     forces: ca.Function = field(repr=False)
     energy: ca.Function = field(repr=False)
     outputs: ca.Function = field(repr=False)
+    jac_w: ca.Function = field(repr=False)
+    """The Jacobian the fixed-step integrator uses: exact, except that the contact penalty's
+    stiffness is in it wherever the tip is within :data:`CONTACT_NEAR` of the plane."""
 
     @property
     def nx(self) -> int:
@@ -164,7 +169,7 @@ def build_model(n: int = DEFAULT_N, delay: float = 0.0, pade_order: int = 3) -> 
     # lumped masses and loads per node 1 … n
     rho_w, dia = dp["water_density"], dp["outer_diameter"]
     qx, qy = terms.q
-    acc, net = [], []
+    acc, net, acc_w = [], [], []
     for j in range(1, n + 1):
         trib = h if j < n else h / 2
         tang = edges[j - 1] + edges[j] if j < n else edges[j - 1]
@@ -180,12 +185,19 @@ def build_model(n: int = DEFAULT_N, delay: float = 0.0, pade_order: int = 3) -> 
             pen = nodes[n][1] - dp["contact_dy"]
             push = ca.fmax(0, dp["contact_k"] * pen + dp["contact_c"] * vel[n][1])
             reaction = dp["contact_on"] * ca.if_else(pen > 0, push, 0)
+            # for the integrator's W matrix only: the penalty's stiffness wherever the tip is near the plane
+            near = dp["contact_on"] * ca.if_else(pen > -CONTACT_NEAR, dp["contact_k"] * pen + dp["contact_c"] * vel[n][1], 0)
+            f_w = f + ca.vertcat(ftx, fty - near)
             f = f + ca.vertcat(ftx, fty - reaction)
         m = dp["mass_per_length"] * trib
         ma = dp["added_mass_per_length"] * trib
         fn = ca.dot(f, nrm)
         acc.append((f - ma / (m + ma) * fn * nrm) / m)
         net.append(f)
+        if j == n:
+            acc_w.append((f_w - ma / (m + ma) * ca.dot(f_w, nrm) * nrm) / m)
+        else:
+            acc_w.append(acc[-1])
     accel = ca.vertcat(*acc)
 
     zdot = ca.mtimes(ca.DM(A), z) + ca.mtimes(ca.DM(B), u) if k else ca.SX(0, 1)
@@ -194,6 +206,8 @@ def build_model(n: int = DEFAULT_N, delay: float = 0.0, pade_order: int = 3) -> 
     x = ca.vertcat(r, v, z, P)
     xdot = ca.vertcat(v, accel, zdot, pdot)
     f_fun = ca.Function("usba_dyn", [x, u, p], [xdot], ["x", "u", "p"], ["xdot"])
+    xdot_w = ca.vertcat(v, ca.vertcat(*acc_w), zdot, pdot)
+    jac_w = ca.Function("usba_dyn_jac_w", [x, u, p], [ca.jacobian(xdot_w, x)], ["x", "u", "p"], ["J"])
 
     # net nodal forces (zero at an equilibrium) and the reaction
     forces = ca.Function("usba_forces", [x, u, p], [ca.vertcat(*net), reaction], ["x", "u", "p"], ["f", "R"])
@@ -228,7 +242,7 @@ def build_model(n: int = DEFAULT_N, delay: float = 0.0, pade_order: int = 3) -> 
     tip_angle = theta_n + (h / 2) * (1 + eps[-1]) * mp / (ei0 * (1 - taper))
     outputs = ca.Function("usba_outputs", [x, u, p], [ca.vertcat(tip[0], tip[1], tip_angle, reaction, P)],
                           ["x", "u", "p"], ["y"])
-    return DynamicModel(n, k, (A, B, C, D), f_fun, forces, energy, outputs)
+    return DynamicModel(n, k, (A, B, C, D), f_fun, forces, energy, outputs, jac_w)
 
 
 OUTPUT_NAMES = ("tip_x", "tip_y", "tip_angle", "force", "pressure")

@@ -7,7 +7,10 @@
   compiled with ``mapaccum`` into one function over many steps. Kelvin–Voigt damping on the
   short segments makes the model stiff (eigenvalues to ~7·10⁴ 1/s at the defaults), which rules
   out explicit schemes at a useful step; ROS2 costs one Jacobian, one sparse LU pair and two
-  right-hand sides per step, no Newton iteration.
+  right-hand sides per step, no Newton iteration. ROS2 keeps its order with any matrix in place
+  of the Jacobian (a W-method); the one used carries the contact penalty's stiffness whenever the
+  tip is near the plane (``DynamicModel.jac_w``), else a step that enters contact treats the
+  penalty explicitly and the tip chatters on the plane.
 """
 
 from __future__ import annotations
@@ -55,8 +58,7 @@ def _jacobian_function(model: DynamicModel) -> ca.Function:
     x = ca.SX.sym("x", model.nx)
     u = ca.SX.sym("u")
     p = ca.SX.sym("p", model.np)
-    f = model.f(x, u, p)
-    return ca.Function("usba_dyn_jac", [x, u, p], [f, ca.jacobian(f, x)])
+    return ca.Function("usba_dyn_jac", [x, u, p], [model.f(x, u, p), model.jac_w(x, u, p)])
 
 
 @functools.lru_cache(maxsize=None)
