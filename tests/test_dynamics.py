@@ -203,3 +203,20 @@ def test_fit_recovers_damping_and_drag_within_their_intervals():
         assert lo <= value <= hi, (name, fit.intervals)
         assert hi - lo < 0.2 * value  # an informative interval, not a vacuous one
     assert fit.rms_m == pytest.approx(3e-4, rel=0.1)
+
+
+@pytest.mark.slow
+def test_fixed_step_contact_settles_on_the_static_force():
+    """A free tip stepped onto the plane (ROS2, 5 ms): the force at rest is the static model's, not a chatter."""
+    from usba_ctrl.dynamics.identify import rest_state
+
+    n = 16
+    model = build_model(n)
+    cond = Condition(8e3, 0.0, HANGING, 0.04)
+    p = dynamic_param_vector(ACT, cond, overrides={"damping": 0.3})
+    x0 = rest_state(model, ACT, p, 0.5e3)
+    X = simulate(model, x0, np.full(2000, cond.pressure), p, 5e-3)
+    force = [float(np.asarray(model.outputs(x, 0.0, p))[3, 0]) for x in X[-200:]]
+    eq = solve_condition(ACT, cond)
+    assert np.ptp(force) < 1e-3 * eq.force  # at rest on the plane
+    assert np.mean(force) == pytest.approx(eq.force, rel=5e-3)  # N = 16 discretisation
