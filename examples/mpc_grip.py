@@ -196,6 +196,12 @@ def main(argv=None) -> int:
         summary["tasks"][name] = {"mpc": entry["mpc_worst"], "pi": entry["pi_worst"], "per_plant": {
             "mpc": entry["mpc"], "pi": entry["pi"]}, "reduced_model": entry["reduced_model"]}
         summary["tasks"][name]["figure"] = _figure(name, series, out, s)
+        w = entry["mpc_worst"]
+        summary["tasks"][name]["acceptance"] = {
+            "steady_state_within_2pct": abs(w["steady_state_error_pct"]) <= 2.0,
+            "limit_overshoot_within_1pct": w["limit_overshoot_pct"] <= 1.0 if name == "grip_force" else None,
+            "solve_ms_max_within_10": w["solve_ms_max"] <= 10.0,
+        }
     summary["dynamics_realtime_factor"] = realtime_factor(act)
     if args.log:
         write_recording(Path(args.log), series)
@@ -203,7 +209,8 @@ def main(argv=None) -> int:
     summary["runtime_s"] = time.perf_counter() - t_start
     json.dump(summary, sys.stdout, indent=2)
     sys.stdout.write("\n")
-    return 0
+    passed = all(v is not False for t in summary["tasks"].values() for v in t["acceptance"].values())
+    return 0 if passed else 1
 
 
 def _worst(items):
