@@ -166,6 +166,9 @@ def test_a_candidate_whose_fit_raises_is_reported(weight_case, monkeypatch):
     truth, log = weight_case
 
     _fit_patched(monkeypatch, lambda name, r: r, {"base_compliance": RuntimeError("injected | failure")})
+    # the first-order screen would not refit base_compliance on this log: make both worth a refit
+    monkeypatch.setattr(discover_module, "linearised_gains", lambda act, log, effects, cands, values, **kw:
+                        {c: 1e6 for c in cands})
     d = discover(START, log, candidates=("self_weight", "base_compliance"))
     assert d.effect == "self_weight", d.reason
     assert d.failed == {"base_compliance": "injected | failure"}
@@ -261,8 +264,12 @@ def test_exactly_the_hidden_effects_are_named(case):
     j = discovery_json(d)
     assert [e["effect"] for e in j["effects"]] == list(d.effects)
     added = [s for s in j["steps"] if s["action"] == "add" and s["effect"]]
-    assert [s["effect"] for s in added] == list(d.effects)
+    removed = [s["effect"] for s in j["steps"] if s["action"] == "remove"]
+    assert [s["effect"] for s in added if s["effect"] not in removed] == list(d.effects)
     assert all(s["evidence"]["delta_bic"] >= 10 and s["evidence"]["lrt_p"] < 1e-3 for s in added)
+    # each named effect stays clearly significant given the others (the backward check)
+    assert {c.effect for c in d.named} == set(d.effects)
+    assert all(c.delta_bic >= 10 and c.lrt_p < 1e-3 and c.fit is d.final for c in d.named)
     assert j["error_after_rows"] == sum(1 for r in log.rows if r.test == "free" and r.has_tip)
     if case == "buoyant":
         assert j["effects"][0]["params"]["w_n_per_m"] < 0

@@ -229,6 +229,7 @@ class Discovery:
     outliers: tuple[Outlier, ...] = ()
     misfit: dict[str, object] = field(default_factory=dict)
     final_breakdown: tuple[SweepBreakdown, ...] = ()
+    named: tuple[Candidate, ...] = ()
 
     @property
     def explains(self) -> bool:
@@ -237,8 +238,10 @@ class Discovery:
 
     @property
     def chosen(self) -> Candidate | None:
-        """The first named effect's candidate (its step-one refit), or ``None``."""
-        return next((c for c in self.candidates if c.effect == self.effect), None)
+        """The first named effect's evidence in the final model (``named``: the final fit against the
+        same model without it), or ``None``."""
+        return next((c for c in self.named if c.effect == self.effect),
+                    next((c for c in self.candidates if c.effect == self.effect), None))
 
     def params_public(self, effect: str) -> dict[str, float]:
         """A named effect's parameters in the final model, public keys."""
@@ -538,6 +541,8 @@ class _Selector:
                               {}, (), {}, weakest))
             self.say(f"discover: removed {weakest.effect} (no longer significant: ΔBIC {weakest.delta_bic:.4g})")
             current, effects, cur_cv = without, others, _cv(without, self.cv)
+        self.named = tuple(_evidence(e, current, self.fits[key], self.cv) for e in effects
+                           if (key := frozenset(x for x in effects if x != e)) in self.fits)
         return current, effects, steps
 
 
@@ -747,7 +752,8 @@ def discover(act: Actuator, log: ExperimentLog, *, sigmas: Sigmas = Sigmas(),
             base = fit(act, work, None, sigmas=sigmas, start=_start(base_all, ()))
         else:
             base = base_all
-        final, effects, steps = _Selector(act, work, base, pool, sigmas, cross_validation, say).run()
+        selector = _Selector(act, work, base, pool, sigmas, cross_validation, say)
+        final, effects, steps = selector.run()
         scored = evaluate(final.actuator, log, sigmas)
         again = find_outliers(scored.residuals, log) if scored.residuals else outliers
         if tuple(o.row for o in again) == key:
@@ -779,7 +785,7 @@ def discover(act: Actuator, log: ExperimentLog, *, sigmas: Sigmas = Sigmas(),
         force_error_after=fa.value, predictions_before=tuple(before), predictions_after=tuple(after),
         tip_before=tb, tip_after=ta, force_before=fb, force_after=fa, elapsed=0.0, notes=tuple(notes),
         failed=dict(first_failed), verdict=verdict, effects=effects, final=final, steps=tuple(steps),
-        outliers=outliers, misfit=misfit, final_breakdown=final_parts,
+        outliers=outliers, misfit=misfit, final_breakdown=final_parts, named=selector.named,
     )
     return replace(d, reason=_reason(d), elapsed=time.perf_counter() - t0)
 
