@@ -4,7 +4,8 @@ Two tasks, each run on two plants that differ from the controllers' nominal mode
 drag ×1.5, and EI ×1.2 with drag ×0.5), behind the same pressure loop (τ, 0.1 s transport delay):
 
 - ``grip_force``: the tip rests on a plane at Δy = 40 mm (pressure where it just touches); the
-  force steps 0 → 1.0 N with a fragile-object limit of 1.05 N.
+  force reference rises 0 → 1.0 N along a 3 s cosine ramp (``--force-ramp-s``; 0 is a step),
+  with a fragile-object limit of 1.05 N. Both controllers get the same reference.
 - ``tip_tracking``: a free tip follows a smooth ramp of its height 50 → 150 mm over 3 s, then holds.
 
 The MPC (``usba_ctrl.control.mpc``) predicts with the reduced model derived from the dynamic model
@@ -53,6 +54,8 @@ def parse_args(argv):
     p.add_argument("--force-limit-n", type=float, default=1.05)
     p.add_argument("--contact-dy-mm", type=float, default=40.0)
     p.add_argument("--rate-kpa-s", type=float, default=40.0, help="pressure-rate limit [kPa/s]")
+    p.add_argument("--force-ramp-s", type=float, default=3.0,
+                   help="the force reference rises to the target along a cosine ramp of this length (0: a step)")
     p.add_argument("--duration-s", type=float, default=8.0)
     p.add_argument("--plants", type=int, default=2, help="how many of the two plant corners to run")
     return p.parse_args(argv)
@@ -91,7 +94,8 @@ def run(controller, plant, reference, steps):
     return {"time": t, "output": y, "command": u, "reference": np.array([reference(tt) for tt in t])}
 
 
-def metrics(res, start, target, limit, p_max, rate, t_step_end, solve_ms=None):
+def metrics(res, start, target, limit, p_max, rate, t_step_end, solve_ms=None, limit_is_constraint=True):
+    """Figures of one run; ``limit`` is the force limit (a constraint) or, for tracking, the final target."""
     t, y, u = res["time"], res["output"], res["command"]
     tail = t >= t[-1] - 0.5
     final = float(np.mean(y[tail]))
@@ -107,7 +111,7 @@ def metrics(res, start, target, limit, p_max, rate, t_step_end, solve_ms=None):
         "tracking_rms_error_pct": 100.0 * float(np.sqrt(np.mean((y - res["reference"]) ** 2))) / abs(target - start),
         "max_rate_kpa_s": float(np.max(np.abs(du))) * 1e-3,
         "constraints_violated": bool(np.any(u < -1e-9) or np.any(u > p_max + 1e-6)
-                                     or np.any(np.abs(du) > rate * (1 + 1e-6)) or over > 1.0),
+                                     or np.any(np.abs(du) > rate * (1 + 1e-6)) or (limit_is_constraint and over > 1.0)),
     }
     if solve_ms is not None:
         out["solve_ms_median"] = float(np.median(solve_ms))
@@ -120,6 +124,11 @@ def metrics(res, start, target, limit, p_max, rate, t_step_end, solve_ms=None):
 def task_setups(act, args):
     grip = uc.GripForce(contact_dy=args.contact_dy_mm * 1e-3, gravity_dir=None)
     p_touch = float(grip.feedforward(act, 0.0).pressure)
+    ramp_f = args.force_ramp_s
+
+    def force_ref(t):
+        s = min(max(t / ramp_f, 0.0), 1.0) if ramp_f > 0 else 1.0
+        return args.force_n * 0.5 * (1 - math.cos(math.pi * s))
     tip = uc.TipHeight(load=0.0, gravity_dir=None)
     y0, y1, ramp = 0.05, 0.15, 3.0
 
@@ -130,7 +139,7 @@ def task_setups(act, args):
     p_y0 = float(tip.feedforward(act, y0).pressure)
     return {
         "grip_force": dict(task=grip, start=0.0, target=args.force_n, limit=args.force_limit_n, start_pressure=p_touch,
-                           reference=lambda t: args.force_n, t_step_end=0.0),
+                           reference=force_ref, t_step_end=ramp_f),
         "tip_tracking": dict(task=tip, start=y0, target=y1, limit=y1, start_pressure=p_y0, reference=tip_ref,
                              t_step_end=ramp),
     }
@@ -172,7 +181,7 @@ def main(argv=None) -> int:
 
             res_m = run(mpc_ctrl, plant, s["reference"], steps)
             entry["mpc"].append(metrics(res_m, s["start"], s["target"], s["limit"], p_max, rate, s["t_step_end"],
-                                        mpc.solve_ms))
+                                        mpc.solve_ms, name == "grip_force"))
             entry["mpc"][-1]["solver_failures"] = mpc.failures
             # PI (feed-forward + PI on r − y, closed_loop_grip's loop), discrete at 100 Hz
             plant = Plant(plant_act, task, args.delay_s, s["start_pressure"], corner["drag"])
@@ -189,7 +198,8 @@ def main(argv=None) -> int:
                 return float(np.clip(u, 0.0, p_max))
 
             res_p = run(pi_ctrl, plant, s["reference"], steps)
-            entry["pi"].append(metrics(res_p, s["start"], s["target"], s["limit"], p_max, rate, s["t_step_end"]))
+            entry["pi"].append(metrics(res_p, s["start"], s["target"], s["limit"], p_max, rate, s["t_step_end"],
+                                       None, name == "grip_force"))
             series[f"{name}/plant{k_plant}"] = {"mpc": res_m, "pi": res_p}
         entry["mpc_worst"] = _worst(entry["mpc"])
         entry["pi_worst"] = _worst(entry["pi"])
