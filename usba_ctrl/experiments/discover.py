@@ -687,7 +687,7 @@ def _where_text(m: dict[str, object]) -> str:
         parts.append(f"Most of it in {name} (χ² = {c['chi2']:.4g} on {c['n']}; {c['direction']} by "
                      f"{abs(c['mean_residual']):.3g} {c['unit']} on average).")
     ways = m["pressure_change"]
-    if "falling" in ways and "rising" in ways:
+    if "falling" in ways and "rising" in ways and "misfit_on" not in (m.get("way_up_reference") or {}):
         worst = max(ways, key=lambda w: ways[w]["chi2"] / max(ways[w]["n"], 1))
         parts.append(f"Rows of {worst} pressure carry {100 * ways[worst]['share_of_chi2']:.0f} % of the χ² "
                      f"(χ²/n {ways[worst]['chi2'] / ways[worst]['n']:.3g} against "
@@ -870,8 +870,13 @@ def _reason(d: Discovery) -> str:
                          f"it is no longer clearly significant (ΔBIC = {e.delta_bic:.4g}, p = {e.lrt_p:.2g}).")
     named = ", ".join(d.effects) or "none"
     if d.verdict == "unexplained":
-        lines.append(f"Verdict: unexplained. Named: {named}, but the augmented model does not fit within the noise. "
-                     + str(d.misfit.get("where", "")))
+        last = next((s for s in reversed(d.steps) if s.action == "add" and s.effect is None), None)
+        best = last.candidates[0] if last is not None and last.candidates else None
+        tried = (f" The best remaining candidate, {best.effect}, reached ΔBIC = {best.delta_bic:.4g} with a tip error of "
+                 f"{_mm(best.tip)}{'' if best.converged else ' (not converged)'}, short of what the criteria need or of "
+                 "the noise." if best is not None else " No remaining candidate was worth a refit.")
+        lines.append(f"Verdict: unexplained. Named: {named}, but the augmented model does not fit within the noise."
+                     f"{tried} " + str(d.misfit.get("where", "")))
     else:
         lines.append(f"Verdict: {d.verdict}. Named: {named}. " + str(d.misfit.get("where", "")))
     return "\n".join(lines)
