@@ -116,8 +116,10 @@ def metrics(res, start, target, limit, p_max, rate, t_step_end, solve_ms=None, l
     if solve_ms is not None:
         out["solve_ms_median"] = float(np.median(solve_ms))
         out["solve_ms_max"] = float(np.max(solve_ms))
+        out["solve_ms_max_at_s"] = float(np.argmax(solve_ms) * CONTROL_DT)
+        out["solves_over_10ms"] = int(np.sum(np.asarray(solve_ms) > 10.0))
     else:
-        out["solve_ms_median"] = out["solve_ms_max"] = None
+        out["solve_ms_median"] = out["solve_ms_max"] = out["solve_ms_max_at_s"] = out["solves_over_10ms"] = None
     return out
 
 
@@ -168,8 +170,10 @@ def main(argv=None) -> int:
         for k_plant, corner in enumerate(PLANTS[:args.plants]):
             plant_act = replace(act, ei=act.ei * corner["ei"])
             # MPC
+            # the observer trusts the measurement more on the free tip (its mode rings for tens of seconds)
             mpc = MPC(red, p_max=p_max, rate=rate, output_max=s["limit"] if name == "grip_force" else None,
-                      dt=CONTROL_DT, solver=args.solver, output_scale=abs(s["target"] - s["start"]) or 1.0)
+                      dt=CONTROL_DT, solver=args.solver, output_scale=abs(s["target"] - s["start"]) or 1.0,
+                      measurement_noise=0.3 if name == "grip_force" else 0.05)
             plant = Plant(plant_act, task, args.delay_s, s["start_pressure"], corner["drag"])
             mpc.reset(s["start_pressure"], plant.measure())
             H = mpc.horizon

@@ -81,6 +81,7 @@ def test_warm_start_cuts_the_iterations():
     model = _toy_model()
     mpc = MPC(model, p_max=30e3, rate=40e3, output_max=1.05)
     mpc.reset(2e3, 0.0)
+    mpc._warm = None  # a cold start: the primal guess is the held command, no multipliers
     mpc.control(0.0, 1.0)
     cold = mpc._solver.stats()["iter_count"]
     warm = []

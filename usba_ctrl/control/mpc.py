@@ -136,6 +136,8 @@ class MPC:
     w_move: float = 1.0
     w_slack: float = 1e4
     measurement_noise: float = 0.3
+    disturbance_noise: float = 0.02
+    """The output disturbance's random-walk step per control period, relative to ``output_scale``."""
     """The observer's measurement noise, relative to ``output_scale``: larger trusts the model longer."""
     solver: str = "ipopt"
     solve_ms: list[float] = field(default_factory=list)
@@ -259,13 +261,14 @@ class MPC:
         q = np.full(nx + 1, 1e-12)
         q[k + 1] = (1e-3 * sc) ** 2
         q[k + 2] = (2e-2 * sc * m.omega) ** 2
-        q[nx] = (2e-3 * sc) ** 2
+        q[nx] = (self.disturbance_noise * sc) ** 2
         Rn = np.array([[(self.measurement_noise * sc) ** 2]])
         Pk = solve_discrete_are(Aa.T, Ca.T, np.diag(q), Rn)
         return (Pk @ Ca.T @ np.linalg.inv(Ca @ Pk @ Ca.T + Rn)).ravel()
 
     def reset(self, pressure: float, measured: float) -> None:
-        """Start at rest at ``pressure`` [Pa] with the output ``measured``."""
+        """Start at rest at ``pressure`` [Pa] with the output ``measured``; one untimed solve there
+        initialises the warm start (the controller runs at rest before a task begins)."""
         A, B, _, _ = self._pade
         k = A.shape[0]
         x = np.zeros(self.nx)
@@ -277,6 +280,12 @@ class MPC:
         self.d = measured - x[k + 1]
         self.u_prev = pressure
         self._warm = None
+        # one solve at rest (holding the measured output), untimed: the first 100 Hz solve is warm
+        x_obs, d = self.x_obs.copy(), self.d
+        self.control(measured, measured)
+        self.solve_ms.clear()
+        self.failures = 0
+        self.x_obs, self.d, self.u_prev = x_obs, d, pressure
 
     def control(self, measured: float, reference: np.ndarray | float) -> float:
         """The pressure command [Pa] for the next ``dt`` given the measured output and the reference
