@@ -416,3 +416,26 @@ def test_synthetic_up_down_and_outliers_are_what_they_say():
     assert all(abs(bad.rows[i]["tip_y_mm"] - syn.rows[i]["tip_y_mm"]) == pytest.approx(25.0) for i in moved)
     log = bad.experiment_log()
     assert [log.rows[i].line for i in moved] == [o["line"] for o in bad.truth["outliers"]]
+
+
+# ---------------------------------------------------------------- candidates in parallel processes
+
+
+@pytest.mark.slow
+def test_parallel_candidates_give_the_sequential_discovery():
+    """``jobs=2`` fits a step's candidates in two processes; the discovery is the same, to the bit."""
+    truth = DEFAULT_ACTUATOR.with_effect("pressure_threshold", {"p0": 1.5e3})
+    log = make_log(truth, seed=21, plan=paper_plan(step_kpa=2.0)).experiment_log()
+    one = discover(DEFAULT_ACTUATOR, log, jobs=1)
+    two = discover(DEFAULT_ACTUATOR, log, jobs=2)
+    assert one.effects == two.effects and one.verdict == two.verdict
+    assert one.final.values == two.final.values
+    assert [(s.action, s.effect) for s in one.steps] == [(s.action, s.effect) for s in two.steps]
+
+
+def test_jobs_must_be_at_least_one(capsys):
+    with pytest.raises(SystemExit) as exc:
+        main(["discover", "no-such.csv", "--jobs", "0"])
+    assert exc.value.code == 2 and "--jobs" in capsys.readouterr().err
+    with pytest.raises(Exception, match="jobs"):
+        discover(DEFAULT_ACTUATOR, make_log(DEFAULT_ACTUATOR, seed=1, plan=paper_plan(step_kpa=4.0)).experiment_log(), jobs=0)

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import argparse
 import math
+import os
 from pathlib import Path
 
 from ..errors import UsageError
@@ -16,6 +17,7 @@ from .common import (
     log_path,
     nonnegative_float,
     positive_float,
+    positive_int,
     progress,
 )
 
@@ -37,6 +39,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--sigma-force-n", type=positive_float, default=0.01, metavar="S", help="σ of forces [N] (default 0.01)")
     p.add_argument("--gauge-kpa", type=nonnegative_float, default=0.25, metavar="H",
                    help="pressure gauge accuracy: uniform ±H [kPa] (default 0.25)")
+    p.add_argument("--jobs", type=positive_int, default=os.cpu_count() or 1, metavar="N",
+                   help="processes fitting a step's candidates side by side (default: the machine's cores, "
+                        f"{os.cpu_count() or 1}; the result is the same for any N)")
     add_actuator_options(p)
     add_log_option(p, "discover")
 
@@ -64,7 +69,8 @@ def run(args: argparse.Namespace) -> int:
     report_dir = None if args.no_report else Path(args.report) if args.report else Path("identification") / Path(args.log).stem
     if args.no_report and args.out:
         raise UsageError("--out and --no-report contradict each other")
-    d = discover(act, log, sigmas=sigmas, candidates=candidates, progress=lambda m: progress(m, False))
+    d = discover(act, log, sigmas=sigmas, candidates=candidates, progress=lambda m: progress(m, False),
+                 jobs=args.jobs)
     progress(f"discover: done in {d.elapsed:.1f} s", False)
     written: list[str] = []
     if report_dir is not None:

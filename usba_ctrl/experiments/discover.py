@@ -33,11 +33,18 @@ from typing import Callable, Sequence
 import numpy as np
 from scipy import stats
 
+from ..errors import UsageError
 from ..model.actuator import Actuator
 from ..model.effects import EFFECT_NAMES, get_effect, to_public
 from .identify import FitResult, Residual, Sigmas, evaluate, fit, linearised_gains
 from .logs import ExperimentLog
-from .predict import ErrorFigure, RowPrediction, force_error_figure, predict_log, tip_error_figure
+from .predict import (
+    ErrorFigure,
+    RowPrediction,
+    force_error_figure,
+    predict_log,
+    tip_error_figure,
+)
 
 MIN_DELTA_BIC = 10.0
 MAX_P = 1e-3
@@ -388,25 +395,62 @@ def _start(result: FitResult, effects: Sequence[str]) -> dict[str, float]:
     return {k: v for k, v in result.values.items() if k in keep}
 
 
+def _fit_job(args: tuple, raise_errors: bool = False) -> FitResult | Exception:
+    """One candidate fit (module level, so that a process pool can run it)."""
+    act, log, free, sigmas, start, extra = args
+    try:
+        return fit(act, log, free, sigmas=sigmas, start=start, **extra)
+    except Exception as exc:
+        if raise_errors:
+            raise
+        return exc
+
+
 class _Selector:
     """Forward selection and the backward check on one (outlier-free) log; refits are cached by effect set."""
 
     def __init__(self, act: Actuator, log: ExperimentLog, base: FitResult, pool: Sequence[str], sigmas: Sigmas,
-                 cv: bool, say: Callable[[str], None]):
+                 cv: bool, say: Callable[[str], None], jobs: int = 1):
         self.act, self.log, self.base, self.pool, self.sigmas, self.cv, self.say = act, log, base, pool, sigmas, cv, say
+        self.jobs = jobs
         self.fits: dict[frozenset, FitResult] = {frozenset(): base}
         self.quick: dict[frozenset, FitResult] = {}
+        self.errors: dict[tuple[frozenset, bool], Exception] = {}
+
+    def _fit_args(self, effects: tuple[str, ...], start_from: FitResult, quick: bool) -> tuple:
+        extra = dict(max_nfev=QUICK_NFEV, max_outer=1) if quick else dict(max_nfev=CANDIDATE_NFEV)
+        return self.act, self.log, _free(effects), self.sigmas, _start(start_from, effects), extra
 
     def refit(self, effects: tuple[str, ...], start_from: FitResult, quick: bool = False) -> FitResult:
         key = (frozenset(effects), quick)
         cache = self.fits if not quick else self.quick
         if frozenset(effects) in self.fits:
             return self.fits[frozenset(effects)]
+        if key in self.errors:
+            raise self.errors.pop(key)
         if key[0] not in cache:
-            extra = dict(max_nfev=QUICK_NFEV, max_outer=1) if quick else dict(max_nfev=CANDIDATE_NFEV)
-            cache[key[0]] = fit(self.act, self.log, _free(effects), sigmas=self.sigmas,
-                                start=_start(start_from, effects), **extra)
+            cache[key[0]] = _fit_job(self._fit_args(effects, start_from, quick), raise_errors=True)
         return cache[key[0]]
+
+    def prefetch(self, sets: Sequence[tuple[str, ...]], start_from: FitResult, quick: bool) -> None:
+        """Fit the effect sets not yet fitted side by side, in up to ``jobs`` processes (the results
+        and errors are those :meth:`refit` would give, in any order)."""
+        cache = self.fits if not quick else self.quick
+        todo = [e for e in sets if frozenset(e) not in self.fits and frozenset(e) not in cache]
+        if self.jobs <= 1 or len(todo) <= 1:
+            return
+        import multiprocessing
+        from concurrent.futures import ProcessPoolExecutor
+
+        self.say(f"discover: fitting {len(todo)} candidates in {min(self.jobs, len(todo))} processes")
+        ctx = multiprocessing.get_context("fork" if "fork" in multiprocessing.get_all_start_methods() else None)
+        with ProcessPoolExecutor(max_workers=min(self.jobs, len(todo)), mp_context=ctx) as pool:
+            results = list(pool.map(_fit_job, [self._fit_args(e, start_from, quick) for e in todo]))
+        for effects, res in zip(todo, results):
+            if isinstance(res, Exception):
+                self.errors[(frozenset(effects), quick)] = res
+            else:
+                cache[frozenset(effects)] = res
 
     @staticmethod
     def _passes(c: Candidate, ref_cv: float | None) -> bool:
@@ -432,6 +476,7 @@ class _Selector:
         the leaders (by ΔBIC) are fitted to convergence from where they got to until one passes."""
         quick = len(batch) > 1
         scored: list[Candidate] = []
+        self.prefetch([effects + (name,) for name in batch], current, quick)
         for name in batch:
             self.say(f"discover: trying {name}" + (f" with {', '.join(effects)}" if effects else "")
                      + (" (short fit)" if quick else ""))
@@ -718,7 +763,7 @@ def _where_text(m: dict[str, object]) -> str:
 
 def discover(act: Actuator, log: ExperimentLog, *, sigmas: Sigmas = Sigmas(),
              candidates: Sequence[str] = EFFECT_NAMES, progress: Callable[[str], None] | None = None,
-             cross_validation: bool = True) -> Discovery:
+             cross_validation: bool = True, jobs: int = 1) -> Discovery:
     """Find which effects of the registry the base model is missing on ``log`` (or ``none``), and
     whether the augmented model then explains the log.
 
@@ -730,7 +775,11 @@ def discover(act: Actuator, log: ExperimentLog, *, sigmas: Sigmas = Sigmas(),
     candidates : effect names to try (default: the whole registry)
     progress : called with a line of text per step
     cross_validation : score every model on held-out sweeps (linearised leave-one-sweep-out)
+    jobs : processes that fit a step's candidates side by side (1: one after the other; the result
+        is the same either way)
     """
+    if jobs < 1:
+        raise UsageError(f"jobs must be at least 1, got {jobs}")
     t0 = time.perf_counter()
     say = progress or (lambda m: None)
     for name in candidates:
@@ -752,7 +801,7 @@ def discover(act: Actuator, log: ExperimentLog, *, sigmas: Sigmas = Sigmas(),
             base = fit(act, work, None, sigmas=sigmas, start=_start(base_all, ()))
         else:
             base = base_all
-        selector = _Selector(act, work, base, pool, sigmas, cross_validation, say)
+        selector = _Selector(act, work, base, pool, sigmas, cross_validation, say, jobs)
         final, effects, steps = selector.run()
         scored = evaluate(final.actuator, log, sigmas)
         again = find_outliers(scored.residuals, log) if scored.residuals else outliers
@@ -826,7 +875,7 @@ def _reason(d: Discovery) -> str:
     lines.append(("Disagreeing sweeps: " + "; ".join(_describe(b) for b in bad) + ".") if bad else
                  "No sweep disagrees beyond the noise.")
     if d.outliers:
-        lines.append(f"Outliers (left out of the selection, never an effect): " + "; ".join(
+        lines.append("Outliers (left out of the selection, never an effect): " + "; ".join(
             f"line {o.line} ({', '.join(f'{c} {z:+.3g} σ' for c, z in zip(o.columns, o.z))})" for o in d.outliers) + ".")
     for k, s in enumerate(d.steps, 1):
         given = _effects_of(s.before)
