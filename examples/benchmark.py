@@ -33,6 +33,8 @@ ratios of times measured in this same run, so a noisy machine affects both sides
   ``api_first_solve_s``: import and first ``solve()`` in a new process; ``compile_s``: building
   every compiled function into an empty cache.
 * ``identify_s``: the full fit (EI, EA) of the 70-row log of ``discover_s``.
+* ``dynamics_realtime_factor``: 10 s of motion of the dynamic model (``usba_ctrl.dynamics``)
+  divided by the wall time it takes (``examples/mpc_grip.py``'s measure).
 * ``demo_s``: ``usba-ctrl demo`` as a whole process (``--no-demo`` leaves it out).
 * ``batch_solves_per_s``: a grid of ≥ 10 000 conditions solved by one mapped CasADi call.
 * ``discover_s``: the discrepancy workflow on a 70-row synthetic paper-like log.
@@ -365,6 +367,14 @@ def bench_identify() -> float:
     return time.perf_counter() - t
 
 
+def bench_dynamics() -> float:
+    """``dynamics_realtime_factor``: simulated over wall time for 10 s of motion of the dynamic model
+    (``examples/mpc_grip.py``'s measure: a 10 kPa step, default N, 5 ms fixed steps in one call)."""
+    from mpc_grip import realtime_factor  # examples/ is this script's folder
+
+    return realtime_factor(ACT)
+
+
 def bench_demo() -> float:
     """``usba-ctrl demo`` as a whole process (warm cache), into a temporary folder."""
     import tempfile
@@ -416,6 +426,8 @@ def main(argv: list[str] | None = None) -> int:
     res["inverse_force_ms"], res["inverse_new_plane_ms"] = bench_inverse(args.repeats)
     say("identify ...")
     res["identify_s"] = bench_identify()
+    say("dynamics ...")
+    res["dynamics_realtime_factor"] = bench_dynamics()
     say("batch ...")
     rate, n, ok = bench_batch()
     res["batch_solves_per_s"] = rate
@@ -434,7 +446,7 @@ def main(argv: list[str] | None = None) -> int:
             "pso_only_ms", "pso_only_error_mm", "pso_only_wrong_root", "speedup_vs_pso", "speedup_vs_pso_ipopt",
             "shooting_ms", "shooting_wrong_root", "speedup_vs_shooting", "api_solve_free_ms", "api_solve_contact_ms",
             "api_first_solve_s", "api_sweep_100_ms", "inverse_force_ms", "inverse_new_plane_ms", "batch_solves_per_s",
-            "identify_s", "discover_s", "discover_two_effects_s", "compile_s", "cli_help_s", "cli_solve_s", "demo_s",
+            "identify_s", "discover_s", "discover_two_effects_s", "dynamics_realtime_factor", "compile_s", "cli_help_s", "cli_solve_s", "demo_s",
             "problems", "forward_cold_per_problem_ms", "pso_only_per_problem_ms", "shooting_per_problem_ms"]
     keys = [k for k in keys if k in res]
     if args.json:
