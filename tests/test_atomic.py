@@ -116,7 +116,7 @@ def test_discover_report_failing_halfway_leaves_the_old_report(tmp_path: Path, m
     from usba_ctrl.model.actuator import DEFAULT_ACTUATOR
 
     fake = SimpleNamespace(elapsed=0.0, predictions_before=[], predictions_after=[], augmented=DEFAULT_ACTUATOR,
-                           effect="none")
+                           effect="none", effects=(), verdict="none", outliers=(), steps=())
     monkeypatch.setattr(discover_mod, "discover", lambda *a, **k: fake)
     monkeypatch.setattr(plots, "residuals_figure", lambda d, log: a_figure())
     monkeypatch.setattr(plots, "tip_paths_figure", lambda log, sets: a_figure())
