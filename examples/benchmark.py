@@ -1,6 +1,7 @@
 """Benchmark: usba-ctrl's solvers against the paper's PSO and scipy shooting, in one run.
 
-Usage: ``python examples/benchmark.py [--json] [--repeats N]``
+Usage: ``python examples/benchmark.py [--json] [--repeats N] [--no-demo]``;
+``python examples/benchmark.py --table RESULT.json`` prints the README's table of a ``--json`` result.
 
 Problems (the paper's): end-free states with 50 g and 100 g hanging, and contact states at
 Δy = 40 and 80 mm, at several pressures. Every time is a median over repeats; speed-ups are
@@ -408,12 +409,59 @@ def bench_discover_two_effects() -> tuple[float, int, list[str]]:
     return time.perf_counter() - t, len(log.rows), list(d.effects)
 
 
+WHAT = {  # the README table's third column, one line per key
+    "forward_warm_us": "warm elliptic solve, one CasADi `fast_newton` call from Python",
+    "forward_cold_ms": "cold solve of the tip state: PSO start (space-filling swarm, loose tolerance, 6-node quadrature) + compiled Newton, IPOPT where Newton fails",
+    "forward_cold_ipopt_ms": "the same start refined by IPOPT (`solve --cold --refine ipopt`, the paper's path)",
+    "cold_wrong_root": "problems where the cold path lands off the loading path's state",
+    "forward_error_mm": "worst tip error of the cold and warm answers against DOP853 shooting at rtol 1e-13",
+    "pso_only_ms": "the paper's PSO alone (fitness < 1e-4 / 1e-3, ≤ 10 000 / 1 000 iterations), same 6-node quadrature",
+    "pso_only_error_mm": "its worst tip error: it stops at other admissible roots (curled shapes)",
+    "pso_only_wrong_root": "problems where the PSO alone lands more than 1 mm off",
+    "speedup_vs_pso": "`pso_only_ms / forward_cold_ms`",
+    "speedup_vs_pso_ipopt": "`pso_only_ms / forward_cold_ipopt_ms`",
+    "shooting_ms": "scipy `solve_ivp` (DOP853, rtol 1e-10) in `fsolve` from the straight rod",
+    "shooting_wrong_root": "problems where shooting lands on another root (contact roots behind the clamp)",
+    "speedup_vs_shooting": "`shooting_ms / forward_cold_ms`",
+    "api_solve_free_ms": "public `solve()` under new loads (the loading path from zero), warm process",
+    "api_solve_contact_ms": "public `solve()` on a new plane",
+    "api_first_solve_s": "import and first `solve()` in a new process (compiled functions cached)",
+    "api_sweep_100_ms": "`solve_sweep` over 100 pressures (50 g)",
+    "inverse_force_ms": "grip-force inverse on a plane whose pressure sweep is cached",
+    "inverse_new_plane_ms": "grip-force inverse on a plane seen for the first time",
+    "batch_solves_per_s": "10 100-condition grid, one mapped call per branch, compiled to C",
+    "identify_s": "full fit (EI, EA) of a 70-row paper-like log",
+    "discover_s": "discrepancy workflow on the same log (one hidden effect)",
+    "discover_two_effects_s": "discrepancy workflow on a 70-row log with two hidden effects",
+    "dynamics_realtime_factor": "10 s of motion of the dynamic model / wall time",
+    "compile_s": "building the compiled functions into an empty cache",
+    "cli_help_s": "`usba-ctrl --help`, whole process",
+    "cli_solve_s": "`usba-ctrl solve --pressure-kpa 10`, whole process",
+    "demo_s": "`usba-ctrl demo`, whole process",
+}
+
+
+def markdown_table(res: dict) -> str:
+    """The README's benchmark table from a ``--json`` result."""
+    lines = ["| key | value | what |", "|---|---|---|"]
+    for key, what in WHAT.items():
+        if key in res:
+            v = res[key]
+            lines.append(f"| `{key}` | {v:.3g} | {what} |" if isinstance(v, float) else f"| `{key}` | {v} | {what} |")
+    return "\n".join(lines)
+
+
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--json", action="store_true", help="print one JSON object with the results")
     ap.add_argument("--repeats", type=int, default=5, help="repeats per timing (median)")
     ap.add_argument("--no-demo", action="store_true", help="leave out demo_s (the demo as a whole process)")
+    ap.add_argument("--table", metavar="RESULT.json", help="print the README's markdown table of a --json result and exit")
     args = ap.parse_args(argv)
+    if args.table:
+        with open(args.table, encoding="utf-8") as fh:
+            print(markdown_table(json.load(fh)))
+        return 0
     say = (lambda m: print(m, file=sys.stderr, flush=True))
     say("command line ...")
     cli_help, cli_solve = bench_cli()
