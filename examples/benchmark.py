@@ -8,7 +8,7 @@ Problems (the paper's): end-free states with 50 g and 100 g hanging, and contact
 ratios of times measured in this same run, so a noisy machine affects both sides alike.
 
 * ``forward_warm_us``: one warm-started elliptic solve (one compiled CasADi call from Python,
-  started from the state 0.1 kPa below).
+  ``elliptic.warm_call``, started from the state 0.1 kPa below).
 * ``forward_cold_ms``: a cold solve of the tip state, the PSO start (space-filling swarm, loose
   tolerance, coarse quadrature) refined by one compiled Newton solve (``paper_solver.cold_solve``);
   ``forward_cold_ipopt_ms``: the same start refined by IPOPT (the paper's path, ``refine="ipopt"``);
@@ -66,7 +66,7 @@ from scipy.integrate import solve_ivp
 from scipy.optimize import fsolve
 
 from usba_ctrl.model.actuator import DEFAULT_ACTUATOR as ACT
-from usba_ctrl.model.elliptic import elliptic_params, warm_function, warm_solve
+from usba_ctrl.model.elliptic import elliptic_params, warm_call, warm_function, warm_solve
 from usba_ctrl.model.equilibrium import Condition
 from usba_ctrl.solvers.paper_solver import START_NODES, cold_solve, pso_start
 from usba_ctrl.solvers.solve import solve_condition
@@ -140,7 +140,7 @@ def bench_forward(repeats: int) -> dict[str, float]:
         before = solve_condition(ACT, Condition(cond.pressure - 100.0, cond.load, cond.load_dir, cond.contact_dy), method="elliptic")
         branch = 1 if before.theta[1] - before.theta[0] >= 0 else -1
         p = elliptic_params(ACT, cond)
-        fn = warm_function(cond.contact_dy is not None, branch, cond.contact_dy is not None and cond.load == 0)
+        fn = warm_call(cond.contact_dy is not None, branch, cond.contact_dy is not None and cond.load == 0)
         u0 = np.array(before.unknowns, float)
         fn(u0, p)
         t, (u, out) = _timed(lambda: fn(u0, p), max(200, 20 * repeats))

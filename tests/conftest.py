@@ -20,12 +20,16 @@ SAMPLE_DIR = Path(str(files("usba_ctrl") / "data"))  # the sample ships as packa
 
 
 @pytest.fixture(scope="session", autouse=True)
-def _compiled_functions(tmp_path_factory: pytest.TempPathFactory) -> None:
+def _compiled_functions(request: pytest.FixtureRequest, tmp_path_factory: pytest.TempPathFactory) -> None:
     """One cache of compiled functions for the session (subprocesses inherit it), warmed first,
-    so no test sees the one-time "compiling" line on its stderr."""
+    so no test sees the one-time "compiling" line on its stderr. It lives in pytest's cache
+    folder (``.pytest_cache``), so later sessions reuse it; without the cache plugin, in a
+    temporary folder."""
     import os
 
-    os.environ.setdefault("USBA_CTRL_CACHE_DIR", str(tmp_path_factory.mktemp("jit")))
+    cache = getattr(request.config, "cache", None)
+    folder = cache.mkdir("usba-ctrl-jit") if cache is not None else tmp_path_factory.mktemp("jit")
+    os.environ.setdefault("USBA_CTRL_CACHE_DIR", str(folder))
     from usba_ctrl.compiled import numeric
     from usba_ctrl.model.rod import rod_newton_function
     from usba_ctrl.solvers.sensitivity import sensitivity_columns_function

@@ -176,3 +176,24 @@ def test_fast_function_returns_what_the_ordinary_call_does():
     assert first[0, 0] == 0.5 * 2.0  # results are copies, not views of the buffers
     with pytest.raises(TypeError):
         fast(np.ones(4), yv)
+
+
+@needs_cc
+@pytest.mark.parametrize("cond", [dict(pressure=8e3, load=0.4905), dict(pressure=12e3, contact_dy=0.04),
+                                  dict(pressure=12e3, load=0.3, contact_dy=0.08)])
+def test_elliptic_warm_solve_compiled_and_virtual_machine_agree(cond, monkeypatch):
+    """The elliptic form's one-call Newton (built in MX for compilation) on and off the compiler,
+    and against the rod formulation (1e-8 relative, as the two agree)."""
+    from usba_ctrl.solvers.solve import clear_path_cache, solve
+
+    results = {}
+    for jit_on in ("1", "0"):
+        monkeypatch.setenv("USBA_CTRL_JIT", jit_on)
+        monkeypatch.setattr(jit, "_loaded", {})
+        clear_path_cache()
+        eq = solve(cond["pressure"], method="elliptic", **{k: v for k, v in cond.items() if k != "pressure"})
+        results[jit_on] = np.array([eq.tip_x, eq.tip_y, eq.tip_angle, eq.length, eq.force or 0.0])
+    np.testing.assert_allclose(results["1"], results["0"], rtol=1e-12, atol=1e-14)
+    rod = solve(cond["pressure"], **{k: v for k, v in cond.items() if k != "pressure"})
+    np.testing.assert_allclose(results["1"], [rod.tip_x, rod.tip_y, rod.tip_angle, rod.length, rod.force or 0.0],
+                               rtol=1e-8, atol=1e-10)

@@ -28,6 +28,7 @@ from dataclasses import dataclass
 import casadi as ca
 import numpy as np
 
+from ..compiled import FastFunction, numeric
 from ..errors import ConvergenceError
 from .actuator import Actuator
 from .elliptic_integrals import NODES, integrals
@@ -191,28 +192,38 @@ class EllipticSolution:
 
 @functools.lru_cache(maxsize=None)
 def warm_function(contact: bool, base_sign: int, pure: bool = False) -> ca.Function:
-    """``(u0, p) → (u, out)``: a whole Newton solve in one compiled CasADi call (``fast_newton``).
+    """``(u0, p) → (u, out)``: a whole Newton solve in one CasADi call (``fast_newton``).
 
-    For warm starts along sweeps; the caller checks the residual and validity of the answer.
+    For warm starts along sweeps; the caller checks the residual and validity of the answer. The
+    equations are built in MX, where each quadrature rule is a handful of vector operations, so
+    the generated C is about 100 kB and compiles in about a second (:func:`warm_call`); in SX
+    every node would be unrolled. The numbers are those of :func:`elliptic_function`.
     """
-    fn = elliptic_function(contact, base_sign, pure)
-    u = ca.SX.sym("u", fn.size1_in(0))
-    p = ca.SX.sym("p", 9)
-    r, _, _ = fn(u, p)
-    rf = ca.rootfinder("elliptic_rf", "fast_newton", ca.Function("g", [u, p], [r]), {"abstolStep": 1e-16, "max_iter": 30, "error_on_fail": False})
+    u = ca.MX.sym("u", 2 if contact else 1)
+    p = ca.MX.sym("p", 9)
+    S, s, x, y, th, valid, C = symbolic_state(u, p, contact, base_sign, pure, NODES)
+    r = ca.vertcat(S - p[0], y - p[8]) if contact else S - p[0]
+    out = ca.Function("elliptic_out", [u, p], [ca.vertcat(S, s, x, y, th, valid, C)])
+    rf = ca.rootfinder("elliptic_rf", "fast_newton", ca.Function("g", [u, p], [r]),
+                       {"abstolStep": 1e-16, "max_iter": 30, "error_on_fail": False})
     u0 = ca.MX.sym("u0", u.size1())
     pp = ca.MX.sym("p", 9)
     us = rf(u0, pp)
-    return ca.Function("elliptic_warm", [u0, pp], [us, fn(us, pp)[2]])
+    return ca.Function("elliptic_warm", [u0, pp], [us, out(us, pp)])
+
+
+def warm_call(contact: bool, base_sign: int, pure: bool) -> FastFunction:
+    """:func:`warm_function` compiled and called through buffers (:func:`usba_ctrl.compiled.numeric`)."""
+    return numeric(warm_function, contact, base_sign, pure)
 
 
 def warm_solve(act: Actuator, cond: Condition, u0, base_sign: int, p: np.ndarray | None = None) -> EllipticSolution | None:
     """One-call warm Newton solve; ``None`` if its answer is not a valid root."""
     contact = cond.contact_dy is not None
     p = elliptic_params(act, cond) if p is None else p
-    u, out = warm_function(contact, base_sign, _pure_contact(act, cond))(np.asarray(u0, float), p)
-    u = np.asarray(u).ravel()
-    out = np.asarray(out).ravel()
+    u, out = warm_call(contact, base_sign, _pure_contact(act, cond))(np.asarray(u0, float), p)
+    u = u.ravel()
+    out = out.ravel()
     res = abs(out[0] - act.l0) + (abs(out[3] - cond.contact_dy) if contact else 0.0)
     if not (np.isfinite(res) and res < 1e-12 and out[5] > 0.5):
         return None

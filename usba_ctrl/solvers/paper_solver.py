@@ -30,7 +30,6 @@ from ..model.elliptic import (
     equilibrium_from_elliptic,
     newton_elliptic,
     symbolic_state,
-    warm_solve,
 )
 from ..model.elliptic_integrals import NODES
 from ..model.equilibrium import Condition, Equilibrium
@@ -185,7 +184,10 @@ def _cold(act: Actuator, cond: Condition, seed: int, refine: str) -> tuple[Ellip
         raise UsageError(f"unknown refinement {refine!r} (choose from {', '.join(REFINERS)})")
     res, branch = cold_start(act, cond, seed=seed)
     if refine == "newton":
-        sol = warm_solve(act, cond, res.x, branch)
+        try:  # the one-call compiled Newton, else the step-limited Newton loop
+            sol = newton_elliptic(act, cond, res.x, branch)
+        except ConvergenceError:
+            sol = None
         if sol is not None and (cond.contact_dy is None or sol.u[1] >= 0):
             return sol, branch, res, "Newton"
     try:
