@@ -409,3 +409,29 @@ def test_a_row_without_a_solution_is_counted_as_left_out(tmp_path: Path, monkeyp
     assert f"{expected * 1e3:.2f} (5 rows, 1 left out)" in table
     assert "left out: 1 of the tip error's 6 rows" in table
     assert "(5 rows, 1 left out)" in report_markdown(result)
+
+
+def test_the_proposed_model_carries_every_effect_discovery_named(tmp_path: Path) -> None:
+    """Discovery named two effects: the proposed model runs with both, at the values fitted together,
+    and its predictions are those of an actuator given both (not of the first alone)."""
+    from types import SimpleNamespace
+
+    from usba_ctrl.tasks.compare_report import effects_note
+
+    rows = [_row(test="free", pressure_kpa=p, tip_x_mm=x, tip_y_mm=y, length_mm=l, bend_angle_deg=a)
+            for p, x, y, l, a in ((2.0, 391.6, 75.1, 400.5, 21.7), (6.0, 325.2, 217.0, 411.0, 67.4),
+                                  (10.0, 189.7, 304.2, 421.4, 116.1))]
+    rows += [_row(test="free", pressure_kpa=8.0, load_n=0.49, gravity_dir_deg=-90.0, tip_x_mm=300.0, tip_y_mm=150.0)]
+    write_log(tmp_path / "two.csv", rows)
+    log = read_log(tmp_path / "two.csv")
+    both = ACT.with_effect("self_weight", {"w": 0.8}).with_effect("base_compliance", {"k_base": 20.0})
+    found = SimpleNamespace(effects=("self_weight", "base_compliance"), effect="self_weight", augmented=both,
+                            verdict="named")
+    result = compare_models(ACT, log, models=("proposed",), discovery=found)
+    assert set(result.proposed_effects) == {"self_weight", "base_compliance"}
+    assert dict(result.proposed_effects["base_compliance"]) == {"k_base": 20.0}
+    given = compare_models(both, log, models=("proposed",))
+    assert result.models["proposed"].predictions[3].result.tip_y == pytest.approx(
+        given.models["proposed"].predictions[3].result.tip_y, rel=1e-12)
+    note = effects_note(result)
+    assert "self_weight" in note and "base_compliance" in note

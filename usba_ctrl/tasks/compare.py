@@ -564,8 +564,9 @@ def compare_models(
     proposed_act, source, found = act, ("actuator" if act.effects else "none"), None
     if "proposed" in models and not act.effects and discover_effects:
         found = discovery if discovery is not None else _discover(act, log, say)
-        if found is not None and found.effect != "none":
-            proposed_act = act.with_effect(found.effect, dict(found.augmented.effects[found.effect]))
+        if found is not None and found.effects:
+            for name in found.effects:  # every effect discovery named, at the values it fitted together
+                proposed_act = proposed_act.with_effect(name, dict(found.augmented.effects[name]))
             source = "discover"
     out: dict[str, ModelComparison] = {}
     for name in models:
@@ -591,7 +592,7 @@ def _discover(act: Actuator, log: ExperimentLog, say: Callable[[str], None]) -> 
     except (UsageError, ConvergenceError, NoSolutionError) as exc:
         say(f"proposed: discovery skipped ({' '.join(str(exc).split())}); the bare model is compared")
         return None
-    say(f"proposed: effect {d.effect}" + (f" {d.chosen.params_public}" if d.chosen else ""))
+    say(f"proposed: effects {', '.join(d.effects) or 'none'} (verdict {d.verdict})")
     return d
 
 

@@ -118,6 +118,9 @@ def effects_note(result: ComparisonResult) -> str:
     parts = ", ".join(f"{n} ({', '.join(f'{k} = {v:.4g}' for k, v in to_public(n, dict(p)).items())})"
                       for n, p in result.proposed_effects.items())
     where = "named by the discrepancy workflow on this log" if result.effects_source == "discover" else "given with the actuator"
+    d = result.discovery
+    if result.effects_source == "discover" and d is not None and d.verdict == "unexplained":
+        where += " (verdict unexplained: even with them the model does not fit this log within the noise)"
     return f"proposed: base model + {parts}, {where}"
 
 
