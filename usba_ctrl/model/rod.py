@@ -5,7 +5,9 @@ section. The distal resultant ``n(S) = F_tip + q·(l0 − S)`` is known in close
 so a free state has one unknown, the base value ``μ(0)``, and the residual ``μ(l0) = 0``; a
 contact state adds the plane's reaction ``R`` and the residual ``y(l0) = Δy``.
 
-Discretisation: classical fixed-step RK4 with :data:`N_STEPS` steps, unrolled in CasADi SX. The
+Discretisation: classical fixed-step RK4 with :data:`N_STEPS` steps: unrolled in CasADi SX in
+:func:`rod_function` (for symbolic use), a ``fold``/``mapaccum`` of the same step in the functions
+that are compiled (:func:`rod_tangent_function`, :func:`rod_curve_function`). The
 ODE is analytic in ``S``, so RK4 converges at fourth order. Measured against DOP853 shooting at
 rtol 1e-13 on heavy type-1/type-2 cases, the worst tip error is 1.0e-8 m at 60 steps,
 2.0e-9 m at 90, 6.3e-10 m at 120 and 4.0e-11 m at 240; 120 steps keep the rod within the 1e-8
@@ -71,35 +73,32 @@ def _rhs(S: ca.SX, st: ca.SX, k: ca.SX) -> ca.SX:
 
 @functools.lru_cache(maxsize=None)
 def _rk4_step() -> ca.Function:
-    """One RK4 step ``(S, h, st, k) → st``; calling it on SX expands it in C++, not Python."""
-    S, h, st, k = ca.SX.sym("S"), ca.SX.sym("h"), ca.SX.sym("st", 5), ca.SX.sym("k", K_SIZE)
+    """One RK4 step ``(st, S, h, k) → st⁺`` (the state first, as ``fold``/``mapaccum`` want it);
+    calling it on SX expands it in C++, not Python."""
+    st, S, h, k = ca.SX.sym("st", 5), ca.SX.sym("S"), ca.SX.sym("h"), ca.SX.sym("k", K_SIZE)
     k1 = _rhs(S, st, k)
     k2 = _rhs(S + h / 2, st + h / 2 * k1, k)
     k3 = _rhs(S + h / 2, st + h / 2 * k2, k)
     k4 = _rhs(S + h, st + h * k3, k)
-    return ca.Function("rod_rk4_step", [S, h, st, k], [st + h / 6 * (k1 + 2 * k2 + 2 * k3 + k4)])
+    return ca.Function("rod_rk4_step", [st, S, h, k], [st + h / 6 * (k1 + 2 * k2 + 2 * k3 + k4)])
 
 
-def _integrate(z: ca.SX, c: ca.SX, n_steps: int, keep_curve: bool):
-    k, st, h = _step_terms(c, z, n_steps)
-    mp, ei, taper, l0 = k[1], k[2], k[9], k[4]
-    th0 = st[0]
-    step = _rk4_step()
-    curve = [st]
-    for i in range(n_steps):
-        st = step(i * h, h, st, k)
-        if keep_curve:
-            curve.append(st)
-    out = ca.vertcat(st[3], st[1], st[2], st[0], st[4], th0)
-    return out, curve, (mp, ei, taper, l0)
+def _step_starts(n_steps: int, h) -> ca.DM:
+    """The reference arc length at the start of each step, a row for ``fold``/``mapaccum``."""
+    return ca.DM(np.arange(n_steps)).T * h
 
 
 @functools.lru_cache(maxsize=None)
 def rod_function(n_steps: int = N_STEPS) -> ca.Function:
-    """``rod(z=[μ0, R], c) → [μ_tip, x_tip, y_tip, θ_tip, length, θ_base]`` (CasADi SX)."""
+    """``rod(z=[μ0, R], c) → [μ_tip, x_tip, y_tip, θ_tip, length, θ_base]`` (CasADi SX, steps unrolled)."""
     z = ca.SX.sym("z", 2)
     c = ca.SX.sym("c", N_PARAMS)
-    out, _, _ = _integrate(z, c, n_steps, keep_curve=False)
+    k, st, h = _step_terms(c, z, n_steps)
+    th0 = st[0]
+    step = _rk4_step()
+    for i in range(n_steps):
+        st = step(st, i * h, h, k)
+    out = ca.vertcat(st[3], st[1], st[2], st[0], st[4], th0)
     return ca.Function("rod", [z, c], [out], ["z", "c"], ["out"])
 
 
@@ -113,11 +112,9 @@ def rod_curve_function(n_steps: int = N_STEPS) -> ca.Function:
     z_s, c_s = ca.SX.sym("z", 2), ca.SX.sym("c", N_PARAMS)
     k_s, st0_s, h_s = _step_terms(c_s, z_s, n_steps)
     setup = ca.Function("rod_curve_setup", [z_s, c_s], [k_s, st0_s, h_s])
-    st, S, h, k = ca.SX.sym("st", 5), ca.SX.sym("S"), ca.SX.sym("h"), ca.SX.sym("k", K_SIZE)
-    step = ca.Function("rod_curve_step", [st, S, h, k], [_rk4_step()(S, h, st, k)])
     z, c = ca.MX.sym("z", 2), ca.MX.sym("c", N_PARAMS)
     k, st0, h = setup(z, c)
-    states = step.mapaccum(n_steps)(st0, ca.DM(np.arange(n_steps)).T * h, h, k)
+    states = _rk4_step().mapaccum(n_steps)(st0, _step_starts(n_steps, h), h, k)
     nodes = ca.horzcat(st0, states).T
     mp, ei, l0, taper = k[1], k[2], k[4], k[9]
     s_ref = ca.DM(np.linspace(0.0, 1.0, n_steps + 1)) * l0
@@ -146,7 +143,7 @@ def _rk4_sensitivity_step(n_dirs: int) -> ca.Function:
     X, S, h = ca.SX.sym("X", 5 * (1 + n_dirs)), ca.SX.sym("S"), ca.SX.sym("h")
     k, dk = ca.SX.sym("k", K_SIZE), ca.SX.sym("Dk", K_SIZE, n_dirs)
     st, d = X[:5], ca.reshape(X[5:], 5, n_dirs)
-    nxt = _rk4_step()(S, h, st, k)
+    nxt = _rk4_step()(st, S, h, k)
     dn = ca.jtimes(nxt, ca.vertcat(st, k), ca.vertcat(d, dk))
     return ca.Function("rod_rk4_sensitivity", [X, S, h, k, dk], [ca.vertcat(nxt, ca.vec(dn))])
 
@@ -169,7 +166,7 @@ def rod_tangent_function(contact: bool, columns: tuple[int, ...] = (), n_steps: 
     u, c = ca.MX.sym("u", nu), ca.MX.sym("c", N_PARAMS)
     x0, k, dk, h = setup(u, c)
     n_dirs = w_s.numel()
-    x = _rk4_sensitivity_step(n_dirs).fold(n_steps)(x0, ca.DM(np.arange(n_steps)).T * h, h, k, dk)
+    x = _rk4_sensitivity_step(n_dirs).fold(n_steps)(x0, _step_starts(n_steps, h), h, k, dk)
     st, d, d0 = x[:5], ca.reshape(x[5:], 5, n_dirs), ca.reshape(x0[5:], 5, n_dirs)
     order = [3, 1, 2, 0, 4]  # μ, x, y, θ, s at the tip, as OUTPUT_NAMES
     out = ca.vertcat(*[st[i] for i in order], x0[0])
