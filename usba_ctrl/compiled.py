@@ -3,8 +3,8 @@
 :func:`compiled` takes a numeric CasADi ``Function`` and returns one that computes the same
 thing from a shared library: the function's C code (``Function.generate``) is compiled once with
 the system's C compiler and kept in the user's cache directory (``$USBA_CTRL_CACHE_DIR``, else
-``$XDG_CACHE_HOME/usba-ctrl/jit``, else ``~/.cache/usba-ctrl/jit``), under a name keyed by a hash of that code, the CasADi version
-and the compiler command. Later processes load it from there (``casadi.external``). The first
+``$XDG_CACHE_HOME/usba-ctrl/jit``, else ``~/.cache/usba-ctrl/jit``), under a name keyed by a hash
+of that code, the CasADi version and the compiler command. Later processes load it from there (``casadi.external``). The first
 compilation in a process says so on stderr, once.
 
 :func:`numeric` does the same for a function made by one of the package's factories
@@ -28,11 +28,9 @@ import subprocess
 import sys
 import tempfile
 from pathlib import Path
-
 from typing import Callable
 
 import casadi as ca
-
 import numpy as np
 
 __all__ = ["compiled", "numeric", "FastFunction", "jit_enabled", "cache_dir", "compiler"]
@@ -41,9 +39,13 @@ _CFLAGS = ("-O2", "-fPIC", "-shared")
 _said: set[str] = set()
 
 
+def _jit_requested() -> bool:
+    return os.environ.get("USBA_CTRL_JIT", "1").strip() != "0"
+
+
 def jit_enabled() -> bool:
     """Whether :func:`compiled` compiles: not when ``USBA_CTRL_JIT=0`` or no C compiler is found."""
-    return os.environ.get("USBA_CTRL_JIT", "1").strip() != "0" and compiler() is not None
+    return _jit_requested() and compiler() is not None
 
 
 def compiler() -> list[str] | None:
@@ -107,17 +109,21 @@ def _library(fn: ca.Function) -> Path:
 
 
 def _use_vm() -> bool:
-    if os.environ.get("USBA_CTRL_JIT", "1").strip() == "0":
-        return True
-    if compiler() is None:
+    if _jit_requested() and compiler() is None:
         _say_once("no-cc", "no C compiler found: CasADi functions run on its virtual machine (slower)")
-        return True
-    return False
+    return not jit_enabled()
 
 
-def _failed(fn_name: str, exc: Exception) -> None:
-    _say_once("fail", f"compiling {fn_name} failed ({' '.join(str(exc).split())[:200]}); "
-                      "running it on CasADi's virtual machine")
+def _external(fn: ca.Function) -> tuple[ca.Function, Path | None]:
+    """``fn`` loaded from its compiled library and that library, or ``fn`` itself (said once) and
+    ``None`` if the compilation failed."""
+    try:
+        lib = _library(fn)
+        return ca.external(fn.name(), str(lib)), lib
+    except (OSError, RuntimeError) as exc:
+        _say_once("fail", f"compiling {fn.name()} failed ({' '.join(str(exc).split())[:200]}); "
+                          "running it on CasADi's virtual machine")
+        return fn, None
 
 
 def compiled(fn: ca.Function) -> ca.Function:
@@ -133,13 +139,7 @@ def compiled(fn: ca.Function) -> ca.Function:
         Same inputs, outputs and names; derivatives are not carried over, so take Jacobians of the
         symbolic function before compiling.
     """
-    if _use_vm():
-        return fn
-    try:
-        return ca.external(fn.name(), str(_library(fn)))
-    except (OSError, RuntimeError) as exc:
-        _failed(fn.name(), exc)
-        return fn
+    return fn if _use_vm() else _external(fn)[0]
 
 
 @functools.lru_cache(maxsize=1)
@@ -231,16 +231,14 @@ def numeric(factory: Callable[..., ca.Function], *args) -> FastFunction:
         except (OSError, RuntimeError):
             fn = None
         if fn is None:
-            symbolic = factory(*args)
-            try:
-                lib = _library(symbolic)
-                fn = ca.external(symbolic.name(), str(lib))
-                index.parent.mkdir(parents=True, exist_ok=True)
-                tmp = index.with_name(f".{index.name}.{os.getpid()}")
-                tmp.write_text(lib.name)
-                os.replace(tmp, index)
-            except (OSError, RuntimeError) as exc:
-                _failed(symbolic.name(), exc)
-                fn = symbolic
+            fn, lib = _external(factory(*args))
+            if lib is not None:
+                try:
+                    index.parent.mkdir(parents=True, exist_ok=True)
+                    tmp = index.with_name(f".{index.name}.{os.getpid()}")
+                    tmp.write_text(lib.name)
+                    os.replace(tmp, index)
+                except OSError:
+                    pass  # no index: the next process builds the function and finds its library
     _loaded[key] = FastFunction(fn)
     return _loaded[key]
