@@ -48,10 +48,8 @@ from ..errors import ConvergenceError, NoSolutionError, UsageError
 from ..model.actuator import Actuator
 from ..model.effects import get_effect
 from ..model.equilibrium import Condition
-from ..model.rod import param_vector
-from ..compiled import numeric
 from ..solvers.continuation import PathState, loading_path
-from ..solvers.sensitivity import sensitivity_columns_function
+from ..solvers.sensitivity import state_sensitivities
 from .logs import ExperimentLog, LogRow
 from .predict import (
     ErrorFigure,
@@ -462,12 +460,7 @@ def _state_outputs(cond: Condition, state: PathState) -> np.ndarray:
 
 def _outputs(act: Actuator, cond: Condition, state: PathState, columns: tuple[str, ...]) -> tuple[np.ndarray, np.ndarray]:
     """Outputs :data:`usba_ctrl.solvers.sensitivity.OUTPUTS` of a rod state and their Jacobian in ``columns``."""
-    c = param_vector(act, cond)
-    if state.mode == "contact":
-        y, jac = numeric(sensitivity_columns_function, True, columns)(np.array(state.u[:2]), c, cond.contact_dy)
-    else:
-        y, jac = numeric(sensitivity_columns_function, False, columns)(np.array(state.u[:1]), c)
-    return np.asarray(y).ravel(), np.asarray(jac)
+    return state_sensitivities(act, cond, state.u, state.mode == "contact", columns)
 
 
 class _Model:

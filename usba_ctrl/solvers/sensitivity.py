@@ -40,12 +40,19 @@ def sensitivities(act: Actuator, cond: Condition, eq: Equilibrium) -> tuple[np.n
 
     ``eq`` must be a rod equilibrium of ``act`` under ``cond`` (its ``unknowns`` are used).
     """
+    return state_sensitivities(act, cond, eq.unknowns, eq.in_contact, param_names())
+
+
+def state_sensitivities(act: Actuator, cond: Condition, unknowns, contact: bool,
+                        columns: tuple[str, ...]) -> tuple[np.ndarray, np.ndarray]:
+    """Outputs :data:`OUTPUTS` of a converged rod state (``unknowns`` ``[μ0(, R)]``) and their
+    Jacobian in ``columns`` (names of :func:`param_names`), from the compiled function."""
     c = param_vector(act, cond)
-    if eq.in_contact:
-        y, jac = numeric(sensitivity_columns_function, True, param_names())(np.array(eq.unknowns[:2]), c, cond.contact_dy)
+    if contact:
+        y, jac = numeric(sensitivity_columns_function, True, columns)(np.array(unknowns[:2]), c, cond.contact_dy)
     else:
-        y, jac = numeric(sensitivity_columns_function, False, param_names())(np.array(eq.unknowns[:1]), c)
-    return np.asarray(y).ravel(), np.asarray(jac)
+        y, jac = numeric(sensitivity_columns_function, False, columns)(np.array(unknowns[:1]), c)
+    return y.ravel(), jac
 
 
 @functools.lru_cache(maxsize=None)
