@@ -62,14 +62,19 @@ def write_text_atomic(path: str | os.PathLike[str], text: str, *, make_dirs: boo
     return write_atomically(path, lambda tmp: tmp.write_text(text, encoding="utf-8", newline=""), make_dirs=make_dirs)
 
 
-def _file_mode(path: Path) -> int:
-    """The mode a new file gets (0o666 less the umask), or that of the file it replaces."""
+def _mode(path: Path, new: int) -> int:
+    """The mode of what ``path`` names, else the mode ``new`` less the umask (what a new one gets)."""
     try:
         return path.stat().st_mode & 0o7777
     except OSError:
         umask = os.umask(0)
         os.umask(umask)
-        return 0o666 & ~umask
+        return new & ~umask
+
+
+def _file_mode(path: Path) -> int:
+    """The mode a new file gets (0o666 less the umask), or that of the file it replaces."""
+    return _mode(path, 0o666)
 
 
 def create_new_file(directory: str | os.PathLike[str], stem: str, suffix: str) -> Path:
@@ -181,12 +186,7 @@ def _swap_in(tmp: Path, final: Path) -> None:
 
 def _dir_mode(path: Path) -> int:
     """The mode of the folder ``path`` replaces, else that of a new folder (0o777 less the umask)."""
-    try:
-        return path.stat().st_mode & 0o7777
-    except OSError:
-        umask = os.umask(0)
-        os.umask(umask)
-        return 0o777 & ~umask
+    return _mode(path, 0o777)
 
 
 def relocate(path: str | os.PathLike[str], folder: str | os.PathLike[str], tmp: Path) -> Path:
