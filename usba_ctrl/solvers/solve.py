@@ -29,7 +29,8 @@ from ..model.rod import param_vector, rod_curve_function
 from .continuation import PathState, loading_path
 
 METHODS = ("rod", "elliptic")
-PATH_CACHE_SIZE = 64
+PATH_CACHE_SIZE = 64  # loading paths remembered (actuator and loads)
+PATH_STATES_KEPT = 256  # states remembered per path, the highest pressures
 
 _PATHS: "OrderedDict[tuple, list[PathState]]" = OrderedDict()
 
@@ -53,7 +54,7 @@ def _path_state(act: Actuator, cond: Condition) -> PathState:
     if start is not None and start.snapped:
         state = replace(state, snapped=True)
     if all(s.pressure != state.pressure for s in states):
-        states = sorted([*states, state], key=lambda s: s.pressure)[-256:]
+        states = sorted([*states, state], key=lambda s: s.pressure)[-PATH_STATES_KEPT:]
     _PATHS[key] = states
     _PATHS.move_to_end(key)
     while len(_PATHS) > PATH_CACHE_SIZE:
