@@ -197,3 +197,28 @@ def test_elliptic_warm_solve_compiled_and_virtual_machine_agree(cond, monkeypatc
     rod = solve(cond["pressure"], **{k: v for k, v in cond.items() if k != "pressure"})
     np.testing.assert_allclose(results["1"], [rod.tip_x, rod.tip_y, rod.tip_angle, rod.length, rod.force or 0.0],
                                rtol=1e-8, atol=1e-10)
+
+
+@needs_cc
+@pytest.mark.parametrize("cond", [dict(pressure=8e3, load=0.4905), dict(pressure=12e3, contact_dy=0.04)])
+def test_swarm_fitness_compiled_and_virtual_machine_agree(cond, monkeypatch):
+    """The cold start's mapped fitness on and off the compiler, on a swarm that includes
+    inadmissible particles (their ``inf`` must survive compilation)."""
+    from usba_ctrl.model.actuator import DEFAULT_ACTUATOR
+    from usba_ctrl.model.equilibrium import Condition
+    from usba_ctrl.solvers.paper_solver import swarm_fitness
+
+    c = Condition(**cond)
+    dim = 2 if c.contact_dy is not None else 1
+    X = np.random.default_rng(3).uniform([-3.0, 0.0][:dim], [6.0, 5.0][:dim], size=(32, dim))
+    results = {}
+    for jit_on in ("1", "0"):
+        monkeypatch.setenv("USBA_CTRL_JIT", jit_on)
+        monkeypatch.setattr(jit, "_loaded", {})
+        results[jit_on] = swarm_fitness(DEFAULT_ACTUATOR, c, 32, 6)(X)
+    f_jit, f_vm = results["1"][0], results["0"][0]
+    assert np.isinf(f_vm).any() and np.isfinite(f_vm).any()
+    np.testing.assert_array_equal(np.isinf(f_jit), np.isinf(f_vm))
+    ok = np.isfinite(f_vm)
+    np.testing.assert_allclose(f_jit[ok], f_vm[ok], rtol=1e-10, atol=1e-15)
+    np.testing.assert_array_equal(results["1"][1][ok], results["0"][1][ok])

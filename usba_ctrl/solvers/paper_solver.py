@@ -21,6 +21,7 @@ from dataclasses import replace
 import casadi as ca
 import numpy as np
 
+from ..compiled import numeric
 from ..errors import ConvergenceError, NoSolutionError, UsageError
 from ..model.actuator import Actuator
 from ..model.elliptic import (
@@ -63,14 +64,14 @@ def fitness_function(contact: bool, pure: bool, n: int, nodes: int) -> ca.Functi
             f = ca.if_else(x > 0, f + ca.fabs(y - p[8]), ca.inf)
         rows.append(ca.if_else(valid > 0.5, f, ca.inf))
     one = ca.Function("fitness", [u, p], [ca.vertcat(*rows)])
-    U = ca.SX.sym("U", u.size1(), n)
-    return ca.Function("swarm_fitness", [U, p], [one.map(n)(U, p)])
+    U, P = ca.MX.sym("U", u.size1(), n), ca.MX.sym("p", 9)  # MX: the C code loops over one particle's
+    return ca.Function("swarm_fitness", [U, P], [one.map(n)(U, P)])
 
 
 def swarm_fitness(act: Actuator, cond: Condition, n: int, nodes: int = NODES):
     """Vectorised fitness of ``n`` particles (rows ``[θ_t]`` or ``[θ_t, R]``) and the branch each took."""
     contact = cond.contact_dy is not None
-    fn = fitness_function(contact, contact and cond.load == 0, n, nodes)
+    fn = numeric(fitness_function, contact, contact and cond.load == 0, n, nodes)
     p = elliptic_params(act, cond)
 
     def evaluate(X: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
