@@ -47,6 +47,13 @@ CASES = {
     "effects": (ACT.with_effect("self_weight", {"w": 1.8}).with_effect("base_compliance", {"k_base": 3.0})
                 .with_effect("pressure_stiffening", {"beta": 2e-5}),
                 Condition(12e3, 0.2, 0.0, None, HANGING)),
+    # EI(S) = EI·(1 − 0.3·S/l0) at the vertices and a 0.2 N hanging end cap on top of a sideways load
+    "taper_tip_weight": (ACT.with_effect("stiffness_taper", {"taper": 0.3}).with_effect("tip_weight", {"w_tip": 0.2}),
+                         Condition(12e3, 0.1, 0.0, None, HANGING)),
+    # the same finger pressing on the plane: the end cap's weight adds to the rod's push
+    "taper_tip_weight_contact": (ACT.with_effect("stiffness_taper", {"taper": 0.3})
+                                 .with_effect("tip_weight", {"w_tip": 0.2}),
+                                 Condition(15e3, 0.0, HANGING, 0.04, HANGING)),
 }
 
 
@@ -69,6 +76,62 @@ def test_equilibria_converge_to_the_static_model(case):
     assert np.all((ratio > 3.6) & (ratio < 4.4)), ratio
     richardson = (4 * errs[64] - errs[32]) / 3
     assert np.all(np.abs(richardson) < 1e-6), richardson
+
+
+def test_tapered_rod_under_pressure_alone_matches_its_closed_form():
+    """``stiffness_taper`` alone: with no load the moment balance is ``EI(S)·κ = M_p`` and ``N = 0``, so
+    ``θ(S) = −(1 + ε) M_p l0/(EI·t)·ln(1 − t S/l0)`` with ``ε = P A_in/EA``, and the tip is its quadrature.
+
+    The dynamic model's vertex curvatures make that integral a trapezoid rule: second order in N,
+    and the Richardson extrapolation of N = 32, 64 meets the closed form to 1e-6 relative."""
+    from scipy.integrate import quad
+
+    taper, P = 0.3, 8e3
+    act = ACT.with_effect("stiffness_taper", {"taper": taper})
+    eps, mp = P * act.a_in / act.ea, P * act.a_in * act.e0
+
+    def theta(S):
+        return -(1 + eps) * mp * act.l0 / (act.ei * taper) * math.log(1 - taper * S / act.l0)
+
+    ref = np.array([theta(act.l0)] + [quad(lambda S, f=f: (1 + eps) * f(theta(S)), 0, act.l0,
+                                           epsabs=1e-14, epsrel=1e-13)[0] for f in (math.cos, math.sin)])
+    scale = np.array([abs(ref[0]), act.l0, act.l0])
+    eq = solve_condition(act, Condition(P))  # only the start of Newton
+    errs = {}
+    for n in (16, 32, 64):
+        model = build_model(n)
+        p = dynamic_param_vector(act, Condition(P))
+        d = equilibrium(model, p, P, state_from_shape(model, act, eq.s_ref, eq.x, eq.y, P))
+        errs[n] = (np.array([d.tip_angle, d.tip_x, d.tip_y]) - ref) / scale
+    assert np.all(np.abs(errs[32]) > 1e-5)  # the taper is felt: a uniform rod would be off by far more
+    ratio = np.abs(errs[32]) / np.abs(errs[64])
+    assert np.all((ratio > 3.9) & (ratio < 4.1)), ratio
+    richardson = (4 * errs[64] - errs[32]) / 3
+    assert np.all(np.abs(richardson) < 1e-6), richardson
+
+
+def test_tip_weight_is_a_dead_tip_force_along_gravity():
+    """``tip_weight`` ``w_tip`` with gravity hanging is, by definition, a logged load ``w_tip`` hanging: the same
+    rest state of the dynamic model (free and on the plane), and the effect is not a no-op."""
+    model = build_model(16)
+    w_tip = 0.2
+    act = ACT.with_effect("tip_weight", {"w_tip": w_tip})
+    for contact_dy in (None, 0.04):
+        cond = Condition(12e3, 0.0, HANGING, contact_dy, HANGING)
+        loaded = Condition(12e3, w_tip, HANGING, contact_dy, HANGING)
+        eq = solve_condition(ACT, loaded)  # the start of Newton for both
+        x0 = state_from_shape(model, ACT, eq.s_ref, eq.x, eq.y, 12e3)
+        d_eff = equilibrium(model, dynamic_param_vector(act, cond), 12e3, x0)
+        d_load = equilibrium(model, dynamic_param_vector(ACT, loaded), 12e3, x0)
+        d_none = equilibrium(model, dynamic_param_vector(ACT, cond), 12e3, x0)
+        a = np.array([d_eff.tip_x, d_eff.tip_y, d_eff.tip_angle, d_eff.force])
+        b = np.array([d_load.tip_x, d_load.tip_y, d_load.tip_angle, d_load.force])
+        c = np.array([d_none.tip_x, d_none.tip_y, d_none.tip_angle, d_none.force])
+        assert np.allclose(a, b, rtol=1e-9, atol=1e-12)
+        if contact_dy is None:
+            assert np.max(np.abs(a - c)[:2]) > 1e-3  # the cap moves the free tip by millimetres
+        else:
+            assert abs(a[3] - c[3]) > 0.25 * w_tip  # on the plane it changes the contact force
 
 
 def test_natural_frequencies_match_euler_bernoulli():

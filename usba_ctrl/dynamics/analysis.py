@@ -46,8 +46,9 @@ def equilibrium(model: DynamicModel, p: np.ndarray, pressure: float, x0: np.ndar
                 tol: float = 1e-12, max_iter: int = 60) -> DynamicEquilibrium:
     """Newton on the nodal forces ``F(r) = 0`` from the node positions of ``x0``.
 
-    ``tol`` bounds the largest nodal force relative to ``EA`` (or the Newton step falls below
-    1e-14·l0 with that force under 1e-8·EA); damped Newton (halving) keeps the residual falling. Raises
+    ``tol`` bounds the largest nodal force relative to ``EA`` (or, with that force under 1e-8·EA,
+    the Newton step falls below 1e-14·l0 or no fraction of it down to 1/1024 lowers the force: the
+    rounding floor, which a stiff contact penalty lifts above ``tol``); damped Newton (halving) keeps the residual falling. Raises
     :class:`ConvergenceError` if it does not converge.
     """
     fun = _force_functions(model)
@@ -65,11 +66,14 @@ def equilibrium(model: DynamicModel, p: np.ndarray, pressure: float, x0: np.ndar
         if np.max(np.abs(step)) < 1e-14 * float(p[0]) and res < 1e-8:
             break  # at the rounding floor (a stiff contact penalty lifts it above tol)
         t = 1.0
-        while t > 1e-4:
+        while True:
             f_new = np.asarray(fun(r + t * step, pressure, p)[0]).ravel()
-            if np.max(np.abs(f_new)) < (1 - 1e-4 * t) * np.max(np.abs(f)) or t < 1e-3:
+            decreased = np.max(np.abs(f_new)) < (1 - 1e-4 * t) * np.max(np.abs(f))
+            if decreased or t < 1e-3:
                 break
             t /= 2
+        if not decreased and res < 1e-8:
+            break  # no step along Newton's direction lowers the residual: its rounding noise (a stiff penalty)
         r = r + t * step
     else:
         raise ConvergenceError(f"dynamic equilibrium: Newton did not converge (residual {res:.2e})")
