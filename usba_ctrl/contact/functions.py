@@ -1,0 +1,167 @@
+"""The CasADi functions of body contact (docs/grasping.md): one node's step, folded along the rod.
+
+Between two contact nodes the distal resultant ``n`` only changes by the distributed load, so a
+segment is the rod's own RK4 step (:func:`usba_ctrl.model.rod._rk4_step`, taper and effects
+included) with its tip force set to give that ``n``. At the end of the segment the node's contact
+forces are subtracted from ``n``. One node is an SX function; the rod is a ``mapaccum`` of it in
+MX, so the generated C is a loop over one node, compiles in about a second and is called through
+:func:`usba_ctrl.compiled.numeric`.
+
+Unknowns ``u = [μ0, n0x, n0y, λ...]``: per node ``j`` and object ``k`` the normal force ``λn_jk``
+and, with friction, the tangential force ``λt_jk`` (along ``τ = (−νy, νx)``), node after node.
+Residuals: the free end ``μ(l0) = 0``, ``n(l0) = F_tip``, then per node and object
+
+* ``φn = min(λn, k_c·g)`` (no penetration, push only, force only where touching);
+* with friction, ``φt = λt − clamp(λt − k_t·Δt, −μ·λn⁺, μ·λn⁺)``, ``Δt`` the node's slip along
+  ``τ`` relative to the object since the previous state of the path: zero while sticking, and on
+  the cone's edge against the slip while sliding (Alart–Curnier).
+"""
+
+from __future__ import annotations
+
+import functools
+
+import casadi as ca
+import numpy as np
+
+from ..model.rod import K_SIZE, N_PARAMS, _rk4_step, _step_terms
+from .objects import KINDS, N_PARAMS as OBJ_PARAMS
+
+N_NODES = 120
+
+
+def n_params(kinds: tuple[str, ...]) -> int:
+    """Length of the objects' parameter vector ``op`` for objects of ``kinds``."""
+    return int(sum(OBJ_PARAMS[t] for t in kinds))
+
+
+def per_node(friction: bool) -> int:
+    """Unknowns per node and object: ``λn`` (and ``λt`` with friction)."""
+    return 2 if friction else 1
+
+
+@functools.lru_cache(maxsize=None)
+def _node_step(kinds: tuple[str, ...], friction: bool, sub: int, derivatives: bool = False) -> ca.Function:
+    """``([st; n], S, h, k, lam, op, xprev, dop, fr, kc) → ([st; n]⁺, phi, gap, node, points)``.
+
+    With ``derivatives``, also the node's Jacobians ``A = ∂acc⁺/∂acc``, ``B = ∂acc⁺/∂lam``,
+    ``G = ∂phi/∂acc`` and ``H = ∂phi/∂lam`` (``phi`` is taken at the segment's end, before the
+    node's own forces act, so it depends on ``acc`` and ``lam`` only through these).
+    """
+    K, m = len(kinds), per_node(friction)
+    acc, S, h, k = ca.SX.sym("acc", 7), ca.SX.sym("S"), ca.SX.sym("h"), ca.SX.sym("k", K_SIZE)
+    lam, op = ca.SX.sym("lam", m * K), ca.SX.sym("op", n_params(kinds))
+    xprev, dop, fr, kc = ca.SX.sym("xprev", 2), ca.SX.sym("dop", 2 * K), ca.SX.sym("fr", 2), ca.SX.sym("kc")
+    st, n = acc[:5], acc[5:]
+    l0, qx, qy = k[4], k[5], k[6]
+    # the rod's step with the tip force that makes its n(S) = n − q·(S − S_j) on this segment
+    k_seg = ca.vertcat(k[:7], n[0] - qx * (l0 - S), n[1] - qy * (l0 - S), k[9])
+    step = _rk4_step()
+    points, hh = [], h / sub
+    for i in range(sub):
+        st = step(st, S + i * hh, hh, k_seg)
+        points.append(st)
+    n = n - ca.vertcat(qx, qy) * h
+    offs = np.cumsum([0] + [OBJ_PARAMS[t] for t in kinds])
+    phis, gaps = [], []
+    for kk, kind in enumerate(kinds):
+        g, nx, ny = KINDS[kind].gap_normal(op[int(offs[kk]):int(offs[kk + 1])], st[1], st[2])
+        ln = lam[m * kk]
+        gaps.append(g)
+        phis.append(ca.fmin(ln, kc * g))
+        force = ln * ca.vertcat(nx, ny)
+        if friction:
+            lt = lam[m * kk + 1]
+            slip = (st[1] - xprev[0] - dop[2 * kk]) * -ny + (st[2] - xprev[1] - dop[2 * kk + 1]) * nx
+            bound = fr[0] * ca.fmax(ln, 0)
+            phis.append(lt - ca.fmin(ca.fmax(lt - fr[1] * slip, -bound), bound))
+            force = force + lt * ca.vertcat(-ny, nx)
+        n = n - force
+    node = ca.vertcat(st, (k[1] + st[3]) / (k[2] * (1 - k[9] * (S + h) / l0)))
+    acc_out, phi = ca.vertcat(st, n), ca.vertcat(*phis)
+    outs = [acc_out, phi, ca.vertcat(*gaps), node, ca.horzcat(*points)]
+    if derivatives:
+        outs += [ca.jacobian(acc_out, acc), ca.jacobian(acc_out, lam), ca.jacobian(phi, acc), ca.jacobian(phi, lam)]
+    return ca.Function("contact_node", [acc, S, h, k, lam, op, xprev, dop, fr, kc], outs)
+
+
+def _fold(kinds: tuple[str, ...], friction: bool, n_nodes: int, sub: int = 1, derivatives: bool = False):
+    """The MX graph: symbols ``(u, c, op, xprev, dop, fr)`` and ``(r, nodes, gaps, points)``, plus,
+    with ``derivatives``, ``(A, B, G, H, C0)``: the nodes' Jacobians side by side and
+    ``C0 = ∂[st; n]_0/∂[μ0, n0]``."""
+    K, m = len(kinds), per_node(friction)
+    u, c = ca.MX.sym("u", 3 + m * K * n_nodes), ca.MX.sym("c", N_PARAMS)
+    op = ca.MX.sym("op", n_params(kinds))
+    xprev, dop, fr = ca.MX.sym("xprev", 2, n_nodes), ca.MX.sym("dop", 2 * K), ca.MX.sym("fr", 2)
+    z_s, c_s = ca.SX.sym("z", 3), ca.SX.sym("c", N_PARAMS)
+    k_s, st0_s, h_s = _step_terms(c_s, ca.vertcat(z_s[0], 0), n_nodes)
+    kc_s = 3 * c_s[3] / c_s[0] ** 3  # 3·EI/l0³ of the parameter vector (EI before effects)
+    acc0_s = ca.vertcat(st0_s, z_s[1], z_s[2])
+    setup = ca.Function("contact_setup", [z_s, c_s], [k_s, acc0_s, h_s, kc_s, ca.jacobian(acc0_s, z_s)])
+    k, acc0, h, kc, C0 = setup(u[:3], c)
+    starts = ca.DM(np.arange(n_nodes)).T * h
+    lam = ca.reshape(u[3:], m * K, n_nodes)
+    res = _node_step(kinds, friction, sub, derivatives).mapaccum(n_nodes)(
+        acc0, starts, h, k, lam, op, xprev, dop, fr, kc)
+    acc, phi, gap, node, pts = res[:5]
+    end = acc[:, -1]
+    r = ca.vertcat(end[3], end[5] - k[7], end[6] - k[8], ca.vec(phi))
+    first = ca.vertcat(acc0[:5], (k[1] + acc0[3]) / k[2])
+    nodes = ca.horzcat(first, node).T
+    points = ca.horzcat(acc0[:5], pts).T
+    extra = (*res[5:], C0) if derivatives else ()
+    return (u, c, op, xprev, dop, fr), (r, nodes, gap.T, points, *extra)
+
+
+@functools.lru_cache(maxsize=None)
+def contact_function(kinds: tuple[str, ...], friction: bool = False, n_nodes: int = N_NODES) -> ca.Function:
+    """``(u, c, op, xprev, dop, fr) → (r, nodes, gaps, A, B, G, H, C0)``; :func:`jacobian`
+    assembles ``∂r/∂u`` from the last five.
+
+    ``nodes`` is ``(N+1) × [θ, x, y, μ, s, κ]`` from the clamp, ``gaps`` is ``N × K``; ``xprev``
+    (``2 × N``) are the nodes' positions and ``dop`` (``2K``) the objects' displacement since the
+    previous state, ``fr = [μ, k_t]`` (unused without friction).
+    """
+    ins, (r, nodes, gaps, _, A, B, G, H, C0) = _fold(kinds, friction, n_nodes, derivatives=True)
+    return ca.Function("contact", list(ins), [r, nodes, gaps, A, B, G, H, C0],
+                       ["u", "c", "op", "xprev", "dop", "fr"], ["r", "nodes", "gaps", "A", "B", "G", "H", "C0"])
+
+
+def jacobian(A: np.ndarray, B: np.ndarray, G: np.ndarray, H: np.ndarray, C0: np.ndarray) -> np.ndarray:
+    """``∂r/∂u`` from the nodes' Jacobians, by the chain rule along the rod.
+
+    ``D`` is the sensitivity of the state entering node ``j`` to every unknown: it starts as
+    ``C0`` on ``[μ0, n0]``, is carried by ``A_j`` and picks up ``B_j`` on node ``j``'s forces.
+    """
+    n_nodes = A.shape[1] // 7
+    mk = B.shape[1] // n_nodes
+    n = 3 + mk * n_nodes
+    J = np.zeros((n, n))
+    D = np.zeros((7, n))
+    D[:, :3] = C0
+    with np.errstate(all="ignore"):  # a wild trial state gives a non-finite J: the caller rejects it
+        for j in range(n_nodes):
+            lo, hi = 3 + j * mk, 3 + (j + 1) * mk
+            J[lo:hi, :lo] = G[:, 7 * j:7 * j + 7] @ D[:, :lo]
+            J[lo:hi, lo:hi] = H[:, mk * j:mk * j + mk]
+            D[:, :lo] = A[:, 7 * j:7 * j + 7] @ D[:, :lo]
+            D[:, lo:hi] = B[:, mk * j:mk * j + mk]
+    J[0] = D[3]
+    J[1:3] = D[5:7]
+    return J
+
+
+@functools.lru_cache(maxsize=None)
+def residual_function(kinds: tuple[str, ...], friction: bool = False, n_nodes: int = N_NODES) -> ca.Function:
+    """``(u, c, op, xprev, dop, fr) → r`` alone (the line search's merit)."""
+    ins, (r, _, _, _) = _fold(kinds, friction, n_nodes)
+    return ca.Function("contact_residual", list(ins), [r])
+
+
+@functools.lru_cache(maxsize=None)
+def dense_function(kinds: tuple[str, ...], friction: bool = False, n_nodes: int = N_NODES,
+                   sub: int = 9) -> ca.Function:
+    """``(u, c, op, xprev, dop, fr) → points``: ``N·sub + 1`` rows ``[θ, x, y, μ, s]`` of the rod
+    under the solved forces at ``sub`` RK4 steps per segment (a check between the nodes)."""
+    ins, (_, _, _, points) = _fold(kinds, friction, n_nodes, sub)
+    return ca.Function("contact_dense", list(ins), [points])
