@@ -4,8 +4,9 @@ Two tasks, each run on two plants that differ from the controllers' nominal mode
 drag ×1.5, and EI ×1.2 with drag ×0.5), behind the same pressure loop (τ, 0.1 s transport delay):
 
 - ``grip_force``: the tip rests on a plane at Δy = 40 mm (pressure where it just touches); the
-  force reference rises 0 → 1.0 N along a 3 s cosine ramp (``--force-ramp-s``; 0 is a step),
-  with a fragile-object limit of 1.05 N. Both controllers get the same reference.
+  force reference rises 0 → 1.0 N along a 3 s cosine ramp (``--force-ramp-s``), with a
+  fragile-object limit of 1.05 N. Both controllers get the same reference.
+- ``grip_force_step``: the same with the force reference stepped to 1.0 N at t = 0.
 - ``tip_tracking``: a free tip follows a smooth ramp of its height 50 → 150 mm over 3 s, then holds.
 
 The MPC (``usba_ctrl.control.mpc``) predicts with the reduced model derived from the dynamic model
@@ -15,7 +16,10 @@ run at the same 100 Hz on the same plant. Prints one JSON object with one entry 
 (``mpc`` and ``pi`` figures, worst over the two plants), writes PNG plots to ``--out`` and, with
 ``--log``, a rerun recording.
 
-    python examples/mpc_grip.py [--out DIR] [--log RUN.rrd] [--solver sqpmethod|ipopt]
+The MPC's force limit is backed off by the static map's gain uncertainty under EI ±20 %
+(``control.mpc.map_gain_uncertainty``, from the static model, not from the plants).
+
+    python examples/mpc_grip.py [--out DIR] [--log RUN.rrd] [--solver rti|ipopt|sqpmethod]
 """
 
 from __future__ import annotations
@@ -31,7 +35,7 @@ from pathlib import Path
 import numpy as np
 
 from usba_ctrl.control import loop as uc
-from usba_ctrl.control.mpc import MPC, reduced_model
+from usba_ctrl.control.mpc import MPC, map_gain_uncertainty, reduced_model
 from usba_ctrl.dynamics.identify import rest_state
 from usba_ctrl.dynamics.model import DEFAULT_N, build_model, dyn_index, dynamic_param_vector
 from usba_ctrl.dynamics.simulate import fixed_step_simulator, ros2_step
@@ -48,7 +52,9 @@ def parse_args(argv):
     p.add_argument("--out", default="identification/mpc", help="folder for the PNG figures (created)")
     p.add_argument("--log", metavar="RUN.rrd", help="write a rerun recording of the time series")
     p.add_argument("--actuator", metavar="FILE", help="actuator TOML (default: the paper's actuator)")
-    p.add_argument("--solver", default="ipopt", choices=("sqpmethod", "ipopt"))
+    p.add_argument("--solver", default="rti", choices=("rti", "ipopt", "sqpmethod"))
+    p.add_argument("--ei-uncertainty", type=float, default=0.2,
+                   help="relative EI uncertainty the force limit's back-off covers (the static map's gain)")
     p.add_argument("--delay-s", type=float, default=0.1)
     p.add_argument("--force-n", type=float, default=1.0)
     p.add_argument("--force-limit-n", type=float, default=1.05)
@@ -142,6 +148,9 @@ def task_setups(act, args):
     return {
         "grip_force": dict(task=grip, start=0.0, target=args.force_n, limit=args.force_limit_n, start_pressure=p_touch,
                            reference=force_ref, t_step_end=ramp_f),
+        "grip_force_step": dict(task=grip, start=0.0, target=args.force_n, limit=args.force_limit_n,
+                                start_pressure=p_touch, reference=lambda t: args.force_n if t >= 0 else 0.0,
+                                t_step_end=0.0),
         "tip_tracking": dict(task=tip, start=y0, target=y1, limit=y1, start_pressure=p_y0, reference=tip_ref,
                              t_step_end=ramp),
     }
@@ -166,14 +175,17 @@ def main(argv=None) -> int:
         if name == "tip_tracking":
             mono = np.maximum.accumulate(red.outputs)
             inv_p, inv_y = red.pressures, mono
-        entry = {"mpc": [], "pi": [], "reduced_model": {"omega_rad_s": red.omega, "zeta": red.zeta}}
+        grip = name.startswith("grip_force")
+        backoff = map_gain_uncertainty(act, task, p_max, s["limit"], args.ei_uncertainty) if grip else 0.0
+        entry = {"mpc": [], "pi": [], "reduced_model": {"omega_rad_s": red.omega, "zeta": red.zeta},
+                 "limit_backoff": backoff}
         for k_plant, corner in enumerate(PLANTS[:args.plants]):
             plant_act = replace(act, ei=act.ei * corner["ei"])
             # MPC
             # the observer trusts the measurement more on the free tip (its mode rings for tens of seconds)
-            mpc = MPC(red, p_max=p_max, rate=rate, output_max=s["limit"] if name == "grip_force" else None,
+            mpc = MPC(red, p_max=p_max, rate=rate, output_max=s["limit"] if grip else None,
                       dt=CONTROL_DT, solver=args.solver, output_scale=abs(s["target"] - s["start"]) or 1.0,
-                      measurement_noise=0.3 if name == "grip_force" else 0.05)
+                      measurement_noise=0.3 if grip else 0.05, limit_backoff=backoff)
             plant = Plant(plant_act, task, args.delay_s, s["start_pressure"], corner["drag"])
             mpc.reset(s["start_pressure"], plant.measure())
             H = mpc.horizon
@@ -185,8 +197,10 @@ def main(argv=None) -> int:
 
             res_m = run(mpc_ctrl, plant, s["reference"], steps)
             entry["mpc"].append(metrics(res_m, s["start"], s["target"], s["limit"], p_max, rate, s["t_step_end"],
-                                        mpc.solve_ms, name == "grip_force"))
+                                        mpc.solve_ms, grip))
             entry["mpc"][-1]["solver_failures"] = mpc.failures
+            entry["mpc"][-1]["iterations_median"] = float(np.median(mpc.iterations))
+            entry["mpc"][-1]["iterations_max"] = int(np.max(mpc.iterations))
             # PI (feed-forward + PI on r − y, closed_loop_grip's loop), discrete at 100 Hz
             plant = Plant(plant_act, task, args.delay_s, s["start_pressure"], corner["drag"])
             state = {"i": 0.0}
@@ -203,17 +217,18 @@ def main(argv=None) -> int:
 
             res_p = run(pi_ctrl, plant, s["reference"], steps)
             entry["pi"].append(metrics(res_p, s["start"], s["target"], s["limit"], p_max, rate, s["t_step_end"],
-                                       None, name == "grip_force"))
+                                       None, grip))
             series[f"{name}/plant{k_plant}"] = {"mpc": res_m, "pi": res_p}
         entry["mpc_worst"] = _worst(entry["mpc"])
         entry["pi_worst"] = _worst(entry["pi"])
         summary["tasks"][name] = {"mpc": entry["mpc_worst"], "pi": entry["pi_worst"], "per_plant": {
-            "mpc": entry["mpc"], "pi": entry["pi"]}, "reduced_model": entry["reduced_model"]}
+            "mpc": entry["mpc"], "pi": entry["pi"]}, "reduced_model": entry["reduced_model"],
+            "limit_backoff": entry["limit_backoff"]}
         summary["tasks"][name]["figure"] = _figure(name, series, out, s)
         w = entry["mpc_worst"]
         summary["tasks"][name]["acceptance"] = {
             "steady_state_within_2pct": abs(w["steady_state_error_pct"]) <= 2.0,
-            "limit_overshoot_within_1pct": w["limit_overshoot_pct"] <= 1.0 if name == "grip_force" else None,
+            "limit_overshoot_within_1pct": w["limit_overshoot_pct"] <= 1.0 if grip else None,
             "solve_ms_max_within_10": w["solve_ms_max"] <= 10.0,
         }
     summary["dynamics_realtime_factor"] = realtime_factor(act)
@@ -260,7 +275,7 @@ def _figure(name, series, out, s):
 
     fig = Figure(figsize=(8, 6.5), layout="constrained")
     ax, axp = fig.subplots(2, 1)
-    scale = 1.0 if name == "grip_force" else 1e3
+    scale = 1.0 if name.startswith("grip_force") else 1e3
     for key, runs in series.items():
         if not key.startswith(name + "/"):
             continue
@@ -270,9 +285,9 @@ def _figure(name, series, out, s):
             ax.plot(r["time"], r["output"] * scale, style, label=f"{ctrl.upper()} {tag}")
             axp.plot(r["time"], r["command"] * 1e-3, style, label=f"{ctrl.upper()} {tag}")
         ax.plot(r["time"], r["reference"] * scale, color="0.5", lw=0.8)
-    if name == "grip_force":
+    if name.startswith("grip_force"):
         ax.axhline(s["limit"], color="tab:red", lw=0.8, label="force limit")
-    ax.set_ylabel("force [N]" if name == "grip_force" else "tip y [mm]")
+    ax.set_ylabel("force [N]" if name.startswith("grip_force") else "tip y [mm]")
     ax.legend(fontsize=7)
     axp.set_xlabel("time [s]")
     axp.set_ylabel("command [kPa]")

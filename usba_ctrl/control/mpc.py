@@ -36,7 +36,7 @@ from ..errors import UsageError
 from ..model.actuator import Actuator
 from ..solvers.solve import solve_condition, solve_sweep
 
-SOLVERS = ("sqpmethod", "ipopt")
+SOLVERS = ("rti", "ipopt", "sqpmethod")
 
 
 @dataclass(frozen=True)
@@ -66,6 +66,25 @@ def static_map(act: Actuator, task, p_max: float, step: float = 1000.0) -> tuple
             continue
         out.append(task.measure(res))
     return grid[:len(out)], np.array(out)
+
+
+def map_gain_uncertainty(act: Actuator, task, p_max: float, output_max: float, ei_rel: float = 0.2,
+                         step: float = 1000.0) -> float:
+    """The largest relative change of the static map's slope when ``EI`` is off by ``±ei_rel``,
+    over the rows whose nominal output lies in ``(0, output_max]`` (the range the limit guards)."""
+    from dataclasses import replace
+
+    P, y = static_map(act, task, p_max, step)
+    slope = np.diff(y) / np.diff(P)
+    worst = 0.0
+    for f in (1.0 - ei_rel, 1.0 + ei_rel):
+        P2, y2 = static_map(replace(act, ei=act.ei * f), task, p_max, step)
+        n = min(P.size, P2.size)
+        s2 = np.diff(y2[:n]) / np.diff(P2[:n])
+        rows = (y[1:n] > 0) & (y[:n - 1] > 0) & (y[1:n] <= output_max)
+        if np.any(rows):
+            worst = max(worst, float(np.max(np.abs(s2[rows] / slope[:n - 1][rows] - 1))))
+    return worst
 
 
 def smooth_table(pressures: np.ndarray, values: np.ndarray, P: ca.SX, width: float) -> ca.SX:
@@ -133,14 +152,28 @@ class MPC:
     dt_pred: float = 0.075
     horizon: int = 20
     output_scale: float = 1.0
-    w_move: float = 1.0
+    w_move: float = 10.0
     w_slack: float = 1e4
     measurement_noise: float = 0.3
     disturbance_noise: float = 0.02
     """The output disturbance's random-walk step per control period, relative to ``output_scale``."""
     """The observer's measurement noise, relative to ``output_scale``: larger trusts the model longer."""
-    solver: str = "ipopt"
+    solver: str = "rti"
+    sqp_iterations: int = 3
+    """The most Gauss–Newton iterations per solve of the ``"rti"`` solver (it stops earlier once the
+    commands move by less than ``sqp_tol``)."""
+    sqp_tol: float = 1.0
+    """[Pa]: the ``"rti"`` solver stops when no command moves by more than this in an iteration."""
+    qpsol: str = "daqp"
+    limit_backoff: float = 0.0
+    """``δ``: the output limit holds for the predicted output plus ``δ`` times its predicted change from
+    the measurement, ``y_k + δ (y_k − y_meas) ≤ y_max`` (``"rti"``): the relative uncertainty of the
+    model's gain, e.g. :func:`map_gain_uncertainty`. At rest it costs nothing."""
+    first_interval_dt: bool = True
+    """The ``"rti"`` solver's first prediction interval is the control period ``dt`` (as the first
+    command is applied), the others ``dt_pred``."""
     solve_ms: list[float] = field(default_factory=list)
+    iterations: list[int] = field(default_factory=list)
     failures: int = 0
 
     def __post_init__(self) -> None:
@@ -185,12 +218,19 @@ class MPC:
             p_mid = ca.mtimes(ca.DM(Eh[k:k + 1, :nx]), x) + Eh[k, nx] * u  # P at mid-interval (g-free)
             g = smooth_table(m.pressures, m.outputs, p_mid, width)
             xn = ca.mtimes(ca.DM(Ad), x) + ca.DM(Bud) * u + ca.DM(Bgd) * g
-            return ca.Function("usba_red_step", [x, u], [xn])
+            step = ca.Function("usba_red_step", [x, u], [xn])
+            step.matrices = (Ad, Bud, Bgd, Eh[k, :nx], Eh[k, nx])
+            return step
 
         self._step_ctrl = discrete(self.dt)
         self._gain = self._observer_gain(Ac, Bg, k)
         self._step_pred = discrete(self.dt_pred)
-        self._build_nlp()
+        self._slopes = np.diff(m.outputs) / np.diff(m.pressures)
+        self._width = width
+        if self.solver == "rti":
+            self._build_condensed()
+        else:
+            self._build_nlp()
         self.x_obs = None
         self.d = 0.0
         self._warm = None
@@ -232,6 +272,101 @@ class MPC:
         self._ubg = np.concatenate([np.zeros(nx * H), rate / 1e3, np.zeros(H)])
         self._lbx = np.concatenate([np.zeros(H), np.zeros(H), np.full(nx * H, -np.inf)])
         self._ubx = np.concatenate([np.full(H, self.p_max / 1e3), np.full(H, np.inf), np.full(nx * H, np.inf)])
+
+    def _table(self, P: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """``g(P)`` of :func:`smooth_table` and its derivative, in numpy (vectorised over ``P``)."""
+        m, w = self.model, self._width
+        sl = self._slopes
+        z = (P[:, None] - m.pressures[None, 1:sl.size]) / w
+        ds = np.diff(sl)
+        g = m.outputs[0] + sl[0] * (P - m.pressures[0]) + (np.logaddexp(0.0, z) * w) @ ds
+        dg = sl[0] + (0.5 * (1.0 + np.tanh(0.5 * z))) @ ds  # the logistic function, overflow-free
+        return g, dg
+
+    def _build_condensed(self) -> None:
+        """The prediction condensed onto the commands: ``P_mid = Mx x0 + Mu U`` (the pressure loop is
+        linear and independent of the output) and ``y = Yx x0 + Yu U + Yg g(P_mid)``, ``y_k`` the
+        output at the end of interval ``k``. Everything the solve needs but ``g`` is a constant matrix."""
+        H, nx = self.horizon, self.nx
+        k = self._pade[0].shape[0]
+        # x_{j+1} = Ad x_j + Bu u_j + Bg g_j, P_mid_j = c x_j + e u_j; lift both over the horizon
+        Xx, Xu, Xg = np.eye(nx), np.zeros((nx, H)), np.zeros((nx, H))
+        Mx, Mu = np.zeros((H, nx)), np.zeros((H, H))
+        Yx, Yu, Yg = np.zeros((H, nx)), np.zeros((H, H)), np.zeros((H, H))
+        for j in range(H):
+            # the first interval is the control period (the command is held that long), then dt_pred
+            Ad, Bu, Bg, c, e = (self._step_ctrl if (j == 0 and self.first_interval_dt) else self._step_pred).matrices
+            Mx[j], Mu[j] = c @ Xx, c @ Xu
+            Mu[j, j] += e
+            assert np.allclose(c @ Xg, 0.0)  # the pressure does not see the output
+            Xx, Xu, Xg = Ad @ Xx, Ad @ Xu, Ad @ Xg
+            Xu[:, j] += Bu
+            Xg[:, j] += Bg
+            Yx[j], Yu[j], Yg[j] = Xx[k + 1], Xu[k + 1], Xg[k + 1]
+        self._cond = (Mx, Mu, Yx, Yu, Yg)
+        D = np.eye(H) - np.eye(H, k=-1)  # U_j − U_{j−1}, U_{−1} = u_prev
+        self._D = D
+        rate = np.array([self.rate * self.dt] + [self.rate * self.dt_pred] * (H - 1))
+        self._rate_kpa = rate / 1e3
+        nz = 2 * H  # [U (kPa), S]
+        self._qp = ca.conic("usba_mpc_qp", self.qpsol, {"h": ca.Sparsity.dense(nz, nz),
+                                                        "a": ca.Sparsity.dense(2 * H, nz)},
+                            {"error_on_fail": False} | ({"printLevel": "none", "sparse": False}
+                                                        if self.qpsol == "qpoases" else {}))
+
+    def _solve_rti(self, x0: np.ndarray, ref: np.ndarray, ymax: float, U: np.ndarray,
+                   measured: float = 0.0) -> np.ndarray:
+        """Gauss–Newton SQP on the condensed problem from the commands ``U`` [Pa]: at most
+        :attr:`sqp_iterations` convex QPs, each the cost and the output limit with ``g``
+        linearised at the current commands (the Hessian ``2 JᵀJ + …`` is positive definite)."""
+        Mx, Mu, Yx, Yu, Yg = self._cond
+        H, sc, D = self.horizon, self.output_scale, self._D
+        b = np.zeros(H)
+        b[0] = self.u_prev / 1e3
+        lbx = np.concatenate([np.zeros(H), np.zeros(H)])
+        ubx = np.concatenate([np.full(H, self.p_max / 1e3), np.full(H, np.inf)])
+        hs = np.zeros((2 * H, 2 * H))
+        hs[H:, H:] = 2 * self.w_slack * np.eye(H)
+        hs[:H, :H] = 2 * self.w_move * D.T @ D
+        gs = np.concatenate([-2 * self.w_move * D.T @ b, np.full(H, self.w_slack)])
+        A = np.zeros((2 * H, 2 * H))
+        A[:H, :H] = D
+        A[H:, H:] = -np.eye(H)
+        lba = np.concatenate([b - self._rate_kpa, np.full(H, -np.inf)])
+        uba = np.concatenate([b + self._rate_kpa, np.zeros(H)])
+        free = Yx @ x0 + self.d
+        pm0 = Mx @ x0
+        self.iterations.append(0)
+        lam = None
+        for _ in range(max(1, self.sqp_iterations)):
+            G, dG = self._table(pm0 + Mu @ U)
+            y = free + Yu @ U + Yg @ G
+            J = (Yu + (Yg * dG[None, :]) @ Mu) * (1e3 / sc)  # ∂((y)/s)/∂U[kPa]
+            a = (y - ref) / sc - J @ (U / 1e3)  # residual ≈ J Uk + a
+            h = hs.copy()
+            h[:H, :H] += 2 * J.T @ J
+            g = gs.copy()
+            g[:H] += 2 * J.T @ a
+            # the limit backed off by the uncertainty of the predicted change:
+            # y_k + δ·(y_k − y_meas) ≤ y_max (δ = limit_backoff; no back-off at rest)
+            bo = 1.0 + self.limit_backoff
+            A[H:, :H] = bo * J
+            uba[H:] = (ymax + self.limit_backoff * measured) / sc - bo * (a + ref / sc)
+            kw = dict(h=h, g=g, a=A, lba=lba, uba=uba, lbx=lbx, ubx=ubx, x0=np.concatenate([U / 1e3, np.zeros(H)]))
+            if lam is not None:
+                kw["lam_a0"], kw["lam_x0"] = lam
+            sol = self._qp(**kw)
+            self.iterations[-1] += 1
+            if not self._qp.stats()["success"]:
+                self.failures += 1
+                break
+            U_new = 1e3 * np.asarray(sol["x"]).ravel()[:H]
+            lam = (sol["lam_a"], sol["lam_x"])
+            step = np.max(np.abs(U_new - U))
+            U = np.clip(U_new, 0.0, self.p_max)
+            if step < self.sqp_tol:
+                break
+        return U
 
     def _x_scale(self) -> np.ndarray:
         k = self._pade[0].shape[0]
@@ -284,6 +419,7 @@ class MPC:
         x_obs, d = self.x_obs.copy(), self.d
         self.control(measured, measured)
         self.solve_ms.clear()
+        self.iterations.clear()
         self.failures = 0
         self.x_obs, self.d, self.u_prev = x_obs, d, pressure
 
@@ -298,6 +434,16 @@ class MPC:
         ymax = np.inf if self.output_max is None else self.output_max
         par = np.concatenate([self.x_obs, [self.u_prev, self.d, min(ymax, 1e9)], ref])
         H, nx = self.horizon, self.nx
+        if self.solver == "rti":
+            t0 = time.perf_counter()
+            U = np.full(H, self.u_prev) if self._warm is None else np.concatenate([self._warm[1:], self._warm[-1:]])
+            U = self._solve_rti(self.x_obs, np.asarray(ref, dtype=float), min(ymax, 1e9), U, measured)
+            self._warm = U
+            u = float(U[0])
+            self.solve_ms.append(1e3 * (time.perf_counter() - t0))
+            self.x_obs = np.asarray(self._step_ctrl(self.x_obs, u)).ravel()
+            self.u_prev = u
+            return u
         if self._warm is None:
             traj, xx = [], self.x_obs
             for _ in range(H):
@@ -317,7 +463,9 @@ class MPC:
             kw["lam_g0"], kw["lam_x0"] = lam
         sol = self._solver(**kw)
         self.solve_ms.append(1e3 * (time.perf_counter() - t0))
-        if not self._solver.stats()["success"]:
+        stats = self._solver.stats()
+        self.iterations.append(int(stats.get("iter_count", 0)))
+        if not stats["success"]:
             self.failures += 1
         xs = np.asarray(sol["x"]).ravel()
         lam_x = np.asarray(sol["lam_x"]).ravel()
