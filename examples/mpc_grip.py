@@ -185,7 +185,8 @@ def main(argv=None) -> int:
             # the observer trusts the measurement more on the free tip (its mode rings for tens of seconds)
             mpc = MPC(red, p_max=p_max, rate=rate, output_max=s["limit"] if grip else None,
                       dt=CONTROL_DT, solver=args.solver, output_scale=abs(s["target"] - s["start"]) or 1.0,
-                      measurement_noise=0.3 if grip else 0.05, limit_backoff=backoff)
+                      measurement_noise=0.3 if grip else 0.05, limit_backoff=backoff,
+                      w_move=10.0 if grip else 1.0)
             plant = Plant(plant_act, task, args.delay_s, s["start_pressure"], corner["drag"])
             mpc.reset(s["start_pressure"], plant.measure())
             H = mpc.horizon

@@ -79,7 +79,7 @@ def test_mpc_reaches_the_target_within_its_limits():
 @pytest.mark.slow
 def test_warm_start_cuts_the_iterations():
     model = _toy_model()
-    mpc = MPC(model, p_max=30e3, rate=40e3, output_max=1.05)
+    mpc = MPC(model, p_max=30e3, rate=40e3, output_max=1.05, solver="ipopt")
     mpc.reset(2e3, 0.0)
     mpc._warm = None  # a cold start: the primal guess is the held command, no multipliers
     mpc.control(0.0, 1.0)
@@ -89,3 +89,67 @@ def test_warm_start_cuts_the_iterations():
         mpc.control(float(mpc.x_obs[model.pade_order + 1] + mpc.d), 1.0)
         warm.append(mpc._solver.stats()["iter_count"])
     assert np.median(warm) < cold
+
+
+def test_numpy_table_is_smooth_table_and_its_derivative():
+    """The RTI's numpy ``g`` and ``g′`` against CasADi's ``smooth_table`` and its automatic derivative."""
+    model = _toy_model()
+    mpc = MPC(model, p_max=30e3, horizon=4)
+    p = ca.SX.sym("p")
+    gs = smooth_table(model.pressures, model.outputs, p, mpc._width)
+    f = ca.Function("g", [p], [gs, ca.jacobian(gs, p)])
+    P = np.linspace(0.0, 30e3, 301)
+    g, dg = mpc._table(P)
+    ref = np.array([[float(v) for v in f(q)] for q in P])
+    assert np.allclose(g, ref[:, 0], rtol=1e-12, atol=1e-14)
+    assert np.allclose(dg, ref[:, 1], rtol=1e-10, atol=1e-16)
+
+
+def test_condensed_prediction_is_the_stepwise_simulation():
+    """``y = Yx x0 + Yu U + Yg g(Mx x0 + Mu U)`` equals stepping the exact discretisation (the control
+    period first, then ``dt_pred``) under the same commands."""
+    model = _toy_model()
+    mpc = MPC(model, p_max=30e3, horizon=8)
+    mpc.reset(3e3, 0.0)
+    rng = np.random.default_rng(0)
+    x0 = mpc.x_obs + rng.normal(0, 1, mpc.nx) * np.r_[np.full(model.pade_order + 1, 500.0), 0.05, 0.2]
+    U = rng.uniform(0.0, 20e3, mpc.horizon)
+    Mx, Mu, Yx, Yu, Yg = mpc._cond
+    y = Yx @ x0 + Yu @ U + Yg @ mpc._table(Mx @ x0 + Mu @ U)[0]
+    x, ys = x0, []
+    for j, u in enumerate(U):
+        x = np.asarray((mpc._step_ctrl if j == 0 else mpc._step_pred)(x, u)).ravel()
+        ys.append(x[model.pade_order + 1])
+    assert np.allclose(y, ys, rtol=1e-10, atol=1e-12)
+
+
+@pytest.mark.slow
+def test_rti_iterated_is_the_nlp_optimum():
+    """Iterated to convergence, the Gauss–Newton SQP on the condensed problem finds IPOPT's optimum of
+    the multiple-shooting NLP (same grid, same cost and constraints) to well under 1 Pa."""
+    model = _toy_model()
+    kw = dict(p_max=30e3, rate=40e3, output_max=0.5, horizon=12, first_interval_dt=False)
+    rti = MPC(model, sqp_iterations=50, sqp_tol=1e-6, time_budget_ms=1e9, **kw)
+    ipopt = MPC(model, solver="ipopt", **kw)
+    for mpc in (rti, ipopt):
+        mpc.reset(3e3, 0.05)
+        mpc.u_first = mpc.control(0.05, 0.6)  # the target beyond the limit: the limit is active
+    assert rti.u_first == pytest.approx(ipopt.u_first, abs=1.0)
+    assert ipopt.failures == 0 and rti.failures == 0
+    assert rti.iterations[-1] < 50
+
+
+def test_rti_plan_respects_the_backed_off_limit():
+    """The plan keeps ``y_k + δ (y_k − y_meas) ≤ y_max`` (slack zero: feasible), and the rate and bounds."""
+    model = _toy_model()
+    delta, ymax = 0.1, 0.5
+    mpc = MPC(model, p_max=30e3, rate=40e3, output_max=ymax, limit_backoff=delta, horizon=10)
+    mpc.reset(3e3, 0.05)
+    for _ in range(5):
+        mpc.control(0.05, 1.0)
+    U = mpc._warm
+    Mx, Mu, Yx, Yu, Yg = mpc._cond
+    y = Yx @ mpc._x_plan + Yu @ U + Yg @ mpc._table(Mx @ mpc._x_plan + Mu @ U)[0] + mpc.d
+    assert np.all(y + delta * (y - 0.05) <= ymax + 1e-6)
+    assert np.all(U >= 0) and np.all(U <= 30e3)
+    assert np.all(np.abs(np.diff(U)) <= 40e3 * mpc.dt_pred * (1 + 1e-9))

@@ -165,6 +165,9 @@ class MPC:
     sqp_tol: float = 1.0
     """[Pa]: the ``"rti"`` solver stops when no command moves by more than this in an iteration."""
     qpsol: str = "daqp"
+    time_budget_ms: float = 4.0
+    """The ``"rti"`` solver starts another Gauss–Newton iteration only while less than this has
+    elapsed in the solve: the last QP's commands are used (real-time iteration)."""
     limit_backoff: float = 0.0
     """``δ``: the output limit holds for the predicted output plus ``δ`` times its predicted change from
     the measurement, ``y_k + δ (y_k − y_meas) ≤ y_max`` (``"rti"``): the relative uncertainty of the
@@ -338,7 +341,10 @@ class MPC:
         pm0 = Mx @ x0
         self.iterations.append(0)
         lam = None
+        t0 = time.perf_counter()
         for _ in range(max(1, self.sqp_iterations)):
+            if lam is not None and 1e3 * (time.perf_counter() - t0) > self.time_budget_ms:
+                break  # out of time: the commands of the last QP
             G, dG = self._table(pm0 + Mu @ U)
             y = free + Yu @ U + Yg @ G
             J = (Yu + (Yg * dG[None, :]) @ Mu) * (1e3 / sc)  # ∂((y)/s)/∂U[kPa]
@@ -437,6 +443,7 @@ class MPC:
         if self.solver == "rti":
             t0 = time.perf_counter()
             U = np.full(H, self.u_prev) if self._warm is None else np.concatenate([self._warm[1:], self._warm[-1:]])
+            self._x_plan = self.x_obs.copy()  # the state the plan starts from
             U = self._solve_rti(self.x_obs, np.asarray(ref, dtype=float), min(ymax, 1e9), U, measured)
             self._warm = U
             u = float(U[0])
