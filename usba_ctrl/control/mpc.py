@@ -11,14 +11,19 @@ exactly (matrix exponential), ``g`` held over an interval at its mid-interval pr
 a steady-state Kalman filter estimates the reduced state and a constant output disturbance ``d``
 from the measured output, so a wrong model (the plant's EI, drag) leaves no steady-state error.
 
-Each solve is a small NLP over the pressure commands ``U`` (single shooting, ``horizon``
-intervals of ``dt_pred``): tracking cost plus a move penalty, ``0 ≤ U ≤ p_max``, a rate limit
-``|ΔU| ≤ rate·Δt`` (the first move over the 100 Hz control period), and an output limit (the
-contact-force limit for fragile objects) as a constraint softened by an L1+L2 slack so that the
-problem stays feasible. Multiple shooting, the NLP expanded to SX. Solved by IPOPT (default),
-warm-started from the previous primal and dual solution shifted by one interval; CasADi's
-``sqpmethod`` with ``qrqp`` is available (``solver="sqpmethod"``) but stops on "search direction
-too small" without converging on these problems (docs/mpc.md has the measurements).
+Each solve is a small NLP over the pressure commands ``U`` (``horizon`` intervals: the first the
+100 Hz control period, the rest ``dt_pred``): tracking cost plus a move penalty, ``0 ≤ U ≤ p_max``,
+a rate limit ``|ΔU| ≤ rate·Δt``, and an output limit (the contact-force limit for fragile objects)
+as a constraint softened by an L1+L2 slack so that the problem stays feasible, backed off by the
+model's gain uncertainty (``limit_backoff``, :func:`map_gain_uncertainty`).
+
+Default solver ``"rti"``: the pressure loop is linear and does not see the output, so the mid-
+interval pressures are affine in ``U`` and the outputs are ``Yx x0 + Yu U + Yg g(Mx x0 + Mu U)``
+(constant matrices). A Gauss–Newton SQP on these condensed commands solves at most
+``sqp_iterations`` dense convex QPs (daqp), warm-started from the previous plan shifted by one
+interval, within a time budget: about 1 ms a solve. ``"ipopt"`` (multiple shooting, the same
+model on a uniform grid, warm-started primal and dual) and ``"sqpmethod"`` (qrqp) are kept for
+comparison (docs/mpc.md has the measurements).
 """
 
 from __future__ import annotations
