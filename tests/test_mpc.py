@@ -131,10 +131,11 @@ def test_rti_iterated_is_the_nlp_optimum():
     kw = dict(p_max=30e3, rate=40e3, output_max=0.5, horizon=12, first_interval_dt=False)
     rti = MPC(model, sqp_iterations=50, sqp_tol=1e-6, time_budget_ms=1e9, **kw)
     ipopt = MPC(model, solver="ipopt", **kw)
-    for mpc in (rti, ipopt):
+    first = {}
+    for name, mpc in (("rti", rti), ("ipopt", ipopt)):
         mpc.reset(3e3, 0.05)
-        mpc.u_first = mpc.control(0.05, 0.6)  # the target beyond the limit: the limit is active
-    assert rti.u_first == pytest.approx(ipopt.u_first, abs=1.0)
+        first[name] = mpc.control(0.05, 0.6)  # a target beyond the limit
+    assert first["rti"] == pytest.approx(first["ipopt"], abs=1.0)
     assert ipopt.failures == 0 and rti.failures == 0
     assert rti.iterations[-1] < 50
 
