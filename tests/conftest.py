@@ -8,7 +8,10 @@ coverage studies over many synthetic logs, closed-loop runs, the demo, long fits
 from __future__ import annotations
 
 import json
+import os
 import sys
+
+os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")  # as usba_ctrl sets it when imported first
 from importlib.resources import files
 from pathlib import Path
 

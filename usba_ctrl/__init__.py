@@ -17,7 +17,14 @@ the command line's ``--help``) does not load CasADi.
 from __future__ import annotations
 
 import importlib
+import os
+import sys
 from typing import TYPE_CHECKING, Any
+
+if "numpy" not in sys.modules:
+    # The package's linear algebra is small (≤ a few hundred unknowns); OpenBLAS's threads make such
+    # solves 30-100x slower on a loaded 2-core machine. A user's own setting is kept.
+    os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
 
 from .errors import ConvergenceError, NoSolutionError, UsageError
 

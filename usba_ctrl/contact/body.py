@@ -23,7 +23,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, field
-from typing import Sequence
+from typing import Callable, Sequence
 
 import numpy as np
 
@@ -180,24 +180,29 @@ def _evaluate(st: _Setting, u, c, op, xprev, op_prev, jac: bool = True):
 
 
 def newton(st: _Setting, u0: np.ndarray, c: np.ndarray, op: np.ndarray, xprev: np.ndarray,
-           op_prev: np.ndarray) -> tuple[np.ndarray, int, float] | None:
+           op_prev: np.ndarray, line_search: bool = True) -> tuple[np.ndarray, int, float, np.ndarray, float] | None:
     """Semismooth Newton: full steps first (an active-set change may raise ``|r|`` on the way),
-    then, if that fails, with a backtracking line search on ``max |r|``; ``None`` if both fail."""
+    then, if that fails and ``line_search``, with a backtracking line search on ``max |r|``;
+    ``None`` if they fail.
+
+    Returns the root, the iterations, ``max |r|``, the nodes there and the tip angle at ``u0``.
+    """
     args = (st, u0, c, op, xprev, op_prev)
-    return _newton(*args, line_search=False) or _newton(*args, line_search=True)
+    return _newton(*args, line_search=False) or (_newton(*args, line_search=True) if line_search else None)
 
 
-def _newton(st: _Setting, u0, c, op, xprev, op_prev, line_search: bool) -> tuple[np.ndarray, int, float] | None:
+def _newton(st: _Setting, u0, c, op, xprev, op_prev, line_search: bool):
     u = np.array(u0, dtype=float)
     scale = _tolerances(st, c, op)
-    r, J, _, _ = _evaluate(st, u, c, op, xprev, op_prev)
+    r, J, nodes, _ = _evaluate(st, u, c, op, xprev, op_prev)
+    tip0 = float(nodes[-1, 0])
     history: list[float] = []
     for it in range(MAX_NEWTON):
         if not np.all(np.isfinite(r)):
             return None
         merit = float(np.max(np.abs(r) / scale))
         if merit <= 1.0:
-            return u, it, float(np.max(np.abs(r)))
+            return u, it, float(np.max(np.abs(r))), nodes, tip0
         history.append(merit)
         if it >= 6 and merit > 1e-2 * history[-5]:
             return None  # not converging: let the caller shorten the step
@@ -214,7 +219,7 @@ def _newton(st: _Setting, u0, c, op, xprev, op_prev, line_search: bool) -> tuple
             if line_search:
                 return None
         u = u + t * du
-        r, J, _, _ = _evaluate(st, u, c, op, xprev, op_prev)
+        r, J, nodes, _ = _evaluate(st, u, c, op, xprev, op_prev)
     return None
 
 
@@ -306,14 +311,16 @@ def start_point(act: Actuator, cond: Condition, objects: tuple[Object, ...], *, 
 
 def advance(act: Actuator, cond: Condition, objects: tuple[Object, ...], point: PathPoint, pressure: float,
             op_target: np.ndarray | None = None, *, mu: float = 0.0, n_nodes: int = N_NODES,
-            max_step: float = MAX_STEP, max_move: float = MAX_MOVE) -> PathPoint:
+            max_step: float = MAX_STEP, max_move: float = MAX_MOVE,
+            on_step: Callable[[PathPoint], bool] | None = None) -> PathPoint:
     """Follow the path from ``point`` to ``pressure`` [Pa] with the objects moved (linearly, along
     the way) to the parameters ``op_target`` (default: where they are).
 
     Steps are at most ``max_step`` Pa and ``max_move`` m of object travel, cut by 4 on a failure.
     A step may change the contact set by one node at most (a sliding contact is followed node by
-    node) and its solution must stay near the prediction. Raises :class:`ConvergenceError` when
-    no step of the smallest size converges.
+    node) and its solution must stay near the prediction. ``on_step`` sees every accepted state
+    and may stop the path there by returning ``True``. Raises :class:`ConvergenceError` when no
+    step of the smallest size converges.
     """
     st = _Setting(tuple(o.kind for o in objects), float(mu), n_nodes)
     op0 = np.array(point.op, float)
@@ -337,14 +344,15 @@ def advance(act: Actuator, cond: Condition, objects: tuple[Object, ...], point: 
         extrapolate = prev is not None and _active(st, prev.u) == _active(st, cur.u)
         guess = cur.u + (cur.u - prev.u) * (t_next - t) / (t - prev_t) if extrapolate else cur.u
         c = param_vector(act, cond, p_next)
-        sol = newton(st, guess, c, op_next, cur.xy, cur.op)
-        if sol is None and extrapolate:
-            sol = newton(st, cur.u, c, op_next, cur.xy, cur.op)
         small = dt <= dt_min * (1 + 1e-9)
+        # a shorter step is cheaper than a line search: that is kept for the smallest steps
+        sol = newton(st, guess, c, op_next, cur.xy, cur.op, line_search=small)
+        if sol is None and extrapolate:
+            sol = newton(st, cur.u, c, op_next, cur.xy, cur.op, line_search=small)
         if sol is not None and not small:
             if len(_active(st, sol[0]) ^ _active(st, cur.u)) > 1:
                 sol = None
-            elif not _near(st, guess, sol[0], c, op_next, cur):
+            elif not _near(guess, sol):
                 sol = None  # Newton went far from the prediction: perhaps another branch; refine
         if sol is None:
             if small:
@@ -352,22 +360,22 @@ def advance(act: Actuator, cond: Condition, objects: tuple[Object, ...], point: 
                                        f"(no converged state a step further)")
             dt = max(dt / 4, dt_min)
             continue
-        _, _, nodes, _ = _evaluate(st, sol[0], c, op_next, cur.xy, cur.op, jac=False)
         prev, prev_t = cur, t
-        cur = PathPoint(sol[0], p_next, op_next, nodes[1:, 1:3].T.copy(), sol[1], sol[2])
+        cur = PathPoint(sol[0], p_next, op_next, sol[3][1:, 1:3].T.copy(), sol[1], sol[2])
         t = t_next
+        if on_step is not None and on_step(cur):
+            return cur
         if sol[1] <= 4:
             dt = min(2 * dt, dt_max)
     return cur
 
 
-def _near(st: _Setting, guess: np.ndarray, u: np.ndarray, c: np.ndarray, op: np.ndarray, cur: PathPoint) -> bool:
-    """Whether the solution ``u`` stays near the prediction ``guess``: the tip angle within
+def _near(guess: np.ndarray, sol) -> bool:
+    """Whether Newton's root stays near the prediction ``guess``: the tip angle within
     :data:`MAX_CORRECTION` and the base moment within 5 % (a guard against landing on another
     branch, which a semismooth Newton step can do)."""
-    th_g = float(_evaluate(st, guess, c, op, cur.xy, cur.op, jac=False)[2][-1, 0])
-    th_u = float(_evaluate(st, u, c, op, cur.xy, cur.op, jac=False)[2][-1, 0])
-    return abs(th_u - th_g) <= MAX_CORRECTION and abs(u[0] - guess[0]) <= 0.05 * abs(guess[0]) + 1e-3
+    u, _, _, nodes, tip_guess = sol
+    return abs(float(nodes[-1, 0]) - tip_guess) <= MAX_CORRECTION and abs(u[0] - guess[0]) <= 0.05 * abs(guess[0]) + 1e-3
 
 
 def solve_contact(

@@ -12,7 +12,8 @@ and, with friction, the tangential force ``λt_jk`` (along ``τ = (−νy, νx)`
 Residuals: the free end ``μ(l0) = 0``, ``n(l0) = F_tip``, then per node and object
 
 * ``φn = min(λn, k_c·g)`` (no penetration, push only, force only where touching);
-* with friction, ``φt = λt − clamp(λt − k_t·Δt, −μ·λn⁺, μ·λn⁺)``, ``Δt`` the node's slip along
+* with friction, ``φt = λt − clamp(λt − k_t·Δt, −b, b)`` with ``b = μ·max(λn − k_c·g, 0)``
+  (``μ·λn`` at a contact, 0 off it), ``Δt`` the node's slip along
   ``τ`` relative to the object since the previous state of the path: zero while sticking, and on
   the cone's edge against the slip while sliding (Alart–Curnier).
 """
@@ -73,16 +74,21 @@ def _node_step(kinds: tuple[str, ...], friction: bool, sub: int, derivatives: bo
         if friction:
             lt = lam[m * kk + 1]
             slip = (st[1] - xprev[0] - dop[2 * kk]) * -ny + (st[2] - xprev[1] - dop[2 * kk + 1]) * nx
-            bound = fr[0] * ca.fmax(ln, 0)
+            bound = fr[0] * ca.fmax(ln - kc * g, 0)  # Alart–Curnier: the augmented normal force
             phis.append(lt - ca.fmin(ca.fmax(lt - fr[1] * slip, -bound), bound))
             force = force + lt * ca.vertcat(-ny, nx)
         n = n - force
     node = ca.vertcat(st, (k[1] + st[3]) / (k[2] * (1 - k[9] * (S + h) / l0)))
     acc_out, phi = ca.vertcat(st, n), ca.vertcat(*phis)
     outs = [acc_out, phi, ca.vertcat(*gaps), node, ca.horzcat(*points)]
-    if derivatives:
-        outs += [ca.jacobian(acc_out, acc), ca.jacobian(acc_out, lam), ca.jacobian(phi, acc), ca.jacobian(phi, lam)]
-    return ca.Function("contact_node", [acc, S, h, k, lam, op, xprev, dop, fr, kc], outs)
+    ins = [acc, S, h, k, lam, op, xprev, dop, fr, kc]
+    if derivatives:  # P: the transition from the clamp to this node, carried along
+        P = ca.SX.sym("P", 7, 7)
+        P_out = ca.mtimes(ca.jacobian(acc_out, acc), P)
+        U = ca.mtimes(ca.jacobian(phi, acc), P)
+        ins = [acc, P, *ins[1:]]
+        outs = [acc_out, P_out, *outs[1:], U, ca.jacobian(acc_out, lam), ca.jacobian(phi, lam)]
+    return ca.Function("contact_node", ins, outs)
 
 
 def _fold(kinds: tuple[str, ...], friction: bool, n_nodes: int, sub: int = 1, derivatives: bool = False):
@@ -101,8 +107,13 @@ def _fold(kinds: tuple[str, ...], friction: bool, n_nodes: int, sub: int = 1, de
     k, acc0, h, kc, C0 = setup(u[:3], c)
     starts = ca.DM(np.arange(n_nodes)).T * h
     lam = ca.reshape(u[3:], m * K, n_nodes)
-    res = _node_step(kinds, friction, sub, derivatives).mapaccum(n_nodes)(
-        acc0, starts, h, k, lam, op, xprev, dop, fr, kc)
+    rest = (starts, h, k, lam, op, xprev, dop, fr, kc)
+    if derivatives:
+        res = _node_step(kinds, friction, sub, True).mapaccum("contact_nodes", n_nodes, 2, {})(
+            acc0, ca.DM.eye(7), *rest)
+        res = [res[0], *res[2:6], res[1], *res[6:]]  # P after the last node joins the extras
+    else:
+        res = _node_step(kinds, friction, sub).mapaccum(n_nodes)(acc0, *rest)
     acc, phi, gap, node, pts = res[:5]
     end = acc[:, -1]
     r = ca.vertcat(end[3], end[5] - k[7], end[6] - k[8], ca.vec(phi))
@@ -122,32 +133,45 @@ def contact_function(kinds: tuple[str, ...], friction: bool = False, n_nodes: in
     (``2 × N``) are the nodes' positions and ``dop`` (``2K``) the objects' displacement since the
     previous state, ``fr = [μ, k_t]`` (unused without friction).
     """
-    ins, (r, nodes, gaps, _, A, B, G, H, C0) = _fold(kinds, friction, n_nodes, derivatives=True)
-    return ca.Function("contact", list(ins), [r, nodes, gaps, A, B, G, H, C0],
-                       ["u", "c", "op", "xprev", "dop", "fr"], ["r", "nodes", "gaps", "A", "B", "G", "H", "C0"])
+    ins, (r, nodes, gaps, _, P, U, B, H, C0) = _fold(kinds, friction, n_nodes, derivatives=True)
+    return ca.Function("contact", list(ins), [r, nodes, gaps, P, U, B, H, C0],
+                       ["u", "c", "op", "xprev", "dop", "fr"], ["r", "nodes", "gaps", "P", "U", "B", "H", "C0"])
 
 
-def jacobian(A: np.ndarray, B: np.ndarray, G: np.ndarray, H: np.ndarray, C0: np.ndarray) -> np.ndarray:
-    """``∂r/∂u`` from the nodes' Jacobians, by the chain rule along the rod.
+def jacobian(P: np.ndarray, U: np.ndarray, B: np.ndarray, H: np.ndarray, C0: np.ndarray) -> np.ndarray:
+    """``∂r/∂u`` from the nodes' derivatives, by the chain rule along the rod.
 
-    ``D`` is the sensitivity of the state entering node ``j`` to every unknown: it starts as
-    ``C0`` on ``[μ0, n0]``, is carried by ``A_j`` and picks up ``B_j`` on node ``j``'s forces.
+    With ``T_j`` the transition of the state ``[st; n]`` from the clamp to the start of node ``j``
+    (``P`` holds ``T_1..T_N``; ``T_0 = I``), node ``i``'s forces reach node ``j > i`` through
+    ``T_j·T_(i+1)⁻¹·B_i``. So the contact rows are ``U_j·C0`` on ``[μ0, n0]``,
+    ``U_j·T_(i+1)⁻¹·B_i`` on the forces of earlier nodes and ``H_j`` on their own, with
+    ``U_j = ∂φ_j/∂[st; n]·T_j`` computed in the fold; the tip rows are those of ``T_N``.
     """
-    n_nodes = A.shape[1] // 7
+    n_nodes = U.shape[1] // 7
     mk = B.shape[1] // n_nodes
-    n = 3 + mk * n_nodes
-    J = np.zeros((n, n))
-    D = np.zeros((7, n))
-    D[:, :3] = C0
+    M = mk * n_nodes
+    n = 3 + M
     with np.errstate(all="ignore"):  # a wild trial state gives a non-finite J: the caller rejects it
-        for j in range(n_nodes):
-            lo, hi = 3 + j * mk, 3 + (j + 1) * mk
-            J[lo:hi, :lo] = G[:, 7 * j:7 * j + 7] @ D[:, :lo]
-            J[lo:hi, lo:hi] = H[:, mk * j:mk * j + mk]
-            D[:, :lo] = A[:, 7 * j:7 * j + 7] @ D[:, :lo]
-            D[:, lo:hi] = B[:, mk * j:mk * j + mk]
-    J[0] = D[3]
-    J[1:3] = D[5:7]
+        T = P.reshape(7, n_nodes, 7).transpose(1, 0, 2)  # T[j] = T_(j+1)
+        Bs = B.reshape(7, n_nodes, mk).transpose(1, 0, 2)
+        try:
+            W = np.linalg.solve(T, Bs)  # W[i] = T_(i+1)⁻¹·B_i
+        except np.linalg.LinAlgError:
+            return np.full((n, n), np.nan)
+        Wbig = W.transpose(1, 0, 2).reshape(7, M)
+        Us = U.reshape(mk, n_nodes, 7).transpose(1, 0, 2)
+        Ubig = Us.reshape(M, 7)
+        J = np.zeros((n, n))
+        J[3:, :3] = Ubig @ C0
+        node = np.repeat(np.arange(n_nodes), mk)
+        J[3:, 3:] = np.where(node[:, None] > node[None, :], Ubig @ Wbig, 0.0)
+        Hs = H.reshape(mk, n_nodes, mk).transpose(1, 0, 2)
+        for j in range(mk):
+            for i in range(mk):
+                J[3 + j + mk * np.arange(n_nodes), 3 + i + mk * np.arange(n_nodes)] = Hs[:, j, i]
+        tip = T[-1][[3, 5, 6]]
+        J[:3, :3] = tip @ C0
+        J[:3, 3:] = tip @ Wbig
     return J
 
 

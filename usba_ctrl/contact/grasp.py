@@ -1,0 +1,426 @@
+"""Multi-finger grasps of a sphere or a cylinder: the fingers' states, the holding force and the
+pressure for a safe grasp (docs/grasping.md).
+
+Geometry. ``N`` identical fingers hang from the base plane at the radius ``B`` around the
+gripper's axis, pointing down it, each bending towards the axis in its own plane: radially
+(planes through the axis, ``N ≥ 2``) or as an opposed pair (``N = 2``, one plane). The object is
+centred on the axis at the depth ``D`` of its centre below the base plane; gravity acts down the
+axis. In a finger's frame (``x`` down the axis from its clamp, ``y`` towards the axis) the object
+is the disc of centre ``(D, B)`` and radius ``R``: a sphere's great circle, or the section of a
+cylinder whose axis is normal to the fingers' plane (an opposed pair only).
+
+Symmetry. The fingers are identical and placed symmetrically, so they share one state and the
+object only moves along the axis: its equilibrium across the axis holds by symmetry. One finger
+is solved (:mod:`usba_ctrl.contact.body`) and its axial force counted ``N`` times.
+
+Holding force. From the grasp at a pressure (the object held at its depth while the fingers
+close on it, friction acting along that path), the object is pulled down the axis in steps; the
+fingers follow, sticking or slipping. The axial force the fingers exert on the object,
+``R(δ)``, is followed until the object is free; the holding force is ``max R(δ) − W``, the
+largest pull beyond the object's weight in water ``W`` the grasp resists (zero if it cannot
+even hold ``W``).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+from typing import Callable, Sequence, Union
+
+import numpy as np
+
+from ..errors import ConvergenceError, NoSolutionError, UsageError
+from ..model.actuator import DEFAULT_ACTUATOR, Actuator
+from ..model.equilibrium import Condition
+from .body import ContactEquilibrium, PathPoint, advance, equilibrium, start_point
+from .functions import N_NODES
+from .objects import Disc
+
+LAYOUTS = ("radial", "opposed")
+PULL_STEP = 2e-3  # m: the largest step of the object in the pull test
+PRESSURE_STEP = 2e3  # Pa: the inverse's coarse pressure grid
+
+
+@dataclass(frozen=True)
+class Sphere:
+    """A sphere of radius ``r`` [m] centred on the axis, its centre ``depth`` [m] below the base
+    plane (default ``r``: its top touches the base plane)."""
+
+    r: float
+    depth: float | None = None
+    kind = "sphere"
+
+    def __post_init__(self) -> None:
+        _check_round(self)
+
+
+@dataclass(frozen=True)
+class Cylinder:
+    """A cylinder of radius ``r`` [m] whose axis is normal to the fingers' plane (an opposed
+    pair), crossing the gripper's axis ``depth`` [m] below the base plane (default ``r``)."""
+
+    r: float
+    depth: float | None = None
+    kind = "cylinder"
+
+    def __post_init__(self) -> None:
+        _check_round(self)
+
+
+GraspObject = Union[Sphere, Cylinder]
+
+
+def _check_round(obj) -> None:
+    if not (isinstance(obj.r, (int, float)) and math.isfinite(obj.r) and obj.r > 0):
+        raise UsageError(f"the {obj.kind}'s radius must be a positive number, got {obj.r!r}")
+    if obj.depth is not None:
+        if not (isinstance(obj.depth, (int, float)) and math.isfinite(obj.depth)):
+            raise UsageError(f"the {obj.kind}'s depth must be a finite number, got {obj.depth!r}")
+        if obj.depth < obj.r:
+            raise UsageError(f"the {obj.kind} ({obj.r * 1e3:g} mm radius, centre {obj.depth * 1e3:g} mm deep) "
+                             "overlaps the base plane")
+
+
+def centre_depth(obj: GraspObject) -> float:
+    """The depth of the object's centre below the base plane [m]."""
+    return obj.r if obj.depth is None else obj.depth
+
+
+@dataclass(frozen=True)
+class Gripper:
+    """``fingers`` copies of ``actuator`` at ``base_radius`` [m] around the axis, ``layout``
+    ``"radial"`` or ``"opposed"`` (two fingers in one plane)."""
+
+    fingers: int = 3
+    base_radius: float = 0.1
+    layout: str = "radial"
+    actuator: Actuator = DEFAULT_ACTUATOR
+
+    def __post_init__(self) -> None:
+        if not isinstance(self.fingers, int) or isinstance(self.fingers, bool) or self.fingers < 2:
+            raise UsageError(f"a gripper needs at least 2 fingers, got {self.fingers!r}")
+        if not (isinstance(self.base_radius, (int, float)) and math.isfinite(self.base_radius) and self.base_radius > 0):
+            raise UsageError(f"the base radius must be a positive number, got {self.base_radius!r}")
+        if self.layout not in LAYOUTS:
+            raise UsageError(f"unknown layout {self.layout!r} (choose from {', '.join(LAYOUTS)})")
+        if self.layout == "opposed" and self.fingers != 2:
+            raise UsageError("an opposed pair has 2 fingers")
+
+
+@dataclass(frozen=True)
+class PullPoint:
+    """One step of the pull test: the object's travel ``delta`` [m] and the axial force ``resistance``
+    [N] all fingers exert on it (positive up the axis, against the pull)."""
+
+    delta: float
+    resistance: float
+    contacts: int
+
+
+@dataclass(frozen=True)
+class Grasp:
+    """A grasp at one pressure (SI): one finger's state (all share it), the holding force and the
+    pull test behind it.
+
+    ``holding_force`` is the largest pull beyond the weight the grasp resists (≥ 0);
+    ``max_resistance`` the largest axial force of the fingers on the object during the pull;
+    ``max_contact_force`` the largest contact force (normal and tangential together) in the grasp;
+    ``crosses_axis`` whether a finger reaches past the gripper's axis, where it would meet the
+    other fingers (finger–finger contact is not modelled).
+    """
+
+    gripper: Gripper
+    obj: GraspObject
+    pressure: float
+    mu: float
+    weight: float
+    finger: ContactEquilibrium
+    holding_force: float
+    max_resistance: float
+    max_contact_force: float
+    pull: tuple[PullPoint, ...]
+    crosses_axis: bool
+    escaped: bool
+    notes: tuple[str, ...] = field(default_factory=tuple)
+
+    @property
+    def holds_weight(self) -> bool:
+        return self.max_resistance >= self.weight
+
+    def summary(self) -> dict[str, object]:
+        """The ``grasp --json`` keys (mm, N, kPa)."""
+        return {
+            "pressure_kpa": self.pressure / 1e3,
+            "holding_force_n": self.holding_force,
+            "max_contact_force_n": self.max_contact_force,
+            "max_resistance_n": self.max_resistance,
+            "holds_weight": self.holds_weight,
+            "mu": self.mu,
+            "object_weight_n": self.weight,
+            "crosses_axis": self.crosses_axis,
+            "fingers": [{"finger": i, "angle_deg": 360.0 * i / self.gripper.fingers,
+                         "tip_x_mm": self.finger.tip_x * 1e3, "tip_y_mm": self.finger.tip_y * 1e3,
+                         "contacts": [ct.as_dict() for ct in self.finger.contacts]}
+                        for i in range(self.gripper.fingers)],
+            "notes": list(self.notes),
+        }
+
+
+def finger_disc(gripper: Gripper, obj: GraspObject, delta: float = 0.0) -> Disc:
+    """The object's section in a finger's frame, moved ``delta`` [m] down the axis."""
+    return Disc(centre_depth(obj) + delta, gripper.base_radius, obj.r)
+
+
+def check(gripper: Gripper, obj: GraspObject, mu: float, weight: float) -> None:
+    """Raise :class:`UsageError` for a grasp that cannot be set up."""
+    if not isinstance(obj, (Sphere, Cylinder)):
+        raise UsageError("the object must be a Sphere or a Cylinder")
+    if isinstance(obj, Cylinder) and gripper.layout != "opposed" and gripper.fingers != 2:
+        raise UsageError("a cylinder is grasped by an opposed pair (2 fingers): its section in a radial "
+                         "gripper's other planes is not a disc")
+    if obj.r >= gripper.base_radius:
+        raise UsageError(f"the {obj.kind} ({2 * obj.r * 1e3:g} mm across) is wider than the gap between the fingers "
+                         f"({2 * gripper.base_radius * 1e3:g} mm)")
+    if not (isinstance(mu, (int, float)) and math.isfinite(mu) and mu >= 0):
+        raise UsageError(f"the friction coefficient must be a finite number ≥ 0, got {mu!r}")
+    if not (isinstance(weight, (int, float)) and math.isfinite(weight)):
+        raise UsageError(f"the object's weight must be a finite number, got {weight!r}")
+
+
+def _condition(pressure: float) -> Condition:
+    return Condition(pressure, 0.0, -math.pi / 2, None, 0.0)  # gravity down the axis: the finger's +x
+
+
+def _resistance(gripper: Gripper, eq: ContactEquilibrium) -> float:
+    # the object feels −f of each contact force f on a finger; up the axis is the finger frame's −x
+    return gripper.fingers * sum(ct.force[0] for ct in eq.contacts)
+
+
+def _axial_force(gripper: Gripper, p: PathPoint) -> tuple[float, int]:
+    """:func:`_resistance` of a path point straight from its node forces, and the touching nodes."""
+    m = (p.u.size - 3) // p.xy.shape[1]
+    lam = p.u[3:].reshape(-1, m)
+    ln = np.where(lam[:, 0] > 0, lam[:, 0], 0.0)
+    lt = np.where(ln > 0, lam[:, 1], 0.0) if m == 2 else 0.0
+    d = p.xy - p.op[:2, None]
+    nx, ny = d / np.hypot(d[0], d[1])
+    return float(gripper.fingers * np.sum(ln * nx - lt * ny)), int(np.count_nonzero(ln))
+
+
+def _max_contact(eq: ContactEquilibrium) -> float:
+    return max((math.hypot(ct.normal_force, ct.tangential_force) for ct in eq.contacts), default=0.0)
+
+
+def grasp_path(gripper: Gripper, obj: GraspObject, pressures: Sequence[float], *, mu: float = 0.0,
+               n_nodes: int = N_NODES) -> list[tuple[float, PathPoint]]:
+    """The fingers' loading path closing on the object held at its depth: ``(pressure, point)``
+    at each of ``pressures`` (increasing)."""
+    act = gripper.actuator
+    disc = (finger_disc(gripper, obj),)
+    point = start_point(act, _condition(0.0), disc, mu=mu, n_nodes=n_nodes)
+    out = []
+    for p in pressures:
+        point = advance(act, _condition(p), disc, point, float(p), mu=mu, n_nodes=n_nodes)
+        out.append((float(p), point))
+    return out
+
+
+def pull_test(gripper: Gripper, obj: GraspObject, pressure: float, point: PathPoint, *, mu: float = 0.0,
+              step: float = PULL_STEP, max_travel: float | None = None) -> tuple[list[PullPoint], bool, str | None]:
+    """Pull the object down the axis from the grasp ``point`` until it is free.
+
+    While nothing touches, the fingers do not move: the object is carried straight to its first
+    contact. Returns the pull points, whether the object escaped (past every finger), and a note
+    if the path ended otherwise (a snap the quasi-static path cannot follow, or the travel limit,
+    by default the finger's length plus the object's diameter).
+    """
+    act = gripper.actuator
+    cond = _condition(pressure)
+    disc = (finger_disc(gripper, obj),)
+    n_nodes = point.xy.shape[1]
+    d0 = centre_depth(obj)
+    limit = max_travel if max_travel is not None else act.l0 + 2 * obj.r
+    eq = equilibrium(act, cond, disc, point, mu=mu)
+    pts = [PullPoint(0.0, _resistance(gripper, eq), len(eq.contacts))]
+    if not eq.contacts:
+        ahead = _travel_to_touch(eq, d0, gripper.base_radius, obj.r)
+        if ahead is None or ahead >= limit:
+            return pts, True, None  # nothing of the finger lies below the object
+        jump = max(0.0, ahead - 0.5 * step)
+        if jump > 0:
+            op = point.op.copy()
+            op[0] = d0 + jump
+            point = PathPoint(point.u, point.pressure, op, point.xy, point.iterations, point.residual)
+            pts.append(PullPoint(jump, 0.0, 0))
+
+    def record(p: PathPoint) -> bool:
+        force, touching = _axial_force(gripper, p)
+        pts.append(PullPoint(float(p.op[0] - d0), force, touching))
+        # free once the object's top is past every node of the finger
+        return not touching and p.op[0] - obj.r > float(np.max(p.xy[0]))
+
+    target = point.op.copy()
+    target[0] = d0 + limit
+    try:
+        end = advance(act, cond, disc, point, pressure, target, mu=mu, n_nodes=n_nodes, max_move=step,
+                      on_step=record)
+    except ConvergenceError:
+        return pts, False, f"the grasp snaps {pts[-1].delta * 1e3:.3g} mm into the pull (not followed)"
+    if end.op[0] - d0 >= limit * (1 - 1e-12):
+        return pts, False, f"the object is still held after {limit * 1e3:.4g} mm of travel"
+    return pts, True, None
+
+
+def _travel_to_touch(eq: ContactEquilibrium, d0: float, b: float, r: float) -> float | None:
+    """How far the object moves down the axis before its lower surface meets a node of the free
+    finger (``None`` if no node lies under it)."""
+    x, y = eq.x[1:], eq.y[1:]
+    under = np.abs(y - b) < r
+    if not np.any(under):
+        return None
+    surface = d0 + np.sqrt(r * r - (y[under] - b) ** 2)
+    ahead = x[under] - surface
+    ahead = ahead[ahead >= 0]
+    return float(np.min(ahead)) if ahead.size else None
+
+
+def _grasp(gripper: Gripper, obj: GraspObject, pressure: float, point: PathPoint, mu: float, weight: float,
+           n_nodes: int) -> Grasp:
+    act = gripper.actuator
+    disc = (finger_disc(gripper, obj),)
+    eq = equilibrium(act, _condition(pressure), disc, point, mu=mu)
+    pull, escaped, note = pull_test(gripper, obj, pressure, point, mu=mu)
+    max_r = max(p.resistance for p in pull)
+    notes = [note] if note else []
+    crosses = bool(np.any(eq.y > gripper.base_radius))
+    if crosses:
+        notes.append("a finger reaches past the gripper's axis: the fingers would meet there (not modelled)")
+    if max_r < weight:
+        notes.append(f"the grasp does not hold the object's weight ({max_r:.3g} N of {weight:.3g} N at most)")
+    return Grasp(gripper, obj, pressure, mu, weight, eq, max(0.0, max_r - weight), max_r, _max_contact(eq),
+                 tuple(pull), crosses, escaped, tuple(notes))
+
+
+def grasp(pressure: float, gripper: Gripper = Gripper(), obj: GraspObject = Sphere(0.075), *, mu: float = 0.0,
+          weight: float = 0.0, n_nodes: int = N_NODES) -> Grasp:
+    """The grasp at ``pressure`` [Pa]: every finger's state and the holding force (SI).
+
+    Parameters
+    ----------
+    pressure : the fingers' pressure [Pa].
+    gripper, obj : the gripper and the object (:class:`Sphere` or :class:`Cylinder`).
+    mu : Coulomb friction coefficient at every contact (0: frictionless).
+    weight : the object's weight in water [N], down the axis.
+    """
+    check(gripper, obj, mu, weight)
+    if not (math.isfinite(pressure) and pressure >= 0):
+        raise UsageError(f"the pressure must be a finite number ≥ 0, got {pressure!r}")
+    ((p, point),) = grasp_path(gripper, obj, [pressure], mu=mu, n_nodes=n_nodes)
+    return _grasp(gripper, obj, p, point, mu, weight, n_nodes)
+
+
+@dataclass(frozen=True)
+class GraspPressure:
+    """The inverse's answer: the ``grasp`` at the smallest pressure that holds ``target`` [N]
+    (the asked hold times the safety factor), and the grasps it evaluated on the way."""
+
+    grasp: Grasp
+    target: float
+    evaluated: tuple[Grasp, ...]
+
+
+class ContactLimitError(NoSolutionError):
+    """The contact-force limit is reached before the holding target (exit 3)."""
+
+
+def grasp_pressure(target_hold: float, gripper: Gripper = Gripper(), obj: GraspObject = Sphere(0.075), *,
+                   safety: float = 1.5, max_contact: float | None = None, mu: float = 0.0, weight: float = 0.0,
+                   p_max: float | None = None, tol: float = 50.0, n_nodes: int = N_NODES,
+                   progress: Callable[[str], None] | None = None) -> GraspPressure:
+    """The smallest pressure [Pa] whose holding force is at least ``target_hold · safety`` [N], with
+    no contact force above ``max_contact`` [N].
+
+    The fingers' loading path is followed up to ``p_max`` (the actuator's, by default) on a
+    :data:`PRESSURE_STEP` grid; the first bracket where the holding force reaches the target is
+    narrowed to ``tol`` Pa by regula falsi (Illinois). Raises :class:`ContactLimitError` when the contact limit comes first
+    (with the pressure where it is reached and the holding force there) and
+    :class:`NoSolutionError` when no pressure up to ``p_max`` holds the target.
+    """
+    check(gripper, obj, mu, weight)
+    for name, v in (("target hold", target_hold), ("safety factor", safety)):
+        if not (isinstance(v, (int, float)) and math.isfinite(v) and v > 0):
+            raise UsageError(f"the {name} must be a positive number, got {v!r}")
+    if max_contact is not None and not (math.isfinite(max_contact) and max_contact > 0):
+        raise UsageError(f"the contact-force limit must be a positive number, got {max_contact!r}")
+    act = gripper.actuator
+    p_top = p_max if p_max is not None else act.p_max_or_default
+    target = target_hold * safety
+    say = progress or (lambda _m: None)
+    disc = (finger_disc(gripper, obj),)
+    point = start_point(act, _condition(0.0), disc, mu=mu, n_nodes=n_nodes)
+    evaluated: list[Grasp] = []
+
+    def at(p: float, start: PathPoint) -> tuple[Grasp, PathPoint]:
+        nxt = advance(act, _condition(p), disc, start, p, mu=mu, n_nodes=n_nodes)
+        g = _grasp(gripper, obj, p, nxt, mu, weight, n_nodes)
+        evaluated.append(g)
+        say(f"{p / 1e3:.5g} kPa: holding {g.holding_force:.4g} N (target {target:.4g} N), "
+            f"largest contact {g.max_contact_force:.4g} N")
+        return g, nxt
+
+    def too_hard(g: Grasp) -> float:
+        return g.max_contact_force - max_contact if max_contact is not None else -1.0
+
+    def crossing(excess, lo: tuple[float, PathPoint, float], hi: tuple[float, PathPoint, float, Grasp]):
+        """The first pressure in ``(lo, hi]`` where ``excess`` turns ≥ 0: regula falsi, Illinois."""
+        (pa, sa, fa), (pb, sb, fb, best) = lo, hi
+        side = 0
+        while pb - pa > tol:
+            frac = min(0.9, max(0.1, fa / (fa - fb))) if fb != fa else 0.5
+            pm = pa + frac * (pb - pa)
+            gm, sm = at(pm, sa)
+            fm = excess(gm)
+            if fm >= 0:
+                pb, sb, fb, best = pm, sm, fm, gm
+                fa, side = (fa / 2 if side == -1 else fa), -1
+            else:
+                pa, sa, fa = pm, sm, fm
+                fb, side = (fb / 2 if side == 1 else fb), 1
+        return best, (pa, sa)
+
+    prev = None  # the last grid grasp below both crossings
+    p = 0.0
+    while p < p_top:
+        p_next = min(p + PRESSURE_STEP, p_top)
+        g, nxt = at(p_next, point)
+        holds, over = g.holding_force >= target, too_hard(g) > 0
+        if holds or over:
+            if holds:
+                lo = (p, point, prev.holding_force - target if prev else -target)
+                best, _ = crossing(lambda e: e.holding_force - target, lo, (p_next, nxt, g.holding_force - target, g))
+                if too_hard(best) <= 0:
+                    return GraspPressure(best, target, tuple(evaluated))
+            lo = (p, point, too_hard(prev) if prev else -max_contact)
+            best, (pa, _) = crossing(too_hard, lo, (p_next, nxt, too_hard(g), g))
+            below = [e for e in evaluated if e.pressure <= pa]
+            hold = max(below, key=lambda e: e.pressure).holding_force if below else 0.0
+            raise ContactLimitError(
+                f"the contact-force limit {max_contact:.4g} N is reached at {best.pressure / 1e3:.4g} kPa before "
+                f"the hold asked ({target:.4g} N = {target_hold:.4g} N × {safety:g}); the grasp holds {hold:.4g} N there")
+        p, point, prev = p_next, nxt, g
+    best = max(evaluated, key=lambda e: e.holding_force) if evaluated else None
+    got = f"; at most {best.holding_force:.4g} N, at {best.pressure / 1e3:.4g} kPa" if best else ""
+    raise NoSolutionError(f"no pressure up to {p_top / 1e3:.4g} kPa holds {target:.4g} N{got}")
+
+
+def with_friction_and_without(g: Grasp, n_nodes: int = N_NODES) -> tuple[float, float]:
+    """The pull-out (holding) force of ``g``'s grasp with its friction and with none [N]."""
+    if g.mu == 0:
+        return g.holding_force, g.holding_force
+    bare = grasp(g.pressure, g.gripper, g.obj, mu=0.0, weight=g.weight, n_nodes=n_nodes)
+    return g.holding_force, bare.holding_force
+
+
+__all__ = ["Sphere", "Cylinder", "Gripper", "Grasp", "GraspPressure", "PullPoint", "ContactLimitError",
+           "grasp", "grasp_pressure", "grasp_path", "pull_test", "finger_disc", "centre_depth",
+           "with_friction_and_without"]
