@@ -223,3 +223,181 @@ def test_tip_contact_on_a_disc_does_not_depend_on_the_steps_asked_for():
     assert coarse[-1].tip_angle == pytest.approx(fine[-1].tip_angle, rel=1e-9)
     forces = [e.force or 0.0 for e in fine]
     assert max(np.diff(forces)) < 5 * (forces[-1] - forces[-2]) + 1e-12  # no step in the force
+
+
+# ---------------------------------------------------------------- friction (slow)
+
+def _tangent_normal(d, x, y):
+    r = np.hypot(x - d.xc, y - d.yc)
+    nx, ny = (x - d.xc) / r, (y - d.yc) / r
+    return nx, ny, -ny, nx
+
+
+@pytest.mark.slow
+def test_friction_state_obeys_coulomb_statics_and_the_rod_equations():
+    """A body contact followed with μ = 0.5: complementarity, the friction cone, stick or slip
+    against the slip measured between two states of the path (from the reported shapes), statics
+    with the tangential forces, and a DOP853 integration of the rod under all reported forces."""
+    from usba_ctrl.contact.body import contact_path, solve_contact
+
+    disc, mu = Disc(0.15, 0.2, 0.03), 0.5
+    a, b = contact_path(ACT, Condition(20e3), (disc,), pressures=[19.5e3, 20e3], mu=mu)
+    assert [c.kind for c in b.contacts] == ["body"]
+    lam, lt = b.lam[:, 0], b.lam_t[:, 0]
+    xs, ys = b.x[1:], b.y[1:]
+    gaps = np.hypot(xs - disc.xc, ys - disc.yc) - disc.r
+    assert np.all(lam >= 0) and np.all(gaps >= -1e-12) and np.max(lam * np.abs(gaps)) <= 1e-12
+    assert np.all(np.abs(lt) <= mu * lam * (1 + 1e-9) + 1e-15)
+    assert np.max(np.abs(lt)) > 1e-3  # friction acts
+    # Coulomb along the path: a sticking node does not slide on the disc, a slipping one is resisted
+    for j in np.nonzero((lam > 0) & (a.lam[:, 0] > 0))[0]:
+        nx, ny, tx, ty = _tangent_normal(disc, xs[j], ys[j])
+        slip = (xs[j] - a.x[j + 1]) * tx + (ys[j] - a.y[j + 1]) * ty
+        if abs(lt[j]) < mu * lam[j] * (1 - 1e-6):
+            assert abs(slip) < 1e-9
+        else:
+            assert slip * lt[j] <= 0
+    # statics: the clamp balances normal and tangential node forces and their moments
+    nx, ny, tx, ty = _tangent_normal(disc, xs, ys)
+    f = np.column_stack([lam * nx + lt * tx, lam * ny + lt * ty])
+    assert np.array(b.base_force) + f.sum(axis=0) == pytest.approx([0.0, 0.0], abs=1e-9)
+    assert b.base_moment + np.sum(xs * f[:, 1] - ys * f[:, 0]) == pytest.approx(0.0, abs=1e-9)
+    assert b.contacts[0].tangential_force == pytest.approx(lt.sum(), rel=1e-12)
+
+    tip = _rod_under_forces(b, f)
+    assert tip[3] == pytest.approx(0.0, abs=1e-7)
+    assert tip[4:6] == pytest.approx([0.0, 0.0], abs=1e-6)
+    assert (tip[1], tip[2]) == pytest.approx((b.tip_x, b.tip_y), abs=1e-7)
+    # μ = 0 is the frictionless model exactly
+    bare = solve_contact(20e3, [disc])
+    zero = solve_contact(20e3, [disc], mu=0.0)
+    assert zero.tip_angle == bare.tip_angle and np.all(zero.lam_t == 0)
+
+
+def _rod_under_forces(eq, node_forces):
+    """DOP853 from the clamp with the reported base reactions, applying the given force at each node."""
+    kw = problem(ACT, eq.condition)
+    p = eq.condition.pressure
+    fp, mp = p * ACT.a_in, p * ACT.a_in * ACT.e0
+    n_nodes = eq.lam.shape[0]
+    h = ACT.l0 / n_nodes
+
+    def rhs(S, st):
+        th, x, y, mu, nx, ny = st
+        c, s = math.cos(th), math.sin(th)
+        k = 1 + (fp + nx * c + ny * s) / ACT.ea
+        return [k * (mp + mu) / ACT.ei, k * c, k * s, -k * (c * ny - s * nx), -kw["qx"], -kw["qy"]]
+
+    st = np.array([0.0, 0.0, 0.0, -eq.base_moment, -eq.base_force[0], -eq.base_force[1]])
+    for j in range(n_nodes):
+        st = solve_ivp(rhs, (j * h, (j + 1) * h), st, method="DOP853", rtol=1e-13, atol=1e-15).y[:, -1]
+        st[4:6] -= node_forces[j]
+    return st
+
+
+# ---------------------------------------------------------------- grippers (slow)
+
+def test_gripper_bad_input_is_a_usage_error():
+    from usba_ctrl.grasp import Cylinder, Gripper, Sphere, grasp
+
+    for make in (lambda: Gripper(0), lambda: Gripper(1), lambda: Gripper(3, -0.1), lambda: Gripper(3, layout="opposed"),
+                 lambda: Sphere(-0.01), lambda: Sphere(0.05, 0.02), lambda: grasp(10e3, Gripper(3, 0.05), Sphere(0.075)),
+                 lambda: grasp(10e3, Gripper(3, 0.1), Sphere(0.05), mu=-0.1),
+                 lambda: grasp(10e3, Gripper(3, 0.1), Cylinder(0.05))):
+        with pytest.raises(UsageError):
+            make()
+
+
+@pytest.mark.parametrize("argv", [
+    ["--object", "sphere:75,50"],                    # overlaps the base plane
+    ["--object", "sphere:-5"],                       # negative radius
+    ["--mu", "-0.2"],
+    ["--fingers", "0"],
+    ["--object", "sphere:120"],                      # wider than the gap between the fingers
+    ["--object", "cube:3"],
+])
+def test_cli_grasp_bad_input_exit_2_one_line(capsys, argv):
+    rc, out, err = _run(capsys, "grasp", "--pressure-kpa", "10", *argv)
+    assert rc == 2 and out == ""
+    assert len(err.strip().splitlines()) == 1 and "Traceback" not in err
+
+
+def test_cli_grasp_target_needs_an_object(capsys):
+    rc, out, err = _run(capsys, "grasp", "--target-hold-n", "2")
+    assert rc == 2 and "--object" in err and len(err.strip().splitlines()) == 1
+
+
+def _short_gripper():
+    """Fingers of 100 mm around a sphere whose equator lies 150 mm deep: out of their reach."""
+    from dataclasses import replace
+
+    from usba_ctrl.grasp import Gripper, Sphere
+
+    return Gripper(3, 0.08, actuator=replace(ACT, l0=0.1)), Sphere(0.06, 0.15)
+
+
+@pytest.mark.slow
+def test_frictionless_grasp_above_the_equator_holds_nothing_and_friction_helps():
+    from usba_ctrl.grasp import grasp
+
+    gripper, ball = _short_gripper()
+    bare = grasp(20e3, gripper, ball, mu=0.0, n_nodes=60)
+    assert bare.finger.contacts, "the fingers must touch the sphere for the test to mean anything"
+    assert all(ct.x < 0.15 for ct in bare.finger.contacts)  # above the equator
+    assert bare.pull[0].resistance < 0  # frictionless contact above the equator pushes the sphere out
+    assert bare.holding_force == 0.0
+    rough = grasp(20e3, gripper, ball, mu=0.8, n_nodes=60)
+    assert rough.holding_force >= bare.holding_force
+
+
+@pytest.mark.slow
+def test_holding_force_statics_and_friction_never_lowers_it():
+    """The fingers' axial force on the object equals N times the clamp's axial reaction (the rod's
+    base unknown, solved independently of the contact forces' sum), and friction never lowers the
+    holding force."""
+    from usba_ctrl.grasp import Gripper, Sphere, grasp
+
+    gripper, ball = Gripper(3, 0.1), Sphere(0.075)
+    holds = []
+    for mu in (0.0, 0.2, 0.5):
+        g = grasp(12e3, gripper, ball, mu=mu, n_nodes=60)
+        n0x = g.finger.unknowns[1]  # the resultant at the clamp, x (down the axis)
+        assert g.pull[0].resistance == pytest.approx(gripper.fingers * n0x, abs=1e-9)
+        assert sum(ct.force[0] for ct in g.finger.contacts) == pytest.approx(n0x, abs=1e-9)
+        holds.append(g.holding_force)
+    assert holds[0] > 0 and holds[0] <= holds[1] <= holds[2]
+
+
+@pytest.mark.slow
+def test_grasp_inverse_reaches_the_target_and_reports_the_contact_limit(capsys):
+    from usba_ctrl.grasp import ContactLimitError, Gripper, Sphere, grasp, grasp_pressure
+
+    gripper, ball = Gripper(3, 0.1), Sphere(0.075)
+    res = grasp_pressure(1.0, gripper, ball, safety=1.5, n_nodes=60, tol=20.0)
+    assert res.grasp.holding_force >= 1.5
+    # the forward model a little below the answer does not hold the target (the smallest pressure)
+    below = grasp(res.grasp.pressure - 100.0, gripper, ball, n_nodes=60)
+    assert below.holding_force < 1.5
+    with pytest.raises(ContactLimitError, match="contact"):
+        grasp_pressure(1.0, gripper, ball, safety=1.5, max_contact=0.05, n_nodes=60)
+    rc, out, err = _run(capsys, "grasp", "--object", "sphere:75", "--target-hold-n", "1", "--max-contact-n", "0.05",
+                        "--p-max-kpa", "12", "--json")  # --json: no progress lines on stderr
+    assert rc == 3 and out == "" and len(err.strip().splitlines()) == 1 and "contact" in err
+
+
+@pytest.mark.slow
+def test_cli_grasp_json_keys(capsys, tmp_path):
+    rc, out, err = _run(capsys, "grasp", "--pressure-kpa", "12", "--mu", "0.3", "--json",
+                        "--plot", str(tmp_path / "g.png"), "--log", str(tmp_path / "g.rrd"))
+    assert rc == 0, err
+    d = json.loads(out)
+    for key in ("pressure_kpa", "holding_force_n", "max_contact_force_n", "fingers",
+                "holding_force_with_friction_n", "holding_force_without_friction_n"):
+        assert key in d
+    assert len(d["fingers"]) == 3 and all("contacts" in f for f in d["fingers"])
+    assert d["holding_force_with_friction_n"] >= d["holding_force_without_friction_n"]
+    assert (tmp_path / "g.png").stat().st_size > 1000
+    from usba_ctrl.output.recording import read_recording
+
+    rec = read_recording(tmp_path / "g.rrd")
+    assert {c.model for c in rec.curves} == {"finger", "object"}

@@ -20,7 +20,7 @@ import traceback
 
 from .errors import BranchEndError, ConvergenceError, NoSolutionError, UsageError
 
-COMMANDS = ("solve", "predict", "inverse", "identify", "discover", "compare", "inspect", "demo")
+COMMANDS = ("solve", "predict", "inverse", "grasp", "identify", "discover", "compare", "inspect", "demo")
 DEBUG_ENV = "USBA_CTRL_DEBUG"
 
 

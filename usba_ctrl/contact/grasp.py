@@ -24,7 +24,7 @@ even hold ``W``).
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from typing import Callable, Sequence, Union
 
 import numpy as np
@@ -32,7 +32,7 @@ import numpy as np
 from ..errors import ConvergenceError, NoSolutionError, UsageError
 from ..model.actuator import DEFAULT_ACTUATOR, Actuator
 from ..model.equilibrium import Condition
-from .body import ContactEquilibrium, PathPoint, advance, equilibrium, start_point
+from .body import ContactEquilibrium, PathPoint, _runs, advance, equilibrium, start_point
 from .functions import N_NODES
 from .objects import Disc
 
@@ -109,12 +109,14 @@ class Gripper:
 
 @dataclass(frozen=True)
 class PullPoint:
-    """One step of the pull test: the object's travel ``delta`` [m] and the axial force ``resistance``
-    [N] all fingers exert on it (positive up the axis, against the pull)."""
+    """One step of the pull test: the object's travel ``delta`` [m], the axial force ``resistance``
+    [N] all fingers exert on it (positive up the axis, against the pull), the touching nodes of a
+    finger and its largest contact force [N] (a run of touching nodes, normal and tangential)."""
 
     delta: float
     resistance: float
     contacts: int
+    max_force: float = 0.0
 
 
 @dataclass(frozen=True)
@@ -124,7 +126,8 @@ class Grasp:
 
     ``holding_force`` is the largest pull beyond the weight the grasp resists (≥ 0);
     ``max_resistance`` the largest axial force of the fingers on the object during the pull;
-    ``max_contact_force`` the largest contact force (normal and tangential together) in the grasp;
+    ``max_contact_force`` the largest contact force (normal and tangential together) while the
+    grasp carries the object's weight (:meth:`contact_force_at`);
     ``crosses_axis`` whether a finger reaches past the gripper's axis, where it would meet the
     other fingers (finger–finger contact is not modelled).
     """
@@ -146,6 +149,16 @@ class Grasp:
     @property
     def holds_weight(self) -> bool:
         return self.max_resistance >= self.weight
+
+    def contact_force_at(self, load: float) -> float:
+        """The largest contact force [N] on the way to carrying ``load`` [N] down the axis: over the
+        pull until the fingers' resistance first reaches ``load`` (all of it if it never does)."""
+        worst = 0.0
+        for p in self.pull:
+            worst = max(worst, p.max_force)
+            if p.resistance >= load:
+                break
+        return worst
 
     def summary(self) -> dict[str, object]:
         """The ``grasp --json`` keys (mm, N, kPa)."""
@@ -191,24 +204,18 @@ def _condition(pressure: float) -> Condition:
     return Condition(pressure, 0.0, -math.pi / 2, None, 0.0)  # gravity down the axis: the finger's +x
 
 
-def _resistance(gripper: Gripper, eq: ContactEquilibrium) -> float:
-    # the object feels −f of each contact force f on a finger; up the axis is the finger frame's −x
-    return gripper.fingers * sum(ct.force[0] for ct in eq.contacts)
-
-
-def _axial_force(gripper: Gripper, p: PathPoint) -> tuple[float, int]:
-    """:func:`_resistance` of a path point straight from its node forces, and the touching nodes."""
+def _axial_force(gripper: Gripper, p: PathPoint) -> tuple[float, int, float]:
+    """The axial force all fingers exert on the object (up the axis, the finger frame's −x: the
+    object feels −f of each node force f), the touching nodes of a finger and its largest contact
+    force (a run of neighbouring touching nodes, as the reported contacts)."""
     m = (p.u.size - 3) // p.xy.shape[1]
     lam = p.u[3:].reshape(-1, m)
     ln = np.where(lam[:, 0] > 0, lam[:, 0], 0.0)
-    lt = np.where(ln > 0, lam[:, 1], 0.0) if m == 2 else 0.0
+    lt = np.where(ln > 0, lam[:, 1], 0.0) if m == 2 else np.zeros_like(ln)
     d = p.xy - p.op[:2, None]
     nx, ny = d / np.hypot(d[0], d[1])
-    return float(gripper.fingers * np.sum(ln * nx - lt * ny)), int(np.count_nonzero(ln))
-
-
-def _max_contact(eq: ContactEquilibrium) -> float:
-    return max((math.hypot(ct.normal_force, ct.tangential_force) for ct in eq.contacts), default=0.0)
+    worst = max((math.hypot(float(ln[r].sum()), float(lt[r].sum())) for r in _runs(np.nonzero(ln)[0])), default=0.0)
+    return float(gripper.fingers * np.sum(ln * nx - lt * ny)), int(np.count_nonzero(ln)), worst
 
 
 def grasp_path(gripper: Gripper, obj: GraspObject, pressures: Sequence[float], *, mu: float = 0.0,
@@ -226,13 +233,15 @@ def grasp_path(gripper: Gripper, obj: GraspObject, pressures: Sequence[float], *
 
 
 def pull_test(gripper: Gripper, obj: GraspObject, pressure: float, point: PathPoint, *, mu: float = 0.0,
-              step: float = PULL_STEP, max_travel: float | None = None) -> tuple[list[PullPoint], bool, str | None]:
+              weight: float = 0.0, step: float = PULL_STEP, max_travel: float | None = None
+              ) -> tuple[list[PullPoint], bool, str | None]:
     """Pull the object down the axis from the grasp ``point`` until it is free.
 
     While nothing touches, the fingers do not move: the object is carried straight to its first
-    contact. Returns the pull points, whether the object escaped (past every finger), and a note
-    if the path ended otherwise (a snap the quasi-static path cannot follow, or the travel limit,
-    by default the finger's length plus the object's diameter).
+    contact. Returns the pull points, whether the object escaped (past every finger, or released
+    by a snap once the fingers no longer carry its weight ``weight``), and a note if the path
+    ended otherwise (a snap while the fingers still carry the object, which the quasi-static path
+    cannot follow, or the travel limit, by default the finger's length plus the object's diameter).
     """
     act = gripper.actuator
     cond = _condition(pressure)
@@ -241,7 +250,7 @@ def pull_test(gripper: Gripper, obj: GraspObject, pressure: float, point: PathPo
     d0 = centre_depth(obj)
     limit = max_travel if max_travel is not None else act.l0 + 2 * obj.r
     eq = equilibrium(act, cond, disc, point, mu=mu)
-    pts = [PullPoint(0.0, _resistance(gripper, eq), len(eq.contacts))]
+    pts = [PullPoint(0.0, *_axial_force(gripper, point))]
     if not eq.contacts:
         ahead = _travel_to_touch(eq, d0, gripper.base_radius, obj.r)
         if ahead is None or ahead >= limit:
@@ -254,8 +263,8 @@ def pull_test(gripper: Gripper, obj: GraspObject, pressure: float, point: PathPo
             pts.append(PullPoint(jump, 0.0, 0))
 
     def record(p: PathPoint) -> bool:
-        force, touching = _axial_force(gripper, p)
-        pts.append(PullPoint(float(p.op[0] - d0), force, touching))
+        force, touching, worst = _axial_force(gripper, p)
+        pts.append(PullPoint(float(p.op[0] - d0), force, touching, worst))
         # free once the object's top is past every node of the finger
         return not touching and p.op[0] - obj.r > float(np.max(p.xy[0]))
 
@@ -265,7 +274,10 @@ def pull_test(gripper: Gripper, obj: GraspObject, pressure: float, point: PathPo
         end = advance(act, cond, disc, point, pressure, target, mu=mu, n_nodes=n_nodes, max_move=step,
                       on_step=record)
     except ConvergenceError:
-        return pts, False, f"the grasp snaps {pts[-1].delta * 1e3:.3g} mm into the pull (not followed)"
+        if pts[-1].resistance < weight and pts[-1].resistance < max(q.resistance for q in pts):
+            return pts, True, None  # the fingers snap off an object they no longer hold: released
+        return pts, False, (f"the grasp snaps {pts[-1].delta * 1e3:.3g} mm into the pull while the fingers carry "
+                            f"{pts[-1].resistance:.3g} N (not followed beyond)")
     if end.op[0] - d0 >= limit * (1 - 1e-12):
         return pts, False, f"the object is still held after {limit * 1e3:.4g} mm of travel"
     return pts, True, None
@@ -284,12 +296,13 @@ def _travel_to_touch(eq: ContactEquilibrium, d0: float, b: float, r: float) -> f
     return float(np.min(ahead)) if ahead.size else None
 
 
-def _grasp(gripper: Gripper, obj: GraspObject, pressure: float, point: PathPoint, mu: float, weight: float,
-           n_nodes: int) -> Grasp:
+def grasp_from_point(gripper: Gripper, obj: GraspObject, pressure: float, point: PathPoint, mu: float, weight: float,
+                     n_nodes: int = N_NODES) -> Grasp:
+    """The :class:`Grasp` of a state on the fingers' loading path (:func:`grasp_path`): its pull test and figures."""
     act = gripper.actuator
     disc = (finger_disc(gripper, obj),)
     eq = equilibrium(act, _condition(pressure), disc, point, mu=mu)
-    pull, escaped, note = pull_test(gripper, obj, pressure, point, mu=mu)
+    pull, escaped, note = pull_test(gripper, obj, pressure, point, mu=mu, weight=weight)
     max_r = max(p.resistance for p in pull)
     notes = [note] if note else []
     crosses = bool(np.any(eq.y > gripper.base_radius))
@@ -297,8 +310,9 @@ def _grasp(gripper: Gripper, obj: GraspObject, pressure: float, point: PathPoint
         notes.append("a finger reaches past the gripper's axis: the fingers would meet there (not modelled)")
     if max_r < weight:
         notes.append(f"the grasp does not hold the object's weight ({max_r:.3g} N of {weight:.3g} N at most)")
-    return Grasp(gripper, obj, pressure, mu, weight, eq, max(0.0, max_r - weight), max_r, _max_contact(eq),
-                 tuple(pull), crosses, escaped, tuple(notes))
+    g = Grasp(gripper, obj, pressure, mu, weight, eq, max(0.0, max_r - weight), max_r, 0.0,
+              tuple(pull), crosses, escaped, tuple(notes))
+    return replace(g, max_contact_force=g.contact_force_at(weight))
 
 
 def grasp(pressure: float, gripper: Gripper = Gripper(), obj: GraspObject = Sphere(0.075), *, mu: float = 0.0,
@@ -316,7 +330,7 @@ def grasp(pressure: float, gripper: Gripper = Gripper(), obj: GraspObject = Sphe
     if not (math.isfinite(pressure) and pressure >= 0):
         raise UsageError(f"the pressure must be a finite number ≥ 0, got {pressure!r}")
     ((p, point),) = grasp_path(gripper, obj, [pressure], mu=mu, n_nodes=n_nodes)
-    return _grasp(gripper, obj, p, point, mu, weight, n_nodes)
+    return grasp_from_point(gripper, obj, p, point, mu, weight, n_nodes)
 
 
 @dataclass(frozen=True)
@@ -362,13 +376,13 @@ def grasp_pressure(target_hold: float, gripper: Gripper = Gripper(), obj: GraspO
 
     def at(p: float, start: PathPoint) -> tuple[Grasp, PathPoint]:
         nxt = advance(act, _condition(p), disc, start, p, mu=mu, n_nodes=n_nodes)
-        g = _grasp(gripper, obj, p, nxt, mu, weight, n_nodes)
+        g = grasp_from_point(gripper, obj, p, nxt, mu, weight, n_nodes)
         evaluated.append(g)
         say(f"{p / 1e3:.5g} kPa: holding {g.holding_force:.4g} N (target {target:.4g} N), "
             f"largest contact {g.max_contact_force:.4g} N")
         return g, nxt
 
-    def too_hard(g: Grasp) -> float:
+    def too_hard(g: Grasp) -> float:  # the contact force carrying the object's weight, past the limit
         return g.max_contact_force - max_contact if max_contact is not None else -1.0
 
     def crossing(excess, lo: tuple[float, PathPoint, float], hi: tuple[float, PathPoint, float, Grasp]):
@@ -398,15 +412,20 @@ def grasp_pressure(target_hold: float, gripper: Gripper = Gripper(), obj: GraspO
             if holds:
                 lo = (p, point, prev.holding_force - target if prev else -target)
                 best, _ = crossing(lambda e: e.holding_force - target, lo, (p_next, nxt, g.holding_force - target, g))
-                if too_hard(best) <= 0:
+                loaded = best.contact_force_at(weight + target)
+                if max_contact is None or (too_hard(best) <= 0 and loaded <= max_contact):
                     return GraspPressure(best, target, tuple(evaluated))
+                if too_hard(best) <= 0:
+                    raise ContactLimitError(
+                        f"holding {target:.4g} N ({target_hold:.4g} N × {safety:g}) at {best.pressure / 1e3:.4g} kPa "
+                        f"takes a contact force of {loaded:.4g} N, over the limit {max_contact:.4g} N; "
+                        f"the grasp holds {best.holding_force:.4g} N there")
             lo = (p, point, too_hard(prev) if prev else -max_contact)
             best, (pa, _) = crossing(too_hard, lo, (p_next, nxt, too_hard(g), g))
-            below = [e for e in evaluated if e.pressure <= pa]
-            hold = max(below, key=lambda e: e.pressure).holding_force if below else 0.0
             raise ContactLimitError(
                 f"the contact-force limit {max_contact:.4g} N is reached at {best.pressure / 1e3:.4g} kPa before "
-                f"the hold asked ({target:.4g} N = {target_hold:.4g} N × {safety:g}); the grasp holds {hold:.4g} N there")
+                f"the hold asked ({target:.4g} N = {target_hold:.4g} N × {safety:g}); the grasp holds "
+                f"{best.holding_force:.4g} N there")
         p, point, prev = p_next, nxt, g
     best = max(evaluated, key=lambda e: e.holding_force) if evaluated else None
     got = f"; at most {best.holding_force:.4g} N, at {best.pressure / 1e3:.4g} kPa" if best else ""
@@ -422,5 +441,5 @@ def with_friction_and_without(g: Grasp, n_nodes: int = N_NODES) -> tuple[float, 
 
 
 __all__ = ["Sphere", "Cylinder", "Gripper", "Grasp", "GraspPressure", "PullPoint", "ContactLimitError",
-           "grasp", "grasp_pressure", "grasp_path", "pull_test", "finger_disc", "centre_depth",
+           "grasp", "grasp_pressure", "grasp_path", "grasp_from_point", "pull_test", "finger_disc", "centre_depth",
            "with_friction_and_without"]

@@ -1,0 +1,214 @@
+"""``usba-ctrl grasp``: a multi-finger grasp of a sphere or a cylinder (docs/grasping.md).
+
+Forward (``--pressure-kpa``): every finger's state, its contacts and the holding force. Inverse
+(``--target-hold-n``): the smallest pressure whose holding force reaches the target times
+``--safety``, within ``--max-contact-n``; exit 3 if the contact limit comes first. ``--table``
+tabulates holding and contact forces against pressure for one or more object sizes.
+"""
+
+from __future__ import annotations
+
+import argparse
+import math
+from typing import TYPE_CHECKING
+
+from ..errors import UsageError
+from .common import (
+    actuator_from_args,
+    add_actuator_options,
+    add_log_option,
+    emit_json,
+    finite_float,
+    log_path,
+    nonnegative_float,
+    positive_float,
+    progress,
+)
+
+if TYPE_CHECKING:
+    from ..contact.grasp import Grasp, GraspObject, Gripper
+
+HELP = "a multi-finger grasp of a sphere or cylinder: holding force at a pressure, or the pressure for a safe hold"
+DEFAULT_OBJECT = "sphere:75"
+
+
+def add_arguments(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--fingers", type=int, default=3, metavar="N", help="identical fingers (default 3)")
+    p.add_argument("--base-radius-mm", type=positive_float, default=100.0, metavar="B",
+                   help="radius of the fingers' clamps around the axis [mm] (default 100)")
+    p.add_argument("--layout", choices=("radial", "opposed"), default="radial",
+                   help="fingers in planes through the axis, or an opposed pair in one plane (default radial)")
+    p.add_argument("--object", dest="grasp_object", metavar="SPEC",
+                   help=f"sphere:R[,DEPTH] or cylinder:R[,DEPTH] [mm]; DEPTH is the centre's depth below the base "
+                        f"plane (default R: the top touches it); default {DEFAULT_OBJECT}")
+    p.add_argument("--mu", type=finite_float, default=0.0, metavar="MU", help="Coulomb friction coefficient (default 0)")
+    p.add_argument("--object-weight-n", type=finite_float, default=0.0, metavar="W",
+                   help="the object's weight in water [N], down the axis (default 0)")
+    t = p.add_argument_group("what to compute (one)")
+    t.add_argument("--pressure-kpa", type=nonnegative_float, metavar="P", help="the grasp at this pressure [kPa]")
+    t.add_argument("--target-hold-n", type=positive_float, metavar="H",
+                   help="the smallest pressure holding H × --safety [N] beyond the weight (needs --object)")
+    t.add_argument("--table", metavar="OUT.csv", help="holding and contact forces against pressure, per object size")
+    p.add_argument("--safety", type=positive_float, default=1.5, metavar="S", help="safety factor on the hold (default 1.5)")
+    p.add_argument("--max-contact-n", type=positive_float, metavar="F",
+                   help="largest contact force allowed while holding (fragile objects) [N]")
+    p.add_argument("--p-max-kpa", type=positive_float, metavar="P",
+                   help="highest pressure [kPa] (default: the actuator file's p_max_kpa, else 30)")
+    p.add_argument("--radii-mm", metavar="R1,R2,...", help="object radii for --table [mm] (default: the object's)")
+    p.add_argument("--table-step-kpa", type=positive_float, default=2.0, metavar="DP",
+                   help="--table pressure step [kPa] (default 2)")
+    p.add_argument("--plot", metavar="OUT.png", help="draw the grasp and its pull test")
+    add_actuator_options(p)
+    add_log_option(p, "grasp")
+
+
+def parse_grasp_object(text: str) -> GraspObject:
+    """``sphere:R[,DEPTH]`` or ``cylinder:R[,DEPTH]`` (mm) in SI; a :class:`UsageError` otherwise."""
+    from ..contact.grasp import Cylinder, Sphere
+
+    kind, sep, rest = text.partition(":")
+    kind = kind.strip().lower()
+    if not sep or kind not in ("sphere", "cylinder"):
+        raise UsageError(f"--object {text!r}: expected sphere:R[,DEPTH] or cylinder:R[,DEPTH] (mm)")
+    parts = [q.strip() for q in rest.split(",")]
+    if len(parts) not in (1, 2):
+        raise UsageError(f"--object {text!r}: {kind} takes a radius and optionally a depth")
+    try:
+        vals = [float(q) for q in parts]
+    except ValueError:
+        raise UsageError(f"--object {text!r}: not a number") from None
+    if not all(math.isfinite(v) for v in vals):
+        raise UsageError(f"--object {text!r}: numbers must be finite")
+    cls = Sphere if kind == "sphere" else Cylinder
+    return cls(vals[0] * 1e-3, vals[1] * 1e-3 if len(vals) == 2 else None)
+
+
+def _setup(args: argparse.Namespace) -> tuple[Gripper, GraspObject]:
+    from ..contact.grasp import Gripper, check
+
+    modes = [m for m, v in (("--pressure-kpa", args.pressure_kpa), ("--target-hold-n", args.target_hold_n),
+                            ("--table", args.table)) if v is not None]
+    if len(modes) != 1:
+        raise UsageError("give one of --pressure-kpa, --target-hold-n or --table" if not modes else
+                         f"conflicting {', '.join(modes)}: give one")
+    if args.target_hold_n is not None and args.grasp_object is None:
+        raise UsageError("--target-hold-n needs --object: the pressure for a safe grasp depends on the object")
+    if args.target_hold_n is None and args.max_contact_n is not None:
+        raise UsageError("--max-contact-n limits the inverse: it goes with --target-hold-n")
+    if args.radii_mm is not None and args.table is None:
+        raise UsageError("--radii-mm goes with --table")
+    gripper = Gripper(args.fingers, args.base_radius_mm * 1e-3, args.layout, actuator_from_args(args))
+    obj = parse_grasp_object(args.grasp_object or DEFAULT_OBJECT)
+    check(gripper, obj, args.mu, args.object_weight_n)
+    return gripper, obj
+
+
+def run(args: argparse.Namespace) -> int:
+    from ..contact.grasp import grasp, grasp_pressure, with_friction_and_without
+
+    gripper, obj = _setup(args)
+    p_max = None if args.p_max_kpa is None else args.p_max_kpa * 1e3
+    if args.table is not None:
+        return _table(args, gripper, obj, p_max)
+    quiet = args.json
+    if args.pressure_kpa is not None:
+        if p_max is not None and args.pressure_kpa * 1e3 > p_max:
+            raise UsageError(f"--pressure-kpa {args.pressure_kpa:g} is above --p-max-kpa {args.p_max_kpa:g}")
+        progress(f"grasp at {args.pressure_kpa:g} kPa: closing the fingers, then the pull test", quiet)
+        g = grasp(args.pressure_kpa * 1e3, gripper, obj, mu=args.mu, weight=args.object_weight_n)
+        out = g.summary()
+    else:
+        res = grasp_pressure(args.target_hold_n, gripper, obj, safety=args.safety, max_contact=args.max_contact_n,
+                             mu=args.mu, weight=args.object_weight_n, p_max=p_max,
+                             progress=lambda m: progress(m, quiet))
+        g = res.grasp
+        out = g.summary()
+        out.update(target_hold_n=args.target_hold_n, safety=args.safety, required_hold_n=res.target,
+                   contact_force_holding_n=g.contact_force_at(g.weight + res.target),
+                   evaluations=len(res.evaluated))
+    with_mu, without = with_friction_and_without(g)
+    out.update(holding_force_with_friction_n=with_mu, holding_force_without_friction_n=without,
+               object=_describe(obj), layout=gripper.layout, base_radius_mm=gripper.base_radius * 1e3)
+    path = log_path(args, "grasp")
+    if path is not None:
+        from ..contact.grasp_output import log_grasps
+
+        log_grasps(path, [g])
+        out["recording"] = str(path)
+    if args.plot:
+        from ..contact.grasp_output import grasp_figure
+        from ..output.plots import save_figure
+
+        save_figure(grasp_figure(g), args.plot)
+        out["plot"] = str(args.plot)
+    if args.json:
+        emit_json(out)
+    else:
+        _print(out, g)
+    return 0
+
+
+def _describe(obj) -> str:
+    return f"{obj.kind}:{obj.r * 1e3:g},{(obj.r if obj.depth is None else obj.depth) * 1e3:g}"
+
+
+def _print(out: dict, g: Grasp) -> None:
+    print(f"{g.gripper.fingers} fingers ({g.gripper.layout}, base radius {g.gripper.base_radius * 1e3:g} mm) "
+          f"on {out['object']} mm, mu {g.mu:g}, weight {g.weight:g} N")
+    for k in ("pressure_kpa", "holding_force_n", "holding_force_with_friction_n", "holding_force_without_friction_n",
+              "max_contact_force_n", "max_resistance_n", "required_hold_n", "contact_force_holding_n", "holds_weight"):
+        if k in out:
+            v = out[k]
+            print(f"  {k:34s} {v:.6g}" if isinstance(v, float) else f"  {k:34s} {v}")
+    finger = out["fingers"][0]
+    if not finger["contacts"]:
+        print("  each finger: no contact at rest (the object is caught when pulled)")
+    for ct in finger["contacts"]:
+        print(f"  each finger: {ct['kind']} contact at s {ct['s_mm']:.4g} mm, normal {ct['normal_force_n']:.4g} N, "
+              f"tangential {ct['tangential_force_n']:.3g} N")
+    for n in out["notes"]:
+        print(f"  note: {n}")
+
+
+def _table(args: argparse.Namespace, gripper: Gripper, obj: GraspObject, p_max: float | None) -> int:
+    from dataclasses import replace
+
+    from ..contact.grasp_output import grasp_table, table_csv
+    from ..output.atomic import write_text_atomic
+
+    radii = [obj.r]
+    if args.radii_mm is not None:
+        try:
+            radii = [float(v) * 1e-3 for v in args.radii_mm.split(",")]
+        except ValueError:
+            raise UsageError(f"--radii-mm {args.radii_mm!r}: expected numbers separated by commas") from None
+    objects = []
+    for r in radii:
+        o = replace(obj, r=r, depth=None if obj.depth is None else obj.depth)
+        from ..contact.grasp import check
+
+        check(gripper, o, args.mu, args.object_weight_n)
+        objects.append(o)
+    top = gripper.actuator.p_max_or_default if p_max is None else p_max
+    step = args.table_step_kpa * 1e3
+    n = int(math.floor(top / step + 1e-9))
+    if n > 200:
+        raise UsageError(f"--table-step-kpa {args.table_step_kpa:g} gives {n} pressures per size; at most 200")
+    pressures = [k * step for k in range(1, n + 1)] + ([top] if n * step < top else [])
+    rows, grasps = grasp_table(gripper, objects, pressures, mu=args.mu, weight=args.object_weight_n,
+                               progress=lambda m: progress(m, args.json))
+    write_text_atomic(args.table, table_csv(rows))
+    path = log_path(args, "grasp")
+    if path is not None:
+        from ..contact.grasp_output import log_grasps
+
+        log_grasps(path, grasps)
+    out = {"table": str(args.table), "rows": len(rows), "columns": list(rows[0]) if rows else [],
+           "radii_mm": [r * 1e3 for r in radii], "pressures_kpa": [p / 1e3 for p in pressures]}
+    if path is not None:
+        out["recording"] = str(path)
+    if args.json:
+        emit_json(out)
+    else:
+        print(f"wrote {len(rows)} rows to {args.table} ({len(radii)} sizes × {len(pressures)} pressures)")
+    return 0

@@ -1,0 +1,133 @@
+"""What ``usba-ctrl grasp`` writes: the table against pressure, the rerun recording and the figure."""
+
+from __future__ import annotations
+
+import math
+import os
+from pathlib import Path
+from typing import TYPE_CHECKING, Callable, Sequence
+
+import numpy as np
+
+from .grasp import Grasp, GraspObject, Gripper, centre_depth, grasp_from_point, grasp_path
+
+if TYPE_CHECKING:  # pragma: no cover
+    from matplotlib.figure import Figure
+
+
+def grasp_table(gripper: Gripper, objects: Sequence[GraspObject], pressures: Sequence[float], *, mu: float = 0.0,
+                weight: float = 0.0, progress: Callable[[str], None] | None = None
+                ) -> tuple[list[dict[str, object]], list[Grasp]]:
+    """One row per object size and pressure (increasing, one loading path per size): holding
+    force, contact forces and the finger's shape figures (mm, N, kPa)."""
+    say = progress or (lambda _m: None)
+    rows, grasps = [], []
+    for obj in objects:
+        for p, point in grasp_path(gripper, obj, pressures, mu=mu):
+            g = grasp_from_point(gripper, obj, p, point, mu, weight, point.xy.shape[1])
+            grasps.append(g)
+            eq = g.finger
+            normals = [ct.normal_force for ct in eq.contacts]
+            rows.append({
+                "radius_mm": obj.r * 1e3, "depth_mm": centre_depth(obj) * 1e3, "pressure_kpa": p / 1e3,
+                "holding_force_n": g.holding_force, "max_resistance_n": g.max_resistance,
+                "max_contact_force_n": g.max_contact_force, "contacts": len(eq.contacts),
+                "total_normal_force_n": float(sum(normals)),
+                "tip_x_mm": eq.tip_x * 1e3, "tip_y_mm": eq.tip_y * 1e3, "tip_angle_deg": math.degrees(eq.tip_angle),
+                "crosses_axis": g.crosses_axis, "escaped": g.escaped,
+            })
+            say(f"R {obj.r * 1e3:g} mm, {p / 1e3:.4g} kPa: holding {g.holding_force:.4g} N, "
+                f"largest contact {g.max_contact_force:.4g} N")
+    return rows, grasps
+
+
+def table_csv(rows: Sequence[dict[str, object]]) -> str:
+    """CSV text of :func:`grasp_table` rows (header from the first row)."""
+    if not rows:
+        return "\n"
+    cols = list(rows[0])
+    lines = [",".join(cols)]
+    for r in rows:
+        lines.append(",".join(repr(float(v)) if isinstance(v, float) else str(v) for v in (r[k] for k in cols)))
+    return "\n".join(lines) + "\n"
+
+
+def _circle(xc: float, yc: float, r: float, n: int = 97) -> np.ndarray:
+    t = np.linspace(0.0, 2 * math.pi, n)
+    return np.column_stack([xc + r * np.cos(t), yc + r * np.sin(t)])
+
+
+def log_grasps(path: str | os.PathLike[str], grasps: Sequence[Grasp]) -> Path:
+    """A rerun recording: a finger's shape, the object (as its section in the finger's frame)
+    and the contact and holding forces, on the pressure timeline (one sweep per object size)."""
+    from ..output.recording import CurveSet, actuator_properties, write_recording
+
+    curves = []
+    by_size: dict[float, list[Grasp]] = {}
+    for g in grasps:
+        by_size.setdefault(g.obj.r, []).append(g)
+    for r, gs in by_size.items():
+        sweep = f"{gs[0].obj.kind}_r{r * 1e3:g}mm"
+        rows = np.arange(len(gs))
+        pressure = np.array([g.pressure for g in gs])
+        finger_shapes = [np.column_stack([g.finger.x, g.finger.y]) for g in gs]
+        tips = np.array([[g.finger.tip_x, g.finger.tip_y] for g in gs])
+        scalars = {
+            "holding_force_n": np.array([g.holding_force for g in gs]),
+            "max_contact_force_n": np.array([g.max_contact_force for g in gs]),
+            "normal_force_n": np.array([sum(ct.normal_force for ct in g.finger.contacts) for g in gs]),
+            "tangential_force_n": np.array([sum(ct.tangential_force for ct in g.finger.contacts) for g in gs]),
+            "tip_angle_deg": np.array([math.degrees(g.finger.tip_angle) for g in gs]),
+        }
+        curves.append(CurveSet("finger", sweep, rows, pressure, finger_shapes, tips, scalars))
+        obj_shapes = [_circle(centre_depth(g.obj), g.gripper.base_radius, g.obj.r) for g in gs]
+        centres = np.array([[centre_depth(g.obj), g.gripper.base_radius] for g in gs])
+        curves.append(CurveSet("object", sweep, rows, pressure, obj_shapes, centres,
+                               {"radius_mm": np.full(len(gs), r * 1e3)}))
+    g0 = grasps[0]
+    props = {"command": "grasp", "fingers": g0.gripper.fingers, "layout": g0.gripper.layout,
+             "base_radius_mm": g0.gripper.base_radius * 1e3, "mu": g0.mu, "object_weight_n": g0.weight,
+             **actuator_properties(g0.gripper.actuator)}
+    return write_recording(path, "grasp", curves, (), {}, properties=props)
+
+
+def grasp_figure(g: Grasp) -> "Figure":
+    """The grasp in the plane through the axis and a finger (the opposite finger mirrored, as a
+    radial gripper's section shows it), and the pull test: the fingers' axial force on the object
+    against its travel, with the weight and the holding force."""
+    from ..output.plots import new_figure
+
+    fig, (ax, bx) = new_figure(2, size=(10.0, 4.6))
+    b = g.gripper.base_radius
+    eq = g.finger
+    # the axis is vertical, depth down; a finger's frame has x down the axis and y towards it
+    for side in (1, -1):
+        ax.plot(side * (eq.y - b) * 1e3, -eq.x * 1e3, color="tab:blue", lw=2, label="finger" if side == 1 else None)
+    d0 = centre_depth(g.obj)
+    t = np.linspace(0, 2 * math.pi, 200)
+    ax.fill(g.obj.r * np.cos(t) * 1e3, (-d0 + g.obj.r * np.sin(t)) * 1e3, color="tab:orange", alpha=0.35,
+            label=f"{g.obj.kind}, R {g.obj.r * 1e3:g} mm")
+    for ct in eq.contacts:
+        fx, fy = ct.force
+        for side in (1, -1):
+            px, py = side * (ct.y - b) * 1e3, -ct.x * 1e3
+            ax.annotate("", xy=(px - side * fy * 40, py + fx * 40), xytext=(px, py),
+                        arrowprops={"arrowstyle": "<-", "color": "tab:red"})
+    ax.axhline(0.0, color="0.4", lw=1)
+    ax.axvline(0.0, color="0.7", lw=0.8, ls="--")
+    ax.set_aspect("equal")
+    ax.set_xlabel("across the axis [mm]")
+    ax.set_ylabel("height [mm] (base plane at 0)")
+    ax.set_title(f"{g.gripper.fingers} fingers at {g.pressure / 1e3:.4g} kPa, mu {g.mu:g}")
+    ax.legend(loc="lower left", fontsize=8)
+    d = np.array([p.delta for p in g.pull]) * 1e3
+    r = np.array([p.resistance for p in g.pull])
+    bx.plot(d, r, color="tab:blue", label="fingers' axial force")
+    bx.axhline(g.weight, color="0.4", ls="--", lw=1, label="weight in water")
+    bx.axhline(g.max_resistance, color="tab:green", ls=":", lw=1,
+               label=f"holding {g.holding_force:.3g} N beyond the weight")
+    bx.set_xlabel("object pulled down the axis [mm]")
+    bx.set_ylabel("force on the object, up the axis [N]")
+    bx.set_title("pull test")
+    bx.legend(fontsize=8)
+    return fig
