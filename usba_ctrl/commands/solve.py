@@ -6,6 +6,7 @@ import argparse
 import math
 from typing import TYPE_CHECKING
 
+from ..errors import UsageError
 from .common import (
     METHODS,
     actuator_from_args,
@@ -55,6 +56,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--object", action="append", default=[], metavar="SPEC",
                    help="rigid object touched anywhere on the body: disc:XC,YC,R or plane:X,Y,ANGLE_DEG "
                         "(mm, deg; repeatable; with it --contact-dy-mm D is plane:0,D,0); adds 'contacts'")
+    p.add_argument("--mu", type=finite_float, default=0.0, metavar="MU",
+                   help="Coulomb friction coefficient at the --object contacts (default 0: frictionless)")
     p.add_argument("--cold", action="store_true",
                    help="solve the elliptic form cold, with the paper's PSO start then a refinement, instead of "
                         "following the loading path (tip loads only; where several equilibria exist it may find "
@@ -94,6 +97,8 @@ def run(args: argparse.Namespace) -> int:
     from ..solvers.solve import solve_condition
 
     act = actuator_from_args(args)
+    if args.mu != 0.0 and not args.object:
+        raise UsageError("--mu is the friction at --object contacts: give an --object")
     if args.object:
         from ..contact.cli import run_objects
 

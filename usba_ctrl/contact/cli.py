@@ -31,17 +31,17 @@ def run_objects(args: argparse.Namespace, act: Actuator) -> int:
     if getattr(args, "record", None) is not None:
         raise UsageError("--log is not available with --object yet")
     eq = solve_contact(args.pressure_kpa * 1e3, objects, args.load_n, math.radians(args.load_dir_deg),
-                       math.radians(args.gravity_dir_deg), actuator=act)
+                       math.radians(args.gravity_dir_deg), actuator=act, mu=args.mu)
     out: dict[str, object] = dict(eq.summary())
     out.update(method=eq.method, iterations=eq.iterations, residual=eq.residual, converged=True,
-               objects=[o.describe() for o in objects])
+               objects=[o.describe() for o in objects], mu=args.mu)
     if args.shape:
         out["shape"] = {"x_mm": (eq.x * 1e3).tolist(), "y_mm": (eq.y * 1e3).tolist()}
     if args.json:
         emit_json(out)
         return 0
     print(f"pressure {args.pressure_kpa:g} kPa among {', '.join(o.describe() for o in objects)}"
-          f"  (EI {act.ei:g} N·m², EA {act.ea:g} N, body contact, {eq.gaps.shape[0]} nodes)")
+          f"  (EI {act.ei:g} N·m², EA {act.ea:g} N, body contact, {eq.gaps.shape[0]} nodes, mu {args.mu:g})")
     for k, v in out.items():
         if k in ("contacts", "objects", "shape"):
             continue
