@@ -401,3 +401,17 @@ def test_cli_grasp_json_keys(capsys, tmp_path):
 
     rec = read_recording(tmp_path / "g.rrd")
     assert {c.model for c in rec.curves} == {"finger", "object"}
+
+
+@pytest.mark.slow
+def test_cli_grasp_table_has_a_row_per_size_and_pressure(capsys, tmp_path):
+    out_csv = tmp_path / "grasp.csv"
+    rc, out, err = _run(capsys, "grasp", "--table", str(out_csv), "--radii-mm", "60,75", "--table-step-kpa", "6",
+                        "--p-max-kpa", "12", "--json")
+    assert rc == 0, err
+    lines = out_csv.read_text().strip().splitlines()
+    header = lines[0].split(",")
+    assert {"radius_mm", "pressure_kpa", "holding_force_n", "max_contact_force_n", "tip_x_mm"} <= set(header)
+    rows = [dict(zip(header, ln.split(","))) for ln in lines[1:]]
+    assert [(float(r["radius_mm"]), float(r["pressure_kpa"])) for r in rows] == [(60, 6), (60, 12), (75, 6), (75, 12)]
+    assert json.loads(out)["rows"] == 4

@@ -13,7 +13,8 @@ from .common import emit_json, positive_float, progress
 if TYPE_CHECKING:
     from ..experiments.logs import ExperimentLog
 
-HELP = "run the paper's study end to end on the bundled sample log (identify, predict, inverse, discover, compare)"
+HELP = "run the paper's study end to end on the bundled sample log (identify, predict, inverse, grasp, discover, compare)"
+GRASP_HOLD_N, GRASP_SAFETY = 2.0, 1.5  # the demo's grasp: a 2 N hold with a 1.5 safety factor
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
@@ -80,9 +81,9 @@ def run(args: argparse.Namespace) -> int:
         raise UsageError(f"--report {report}: exists and is not a directory")
     summary: dict[str, object] = {"log": str(log_path), "rows": len(log), "sweeps": len(log.sweeps())}
 
-    progress(f"[1/5] identify: the paper's linear fits on {len(log.identification_rows())} zero-load rows", quiet)
+    progress(f"[1/6] identify: the paper's linear fits on {len(log.identification_rows())} zero-load rows", quiet)
     paper = identify_paper(act, log)
-    progress("[1/5] identify: full least squares over every row", quiet)
+    progress("[1/6] identify: full least squares over every row", quiet)
     full = fit(act, log)
     summary["identify"] = {
         "paper": {"ei_nm2": paper.ei, "ea_n": paper.ea, "ei_ci95": list(paper.ei_ci95), "ea_ci95": list(paper.ea_ci95),
@@ -92,14 +93,26 @@ def run(args: argparse.Namespace) -> int:
     }
     identified = paper.actuator
 
-    progress("[2/5] predict the 50 g / 100 g end-free sweeps and the contact sweeps (paper's stiffness)", quiet)
+    progress("[2/6] predict the 50 g / 100 g end-free sweeps and the contact sweeps (paper's stiffness)", quiet)
     summary.update(_sweep_errors(log, paper.predictions))
 
-    progress(f"[3/5] inverse: pressure for {args.target_force_n:g} N on the plane y = {args.contact_dy_mm:g} mm", quiet)
+    progress(f"[3/6] inverse: pressure for {args.target_force_n:g} N on the plane y = {args.contact_dy_mm:g} mm", quiet)
     inv = inverse_force(identified, args.target_force_n, args.contact_dy_mm * 1e-3)
     summary["inverse"] = inv.summary()
 
-    progress("[4/5] discover: which effect is missing", quiet)
+    from ..contact.grasp import Gripper, Sphere, grasp_pressure
+
+    progress(f"[4/6] grasp: the pressure for a {GRASP_HOLD_N:g} N hold (x{GRASP_SAFETY:g}) of a 150 mm sphere, "
+             "3 fingers on a 100 mm radius", quiet)
+    held = grasp_pressure(GRASP_HOLD_N, Gripper(3, 0.1, actuator=identified), Sphere(0.075), safety=GRASP_SAFETY)
+    summary["grasp"] = {"fingers": 3, "base_radius_mm": 100.0, "object": "sphere:75", "target_hold_n": GRASP_HOLD_N,
+                        "safety": GRASP_SAFETY, "pressure_kpa": held.grasp.pressure / 1e3,
+                        "holding_force_n": held.grasp.holding_force,
+                        "max_contact_force_n": held.grasp.max_contact_force,
+                        "contact_force_holding_n": held.grasp.contact_force_at(held.grasp.weight + held.target),
+                        "notes": list(held.grasp.notes)}
+
+    progress("[5/6] discover: which effect is missing", quiet)
     d = discover(act, log, progress=lambda m: progress("      " + m, quiet))
     from ..experiments.discover import discovery_json
 
@@ -109,7 +122,7 @@ def run(args: argparse.Namespace) -> int:
                                                                  "error_left_out", "converged", "error") if kk in v}
                                          for k, v in found["candidates"].items()}
 
-    progress("[5/5] compare against classical beam theory and constant curvature", quiet)
+    progress("[6/6] compare against classical beam theory and constant curvature", quiet)
     cmp = compare_models(act, log, discovery=d, progress=lambda m: progress("      " + m, quiet))
     summary["compare"] = {name: {**m.overall.tip.public("tip_error_mm", 1e3), **m.overall.force.public("force_error_n")}
                           for name, m in cmp.models.items()}
@@ -134,6 +147,10 @@ def run(args: argparse.Namespace) -> int:
             if fig is not None:
                 plots.save_figure(fig, tmp / name)
                 figures.append(name)
+        from ..contact.grasp_output import grasp_figure
+
+        plots.save_figure(grasp_figure(held.grasp), tmp / "grasp.png")
+        figures.append("grasp.png")
         figures += [p.name for p in write_report(cmp, tmp) if p.suffix == ".png"]
         save_actuator(d.augmented, tmp / "actuator_augmented.toml", comment=f"usba-ctrl demo: effect {d.effect}")
         write_text_atomic(tmp / "discover.md", discovery_report(d, log, figures))
@@ -165,6 +182,11 @@ def _table(s: dict, effect: str) -> str:
     inv = s["inverse"]
     lines += ["", f"  inverse: {inv['force_n']:.4g} N at {inv['pressure_kpa']:.4f} kPa "
                   f"(dF/dP {inv['dforce_dp_n_per_kpa']:.4g} N/kPa)"]
+    g = s["grasp"]
+    lines += [f"  grasp: {g['target_hold_n']:g} N x {g['safety']:g} held at {g['pressure_kpa']:.3f} kPa "
+              f"({g['fingers']} fingers on {g['base_radius_mm']:g} mm, {g['object']} mm; holding "
+              f"{g['holding_force_n']:.3g} N; largest contact {g['max_contact_force_n']:.3g} N at rest, "
+              f"{g['contact_force_holding_n']:.3g} N holding the target)"]
     dd = s["discover"]
     params = ", ".join(f"{k} = {v:.4g}" for k, v in dd["params"].items())
     lines += ["", f"  discover: effect {effect} {params}",

@@ -57,6 +57,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--radii-mm", metavar="R1,R2,...", help="object radii for --table [mm] (default: the object's)")
     p.add_argument("--table-step-kpa", type=positive_float, default=2.0, metavar="DP",
                    help="--table pressure step [kPa] (default 2)")
+    p.add_argument("--nodes", type=int, default=60, metavar="N",
+                   help="contact nodes per finger (default 60; the holding force converges at first order, "
+                        "docs/grasping.md)")
     p.add_argument("--plot", metavar="OUT.png", help="draw the grasp and its pull test")
     add_actuator_options(p)
     add_log_option(p, "grasp")
@@ -97,6 +100,8 @@ def _setup(args: argparse.Namespace) -> tuple[Gripper, GraspObject]:
         raise UsageError("--max-contact-n limits the inverse: it goes with --target-hold-n")
     if args.radii_mm is not None and args.table is None:
         raise UsageError("--radii-mm goes with --table")
+    if not 10 <= args.nodes <= 400:
+        raise UsageError(f"--nodes {args.nodes}: choose 10 to 400")
     gripper = Gripper(args.fingers, args.base_radius_mm * 1e-3, args.layout, actuator_from_args(args))
     obj = parse_grasp_object(args.grasp_object or DEFAULT_OBJECT)
     check(gripper, obj, args.mu, args.object_weight_n)
@@ -115,11 +120,11 @@ def run(args: argparse.Namespace) -> int:
         if p_max is not None and args.pressure_kpa * 1e3 > p_max:
             raise UsageError(f"--pressure-kpa {args.pressure_kpa:g} is above --p-max-kpa {args.p_max_kpa:g}")
         progress(f"grasp at {args.pressure_kpa:g} kPa: closing the fingers, then the pull test", quiet)
-        g = grasp(args.pressure_kpa * 1e3, gripper, obj, mu=args.mu, weight=args.object_weight_n)
+        g = grasp(args.pressure_kpa * 1e3, gripper, obj, mu=args.mu, weight=args.object_weight_n, n_nodes=args.nodes)
         out = g.summary()
     else:
         res = grasp_pressure(args.target_hold_n, gripper, obj, safety=args.safety, max_contact=args.max_contact_n,
-                             mu=args.mu, weight=args.object_weight_n, p_max=p_max,
+                             mu=args.mu, weight=args.object_weight_n, p_max=p_max, n_nodes=args.nodes,
                              progress=lambda m: progress(m, quiet))
         g = res.grasp
         out = g.summary()
@@ -195,7 +200,7 @@ def _table(args: argparse.Namespace, gripper: Gripper, obj: GraspObject, p_max: 
     if n > 200:
         raise UsageError(f"--table-step-kpa {args.table_step_kpa:g} gives {n} pressures per size; at most 200")
     pressures = [k * step for k in range(1, n + 1)] + ([top] if n * step < top else [])
-    rows, grasps = grasp_table(gripper, objects, pressures, mu=args.mu, weight=args.object_weight_n,
+    rows, grasps = grasp_table(gripper, objects, pressures, mu=args.mu, weight=args.object_weight_n, n_nodes=args.nodes,
                                progress=lambda m: progress(m, args.json))
     write_text_atomic(args.table, table_csv(rows))
     path = log_path(args, "grasp")

@@ -33,11 +33,14 @@ from ..errors import ConvergenceError, NoSolutionError, UsageError
 from ..model.actuator import DEFAULT_ACTUATOR, Actuator
 from ..model.equilibrium import Condition
 from .body import ContactEquilibrium, PathPoint, _runs, advance, equilibrium, start_point
-from .functions import N_NODES
 from .objects import Disc
 
 LAYOUTS = ("radial", "opposed")
 PULL_STEP = 2e-3  # m: the largest step of the object in the pull test
+# Nodes per finger in a grasp. The holding force converges at first order in the node spacing
+# (docs/grasping.md: 1.93 / 1.87 / 1.80 N at 40 / 60 / 120 nodes on the demo's grasp at 8 kPa);
+# 60 keeps an inverse to a few seconds, and every function takes n_nodes to refine.
+GRASP_NODES = 60  # = the CLI's --nodes default
 PRESSURE_STEP = 2e3  # Pa: the inverse's coarse pressure grid
 
 
@@ -219,7 +222,7 @@ def _axial_force(gripper: Gripper, p: PathPoint) -> tuple[float, int, float]:
 
 
 def grasp_path(gripper: Gripper, obj: GraspObject, pressures: Sequence[float], *, mu: float = 0.0,
-               n_nodes: int = N_NODES) -> list[tuple[float, PathPoint]]:
+               n_nodes: int = GRASP_NODES) -> list[tuple[float, PathPoint]]:
     """The fingers' loading path closing on the object held at its depth: ``(pressure, point)``
     at each of ``pressures`` (increasing)."""
     act = gripper.actuator
@@ -296,8 +299,8 @@ def _travel_to_touch(eq: ContactEquilibrium, d0: float, b: float, r: float) -> f
     return float(np.min(ahead)) if ahead.size else None
 
 
-def grasp_from_point(gripper: Gripper, obj: GraspObject, pressure: float, point: PathPoint, mu: float, weight: float,
-                     n_nodes: int = N_NODES) -> Grasp:
+def grasp_from_point(gripper: Gripper, obj: GraspObject, pressure: float, point: PathPoint, mu: float,
+                     weight: float) -> Grasp:
     """The :class:`Grasp` of a state on the fingers' loading path (:func:`grasp_path`): its pull test and figures."""
     act = gripper.actuator
     disc = (finger_disc(gripper, obj),)
@@ -316,7 +319,7 @@ def grasp_from_point(gripper: Gripper, obj: GraspObject, pressure: float, point:
 
 
 def grasp(pressure: float, gripper: Gripper = Gripper(), obj: GraspObject = Sphere(0.075), *, mu: float = 0.0,
-          weight: float = 0.0, n_nodes: int = N_NODES) -> Grasp:
+          weight: float = 0.0, n_nodes: int = GRASP_NODES) -> Grasp:
     """The grasp at ``pressure`` [Pa]: every finger's state and the holding force (SI).
 
     Parameters
@@ -330,7 +333,7 @@ def grasp(pressure: float, gripper: Gripper = Gripper(), obj: GraspObject = Sphe
     if not (math.isfinite(pressure) and pressure >= 0):
         raise UsageError(f"the pressure must be a finite number ≥ 0, got {pressure!r}")
     ((p, point),) = grasp_path(gripper, obj, [pressure], mu=mu, n_nodes=n_nodes)
-    return grasp_from_point(gripper, obj, p, point, mu, weight, n_nodes)
+    return grasp_from_point(gripper, obj, p, point, mu, weight)
 
 
 @dataclass(frozen=True)
@@ -349,7 +352,7 @@ class ContactLimitError(NoSolutionError):
 
 def grasp_pressure(target_hold: float, gripper: Gripper = Gripper(), obj: GraspObject = Sphere(0.075), *,
                    safety: float = 1.5, max_contact: float | None = None, mu: float = 0.0, weight: float = 0.0,
-                   p_max: float | None = None, tol: float = 50.0, n_nodes: int = N_NODES,
+                   p_max: float | None = None, tol: float = 50.0, n_nodes: int = GRASP_NODES,
                    progress: Callable[[str], None] | None = None) -> GraspPressure:
     """The smallest pressure [Pa] whose holding force is at least ``target_hold · safety`` [N], with
     no contact force above ``max_contact`` [N].
@@ -376,7 +379,7 @@ def grasp_pressure(target_hold: float, gripper: Gripper = Gripper(), obj: GraspO
 
     def at(p: float, start: PathPoint) -> tuple[Grasp, PathPoint]:
         nxt = advance(act, _condition(p), disc, start, p, mu=mu, n_nodes=n_nodes)
-        g = grasp_from_point(gripper, obj, p, nxt, mu, weight, n_nodes)
+        g = grasp_from_point(gripper, obj, p, nxt, mu, weight)
         evaluated.append(g)
         say(f"{p / 1e3:.5g} kPa: holding {g.holding_force:.4g} N (target {target:.4g} N), "
             f"largest contact {g.max_contact_force:.4g} N")
@@ -432,11 +435,11 @@ def grasp_pressure(target_hold: float, gripper: Gripper = Gripper(), obj: GraspO
     raise NoSolutionError(f"no pressure up to {p_top / 1e3:.4g} kPa holds {target:.4g} N{got}")
 
 
-def with_friction_and_without(g: Grasp, n_nodes: int = N_NODES) -> tuple[float, float]:
+def with_friction_and_without(g: Grasp) -> tuple[float, float]:
     """The pull-out (holding) force of ``g``'s grasp with its friction and with none [N]."""
     if g.mu == 0:
         return g.holding_force, g.holding_force
-    bare = grasp(g.pressure, g.gripper, g.obj, mu=0.0, weight=g.weight, n_nodes=n_nodes)
+    bare = grasp(g.pressure, g.gripper, g.obj, mu=0.0, weight=g.weight, n_nodes=g.finger.gaps.shape[0])
     return g.holding_force, bare.holding_force
 
 

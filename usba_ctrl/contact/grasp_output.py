@@ -9,22 +9,22 @@ from typing import TYPE_CHECKING, Callable, Sequence
 
 import numpy as np
 
-from .grasp import Grasp, GraspObject, Gripper, centre_depth, grasp_from_point, grasp_path
+from .grasp import GRASP_NODES, Grasp, GraspObject, Gripper, centre_depth, grasp_from_point, grasp_path
 
 if TYPE_CHECKING:  # pragma: no cover
     from matplotlib.figure import Figure
 
 
 def grasp_table(gripper: Gripper, objects: Sequence[GraspObject], pressures: Sequence[float], *, mu: float = 0.0,
-                weight: float = 0.0, progress: Callable[[str], None] | None = None
+                weight: float = 0.0, n_nodes: int = GRASP_NODES, progress: Callable[[str], None] | None = None
                 ) -> tuple[list[dict[str, object]], list[Grasp]]:
     """One row per object size and pressure (increasing, one loading path per size): holding
     force, contact forces and the finger's shape figures (mm, N, kPa)."""
     say = progress or (lambda _m: None)
     rows, grasps = [], []
     for obj in objects:
-        for p, point in grasp_path(gripper, obj, pressures, mu=mu):
-            g = grasp_from_point(gripper, obj, p, point, mu, weight, point.xy.shape[1])
+        for p, point in grasp_path(gripper, obj, pressures, mu=mu, n_nodes=n_nodes):
+            g = grasp_from_point(gripper, obj, p, point, mu, weight)
             grasps.append(g)
             eq = g.finger
             normals = [ct.normal_force for ct in eq.contacts]
