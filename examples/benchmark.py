@@ -33,6 +33,9 @@ ratios of times measured in this same run, so a noisy machine affects both sides
   new loads or a new plane, and ``solve_sweep`` over 100 pressures (see :func:`bench_api`);
   ``api_first_solve_s``: import and first ``solve()`` in a new process; ``compile_s``: building
   every compiled function into an empty cache.
+* ``grasp_inverse_ms``: the demo's grasp inverse (``usba_ctrl.grasp.grasp_pressure``: 3 fingers on a
+  100 mm radius, ``sphere:75``, 2 N × 1.5), pull tests included; ``grasp_friction_ms``: one grasp
+  with friction (μ = 0.3 at 12 kPa).
 * ``identify_s``: the full fit (EI, EA) of the 70-row log of ``discover_s``.
 * ``dynamics_realtime_factor``: 10 s of motion of the dynamic model (``usba_ctrl.dynamics``)
   divided by the wall time it takes (``examples/mpc_grip.py``'s measure).
@@ -409,6 +412,22 @@ def bench_discover_two_effects() -> tuple[float, int, list[str]]:
     return time.perf_counter() - t, len(log.rows), list(d.effects)
 
 
+def bench_grasp() -> tuple[float, float, float]:
+    """``grasp_inverse_ms``: the demo's grasp inverse (3 fingers on 100 mm, ``sphere:75``, 2 N × 1.5,
+    60 nodes), from a cold start of the fingers' path; also one forward grasp with friction (μ = 0.3,
+    12 kPa) [ms], and the inverse's pressure [kPa]."""
+    from usba_ctrl.grasp import Gripper, Sphere, grasp, grasp_pressure
+
+    gripper, ball = Gripper(3, 0.1), Sphere(0.075)
+    grasp(12e3, gripper, ball, mu=0.3)  # compiled functions loaded
+    t = time.perf_counter()
+    res = grasp_pressure(2.0, gripper, ball, safety=1.5)
+    inv = time.perf_counter() - t
+    t = time.perf_counter()
+    grasp(12e3, gripper, ball, mu=0.3)
+    return inv * 1e3, (time.perf_counter() - t) * 1e3, res.grasp.pressure / 1e3
+
+
 WHAT = {  # the README table's third column, one line per key
     "forward_warm_us": "warm elliptic solve, one CasADi `fast_newton` call from Python",
     "forward_cold_ms": "cold solve of the tip state: PSO start (space-filling swarm, loose tolerance, 6-node quadrature) + compiled Newton, IPOPT where Newton fails",
@@ -430,6 +449,8 @@ WHAT = {  # the README table's third column, one line per key
     "inverse_force_ms": "grip-force inverse on a plane whose pressure sweep is cached",
     "inverse_new_plane_ms": "grip-force inverse on a plane seen for the first time",
     "batch_solves_per_s": "10 100-condition grid, one mapped call per branch, compiled to C",
+    "grasp_inverse_ms": "pressure for a 2 N × 1.5 hold of `sphere:75` by 3 fingers on 100 mm (60 nodes, pull tests included)",
+    "grasp_friction_ms": "one grasp with friction (μ = 0.3, 12 kPa): closing path and pull test",
     "identify_s": "full fit (EI, EA) of a 70-row paper-like log",
     "discover_s": "discrepancy workflow on the same log (one hidden effect)",
     "discover_two_effects_s": "discrepancy workflow on a 70-row log with two hidden effects",
@@ -472,6 +493,8 @@ def main(argv: list[str] | None = None) -> int:
     res["api_first_solve_s"], res["compile_s"] = bench_startup()
     say("inverse ...")
     res["inverse_force_ms"], res["inverse_new_plane_ms"] = bench_inverse(args.repeats)
+    say("grasp ...")
+    res["grasp_inverse_ms"], res["grasp_friction_ms"], res["_grasp_pressure_kpa"] = bench_grasp()
     say("identify ...")
     res["identify_s"] = bench_identify()
     say("dynamics ...")
@@ -494,7 +517,7 @@ def main(argv: list[str] | None = None) -> int:
             "pso_only_ms", "pso_only_error_mm", "pso_only_wrong_root", "speedup_vs_pso", "speedup_vs_pso_ipopt",
             "shooting_ms", "shooting_wrong_root", "speedup_vs_shooting", "api_solve_free_ms", "api_solve_contact_ms",
             "api_first_solve_s", "api_sweep_100_ms", "inverse_force_ms", "inverse_new_plane_ms", "batch_solves_per_s",
-            "identify_s", "discover_s", "discover_two_effects_s", "dynamics_realtime_factor", "compile_s", "cli_help_s", "cli_solve_s", "demo_s",
+            "grasp_inverse_ms", "grasp_friction_ms", "identify_s", "discover_s", "discover_two_effects_s", "dynamics_realtime_factor", "compile_s", "cli_help_s", "cli_solve_s", "demo_s",
             "problems", "forward_cold_per_problem_ms", "pso_only_per_problem_ms", "shooting_per_problem_ms"]
     keys = [k for k in keys if k in res]
     if args.json:
