@@ -166,12 +166,16 @@ def test_demo_report_failing_halfway_leaves_the_old_report(tmp_path: Path, monke
     from usba_ctrl.tasks import compare_report
     from usba_ctrl.tasks import inverse as inverse_mod
 
+    from usba_ctrl.contact import grasp as grasp_mod
+    from usba_ctrl.contact import grasp_output
+
     for module, name in ((identify_mod, "identify_paper"), (identify_mod, "fit"), (inverse_mod, "inverse_force"),
-                         (discover_mod, "discover"), (discover_mod, "discovery_json"),
+                         (discover_mod, "discover"), (discover_mod, "discovery_json"), (grasp_mod, "grasp_pressure"),
                          (compare_mod, "compare_models"), (compare_report, "effects_note"), (demo, "_sweep_errors")):
         monkeypatch.setattr(module, name, Anything())
     for name in ("identification_figure", "endpoints_figure", "residuals_figure", "tip_paths_figure"):
         monkeypatch.setattr(plots, name, lambda *a, **k: a_figure())
+    monkeypatch.setattr(grasp_output, "grasp_figure", lambda *a, **k: a_figure())
     calls = failing_second_save(monkeypatch)
     target = tmp_path / "rep"
     before = old_report(target, ("identification.png", "endpoints.png", "demo.md", "compare.md"))
