@@ -75,7 +75,7 @@ from ..solvers.sensitivity import OUTPUTS, param_index, sensitivities
 from ..solvers.solve import equilibrium_from_state
 
 TARGETS = ("tip_y", "tip_angle", "tip_xy", "force")
-SWEEP_STEP = 500.0  # Pa: the coarse sweep of the loading path
+SWEEP_STEP = 2000.0  # Pa: the longest step of the sweep (27 ms → 9 ms a new plane against 500 Pa, same roots to 1e-12)
 MIN_STEP = 0.5  # Pa: below this a failing step is a fold (then located exactly)
 SNAP_DP = 1e-3  # Pa: how far past a fold the snapped state is taken (continuation.MIN_STEP)
 MAX_NEWTON = 30
