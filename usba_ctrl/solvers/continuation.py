@@ -26,7 +26,7 @@ MAX_NEWTON = 12
 TOL_MU = 1e-13  # N·m
 TOL_Y = 1e-13  # m
 MIN_STEP = 10.0  # Pa: folds are located to 10 Pa (the paper's gauge reads to ±250 Pa)
-MAX_STEP = 1000.0  # Pa
+MAX_STEP = 2000.0  # Pa
 MAX_BISECTION = 60  # secant/bisection steps locating a contact event
 BRACKET_RETRIES = 6  # trial pressures, each nearer the solved end, before an event counts as not located
 
