@@ -415,3 +415,23 @@ def test_cli_grasp_table_has_a_row_per_size_and_pressure(capsys, tmp_path):
     rows = [dict(zip(header, ln.split(","))) for ln in lines[1:]]
     assert [(float(r["radius_mm"]), float(r["pressure_kpa"])) for r in rows] == [(60, 6), (60, 12), (75, 6), (75, 12)]
     assert json.loads(out)["rows"] == 4
+
+
+@pytest.mark.slow
+def test_a_contact_switching_from_the_tip_to_the_body_is_followed_without_a_jump():
+    """A disc inside the finger's curl: the tip touches it first, then, as the finger curls
+    tighter, the contact rolls onto the body and the tip comes free. The total contact force and
+    the clamp's moment change by steps no larger than their neighbours' on the way."""
+    from usba_ctrl.contact.body import contact_path
+
+    disc = (Disc(-0.05, 0.15, 0.06),)
+    pressures = list(np.arange(18.5e3, 19.85e3, 100.0))
+    states = contact_path(ACT, Condition(pressures[-1]), disc, pressures=pressures)
+    kinds = [tuple(c.kind for c in e.contacts) for e in states]
+    assert kinds[0] == ("tip",) and kinds[-1] == ("body",)
+    assert states[-1].contacts[0].nodes[-1] < states[-1].lam.shape[0] - 2  # the tip is free again
+    force = np.array([np.hypot(*np.sum([c.force for c in e.contacts], axis=0)) for e in states])
+    moment = np.array([e.base_moment for e in states])
+    for series in (force, moment):
+        steps = np.abs(np.diff(series))
+        assert np.max(steps) <= 2.5 * np.median(steps)
