@@ -64,7 +64,7 @@ def fitness_function(contact: bool, pure: bool, n: int, nodes: int) -> ca.Functi
             f = ca.if_else(x > 0, f + ca.fabs(y - p[8]), ca.inf)
         rows.append(ca.if_else(valid > 0.5, f, ca.inf))
     one = ca.Function("fitness", [u, p], [ca.vertcat(*rows)])
-    U, P = ca.MX.sym("U", u.size1(), n), ca.MX.sym("p", 9)  # MX: the C code loops over one particle's
+    U, P = ca.MX.sym("U", u.size1(), n), ca.MX.sym("p", 9)  # MX: the generated C loops over one particle
     return ca.Function("swarm_fitness", [U, P], [one.map(n)(U, P)])
 
 
