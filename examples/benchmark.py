@@ -341,11 +341,20 @@ def _subprocess_seconds(code: str, runs: int, env: dict | None = None) -> float:
 _FIRST_SOLVE = ("import time; t = time.perf_counter(); from usba_ctrl import solve; solve(10e3, load=0.49); "
                 "print(time.perf_counter() - t)")
 _COMPILE_ALL = ("import time; t = time.perf_counter(); from usba_ctrl.compiled import numeric; "
-                "from usba_ctrl.model.rod import rod_newton_function; "
+                "from usba_ctrl.model.rod import rod_newton_function, rod_curve_function; "
+                "from usba_ctrl.model.elliptic import warm_function; "
+                "from usba_ctrl.solvers.paper_solver import fitness_function, START_PARTICLES, START_NODES; "
                 "from usba_ctrl.solvers.sensitivity import param_names, sensitivity_columns_function; "
-                "[numeric(rod_newton_function, c) for c in (False, True)]; "
+                "from usba_ctrl.tasks.inverse import branch_function; "
+                "from usba_ctrl.contact.functions import contact_function; "
+                "[numeric(rod_newton_function, c) for c in (False, True)]; numeric(rod_curve_function); "
                 "[numeric(sensitivity_columns_function, c, ('ei', 'ea', 'pressure')) for c in (False, True)]; "
                 "[numeric(sensitivity_columns_function, c, param_names()) for c in (False, True)]; "
+                "[numeric(branch_function, c) for c in (False, True)]; "
+                "[numeric(warm_function, c, b, c and p) for c in (False, True) for b in (1, -1) for p in (False, True)]; "
+                "[numeric(fitness_function, c, c and p, n, START_NODES) for c in (False, True) for p in (False, True) "
+                "for n in (START_PARTICLES, 30)]; "
+                "[numeric(contact_function, ('disc',), f, n) for f in (False, True) for n in (60, 120)]; "
                 "print(time.perf_counter() - t)")
 
 
@@ -455,7 +464,7 @@ WHAT = {  # the README table's third column, one line per key
     "discover_s": "discrepancy workflow on the same log (one hidden effect)",
     "discover_two_effects_s": "discrepancy workflow on a 70-row log with two hidden effects",
     "dynamics_realtime_factor": "10 s of motion of the dynamic model / wall time",
-    "compile_s": "building the compiled functions into an empty cache",
+    "compile_s": "building every compiled function (rod, sensitivities, branch, elliptic warm solves, swarm fitness, contact with a disc) into an empty cache",
     "cli_help_s": "`usba-ctrl --help`, whole process",
     "cli_solve_s": "`usba-ctrl solve --pressure-kpa 10`, whole process",
     "demo_s": "`usba-ctrl demo`, whole process",
