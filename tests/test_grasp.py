@@ -85,6 +85,13 @@ def _rod_under_node_forces(eq, obj_geometry):
     """Integrate the rod equations (docs/model.md) with DOP853 from the clamp, applying at each
     node the reported force magnitude along the normal computed here from the object's geometry,
     starting from the reported base reactions. Returns the tip state ``[θ, x, y, μ, nx, ny]``."""
+    return _rod_under(eq, lambda j, st: sum(eq.lam[j, k] * np.asarray(geo(st[1], st[2]))
+                                            for k, geo in enumerate(obj_geometry)))
+
+
+def _rod_under(eq, node_force):
+    """DOP853 from the clamp with the reported base reactions, subtracting ``node_force(j, state)``
+    from the resultant at each node ``j``."""
     kw = problem(ACT, eq.condition)
     p = eq.condition.pressure
     fp, mp = p * ACT.a_in, p * ACT.a_in * ACT.e0
@@ -100,9 +107,7 @@ def _rod_under_node_forces(eq, obj_geometry):
     st = np.array([0.0, 0.0, 0.0, -eq.base_moment, -eq.base_force[0], -eq.base_force[1]])
     for j in range(n_nodes):
         st = solve_ivp(rhs, (j * h, (j + 1) * h), st, method="DOP853", rtol=1e-13, atol=1e-15).y[:, -1]
-        for k, geo in enumerate(obj_geometry):
-            nu = geo(st[1], st[2])
-            st[4:6] -= eq.lam[j, k] * np.asarray(nu)
+        st[4:6] -= node_force(j, st)
     return st
 
 
@@ -264,7 +269,7 @@ def test_friction_state_obeys_coulomb_statics_and_the_rod_equations():
     assert b.base_moment + np.sum(xs * f[:, 1] - ys * f[:, 0]) == pytest.approx(0.0, abs=1e-9)
     assert b.contacts[0].tangential_force == pytest.approx(lt.sum(), rel=1e-12)
 
-    tip = _rod_under_forces(b, f)
+    tip = _rod_under(b, lambda j, st: f[j])
     assert tip[3] == pytest.approx(0.0, abs=1e-7)
     assert tip[4:6] == pytest.approx([0.0, 0.0], abs=1e-6)
     assert (tip[1], tip[2]) == pytest.approx((b.tip_x, b.tip_y), abs=1e-7)
@@ -272,27 +277,6 @@ def test_friction_state_obeys_coulomb_statics_and_the_rod_equations():
     bare = solve_contact(20e3, [disc])
     zero = solve_contact(20e3, [disc], mu=0.0)
     assert zero.tip_angle == bare.tip_angle and np.all(zero.lam_t == 0)
-
-
-def _rod_under_forces(eq, node_forces):
-    """DOP853 from the clamp with the reported base reactions, applying the given force at each node."""
-    kw = problem(ACT, eq.condition)
-    p = eq.condition.pressure
-    fp, mp = p * ACT.a_in, p * ACT.a_in * ACT.e0
-    n_nodes = eq.lam.shape[0]
-    h = ACT.l0 / n_nodes
-
-    def rhs(S, st):
-        th, x, y, mu, nx, ny = st
-        c, s = math.cos(th), math.sin(th)
-        k = 1 + (fp + nx * c + ny * s) / ACT.ea
-        return [k * (mp + mu) / ACT.ei, k * c, k * s, -k * (c * ny - s * nx), -kw["qx"], -kw["qy"]]
-
-    st = np.array([0.0, 0.0, 0.0, -eq.base_moment, -eq.base_force[0], -eq.base_force[1]])
-    for j in range(n_nodes):
-        st = solve_ivp(rhs, (j * h, (j + 1) * h), st, method="DOP853", rtol=1e-13, atol=1e-15).y[:, -1]
-        st[4:6] -= node_forces[j]
-    return st
 
 
 # ---------------------------------------------------------------- grippers (slow)

@@ -68,20 +68,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 def parse_grasp_object(text: str) -> GraspObject:
     """``sphere:R[,DEPTH]`` or ``cylinder:R[,DEPTH]`` (mm) in SI; a :class:`UsageError` otherwise."""
     from ..contact.grasp import Cylinder, Sphere
+    from ..contact.objects import spec_numbers
 
-    kind, sep, rest = text.partition(":")
-    kind = kind.strip().lower()
-    if not sep or kind not in ("sphere", "cylinder"):
-        raise UsageError(f"--object {text!r}: expected sphere:R[,DEPTH] or cylinder:R[,DEPTH] (mm)")
-    parts = [q.strip() for q in rest.split(",")]
-    if len(parts) not in (1, 2):
-        raise UsageError(f"--object {text!r}: {kind} takes a radius and optionally a depth")
-    try:
-        vals = [float(q) for q in parts]
-    except ValueError:
-        raise UsageError(f"--object {text!r}: not a number") from None
-    if not all(math.isfinite(v) for v in vals):
-        raise UsageError(f"--object {text!r}: numbers must be finite")
+    kind, vals = spec_numbers(text, {"sphere": (1, 2), "cylinder": (1, 2)}, "sphere:R[,DEPTH] or cylinder:R[,DEPTH] (mm)")
     cls = Sphere if kind == "sphere" else Cylinder
     return cls(vals[0] * 1e-3, vals[1] * 1e-3 if len(vals) == 2 else None)
 

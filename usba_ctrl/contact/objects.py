@@ -115,24 +115,32 @@ N_PARAMS = {"disc": 3, "plane": 4}
 KINDS = {"disc": Disc, "plane": HalfPlane}
 
 
-def parse_object(text: str) -> Object:
-    """An object from its CLI form ``disc:XC,YC,R`` or ``plane:X,Y,ANGLE_DEG`` (mm, degrees).
-
-    Raises :class:`UsageError` (one line) on anything else.
-    """
+def spec_numbers(text: str, counts: dict[str, tuple[int, ...]], expected: str) -> tuple[str, list[float]]:
+    """``KIND:N1,N2,...`` → the kind and its finite numbers; ``counts`` gives each kind's allowed
+    counts. Raises :class:`UsageError` (one line, naming ``--object`` and ``expected``) otherwise."""
     kind, sep, rest = text.partition(":")
     kind = kind.strip().lower()
-    if not sep or kind not in KINDS:
-        raise UsageError(f"--object {text!r}: expected disc:XC,YC,R or plane:X,Y,ANGLE_DEG (mm, deg)")
+    if not sep or kind not in counts:
+        raise UsageError(f"--object {text!r}: expected {expected}")
     parts = [p.strip() for p in rest.split(",")]
-    if len(parts) != 3:
-        raise UsageError(f"--object {text!r}: {kind} takes exactly three numbers")
+    if len(parts) not in counts[kind]:
+        n = " or ".join(str(c) for c in counts[kind])
+        raise UsageError(f"--object {text!r}: {kind} takes {n} number{'s' if counts[kind] != (1,) else ''}")
     try:
         vals = [float(p) for p in parts]
     except ValueError:
         raise UsageError(f"--object {text!r}: not a number") from None
     if not all(math.isfinite(v) for v in vals):
         raise UsageError(f"--object {text!r}: numbers must be finite")
+    return kind, vals
+
+
+def parse_object(text: str) -> Object:
+    """An object from its CLI form ``disc:XC,YC,R`` or ``plane:X,Y,ANGLE_DEG`` (mm, degrees).
+
+    Raises :class:`UsageError` (one line) on anything else.
+    """
+    kind, vals = spec_numbers(text, {"disc": (3,), "plane": (3,)}, "disc:XC,YC,R or plane:X,Y,ANGLE_DEG (mm, deg)")
     if kind == "disc":
         if vals[2] <= 0:
             raise UsageError(f"--object {text!r}: the radius must be positive")
