@@ -419,3 +419,31 @@ def test_a_contact_switching_from_the_tip_to_the_body_is_followed_without_a_jump
     for series in (force, moment):
         steps = np.abs(np.diff(series))
         assert np.max(steps) <= 2.5 * np.median(steps)
+
+
+@pytest.mark.slow
+def test_past_the_tip_on_plane_fold_the_finger_snaps_onto_the_plane():
+    """Where the tip-on-plane branch folds (located by the independent reference's own loading
+    path), the body-contact path snaps: past the fold the body presses on the plane, in a state
+    that satisfies complementarity, statics and the rod equations."""
+    from reference import ReferenceError_
+
+    from usba_ctrl.contact.body import contact_path
+
+    D, P = 0.25, 14.5e3
+    with pytest.raises(ReferenceError_) as info:
+        reference_loading_path(ACT, Condition(P, contact_dy=D))
+    p_fold = float(str(info.value).split("near ")[1].split(" Pa")[0])
+    before, after = contact_path(ACT, Condition(P), (HalfPlane(0.0, D, 0.0),), pressures=[p_fold - 20.0, P])
+    assert [c.kind for c in before.contacts] == ["tip"]
+    assert [c.kind for c in after.contacts] == ["body"] and after.force is None
+    (note,) = after.notes
+    p_snap = float(note.split("fold at ")[1].split(" kPa")[0]) * 1e3
+    assert p_fold - 20.0 < p_snap <= p_fold + 10.0  # the fold where the reference finds it
+    lam = after.lam[:, 0]
+    gaps = after.y[1:] - D
+    assert np.all(lam >= 0) and np.all(-gaps >= -1e-12) and np.max(lam * np.abs(gaps)) <= 1e-12
+    f = np.column_stack([np.zeros_like(lam), -lam])  # the plane pushes down, along its normal
+    assert np.array(after.base_force) + f.sum(axis=0) == pytest.approx([0.0, 0.0], abs=1e-9)
+    tip = _rod_under(after, lambda j, st: f[j])
+    assert tip[3] == pytest.approx(0.0, abs=1e-7) and tip[4:6] == pytest.approx([0.0, 0.0], abs=1e-6)

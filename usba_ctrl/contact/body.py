@@ -148,6 +148,7 @@ class PathPoint:
     xy: np.ndarray
     iterations: int = 0
     residual: float = 0.0
+    snaps: tuple[float, ...] = ()
 
 
 def _op(objects: Sequence[Object]) -> np.ndarray:
@@ -312,15 +313,16 @@ def start_point(act: Actuator, cond: Condition, objects: tuple[Object, ...], *, 
 def advance(act: Actuator, cond: Condition, objects: tuple[Object, ...], point: PathPoint, pressure: float,
             op_target: np.ndarray | None = None, *, mu: float = 0.0, n_nodes: int = N_NODES,
             max_step: float = MAX_STEP, max_move: float = MAX_MOVE,
-            on_step: Callable[[PathPoint], bool] | None = None) -> PathPoint:
+            on_step: Callable[[PathPoint], bool] | None = None, snap: bool = True) -> PathPoint:
     """Follow the path from ``point`` to ``pressure`` [Pa] with the objects moved (linearly, along
     the way) to the parameters ``op_target`` (default: where they are).
 
     Steps are at most ``max_step`` Pa and ``max_move`` m of object travel, cut by 4 on a failure.
     A step may change the contact set by one node at most (a sliding contact is followed node by
-    node) and its solution must stay near the prediction. ``on_step`` sees every accepted state
-    and may stop the path there by returning ``True``. Raises :class:`ConvergenceError` when no
-    step of the smallest size converges.
+    node) and its solution must stay near the prediction. Where no step of the smallest size
+    converges (a fold) the state snaps (:func:`_snap`, with ``snap``), and the point records the
+    pressure in ``snaps``. ``on_step`` sees every accepted state and may stop the path there by
+    returning ``True``. Raises :class:`ConvergenceError` when there is nothing to snap to.
     """
     st = _Setting(tuple(o.kind for o in objects), float(mu), n_nodes)
     op0 = np.array(point.op, float)
@@ -354,20 +356,67 @@ def advance(act: Actuator, cond: Condition, objects: tuple[Object, ...], point: 
                 sol = None
             elif not _near(guess, sol):
                 sol = None  # Newton went far from the prediction: perhaps another branch; refine
-        if sol is None:
-            if small:
+        snapped = False
+        if sol is None and small:
+            if snap:  # a fold: the state jumps
+                sol, snapped = _snap(act, cond, objects, st, cur, c, p_next, op_next), True
+            if sol is None:
                 raise ConvergenceError(f"the contact state is lost near {cur.pressure / 1e3:.5g} kPa "
-                                       f"(no converged state a step further)")
+                                       f"(no converged state a step further, and none to snap to)")
+        if sol is None:
             dt = max(dt / 4, dt_min)
             continue
-        prev, prev_t = cur, t
-        cur = PathPoint(sol[0], p_next, op_next, sol[3][1:, 1:3].T.copy(), sol[1], sol[2])
+        prev, prev_t = (None, None) if snapped else (cur, t)
+        cur = PathPoint(sol[0], p_next, op_next, sol[3][1:, 1:3].T.copy(), sol[1], sol[2],
+                        cur.snaps + ((p_next,) if snapped else ()))
         t = t_next
         if on_step is not None and on_step(cur):
             return cur
         if sol[1] <= 4:
             dt = min(2 * dt, dt_max)
     return cur
+
+
+def _snap(act: Actuator, cond: Condition, objects: tuple[Object, ...], st: _Setting, cur: PathPoint,
+          c: np.ndarray, pressure: float, op: np.ndarray):
+    """Past a fold: the state the actuator jumps to, found from its free shape at the new load.
+
+    First semismooth Newton from that shape (every contact released; the objects push the body
+    out wherever it entered them). If that fails, the objects are moved clear of the free shape
+    along their normals and brought back to their places quasi-statically at this pressure.
+    The state's stability is not checked; ``None`` if neither converges.
+    """
+    free = _free_newton(st, cur.u, c, op, cur.xy)
+    if free is None:
+        return None
+    sol = newton(st, free, c, op, cur.xy, cur.op)
+    if sol is not None:
+        return sol
+    _, _, nodes, _ = _evaluate(st, free, c, op, cur.xy, op, jac=False)
+    xy = nodes[1:, 1:3].T.copy()
+    clear = op.copy()
+    for _ in range(8):  # move each object off its deepest node until nothing is inside
+        _, _, _, gaps = _evaluate(st, free, c, clear, xy, clear, jac=False)
+        if np.all(gaps > 0):
+            break
+        offs = np.cumsum([0] + [{"disc": 3, "plane": 4}[t] for t in st.kinds])
+        for k, kind in enumerate(st.kinds):
+            j = int(np.argmin(gaps[:, k]))
+            if gaps[j, k] > 0:
+                continue
+            _, nx, ny = _CLASSES[kind].gap_normal(clear[offs[k]:offs[k + 1]], float(xy[0, j]), float(xy[1, j]))
+            d = -float(gaps[j, k]) * 1.05 + 1e-4
+            clear[offs[k]] -= d * float(nx)
+            clear[offs[k] + 1] -= d * float(ny)
+    else:
+        return None
+    start = PathPoint(free, pressure, clear, xy)
+    try:
+        back = advance(act, cond, objects, start, pressure, op, mu=st.mu, n_nodes=st.n_nodes, snap=False)
+    except ConvergenceError:
+        return None
+    _, _, nodes, _ = _evaluate(st, back.u, c, op, cur.xy, cur.op, jac=False)
+    return back.u, back.iterations, back.residual, nodes, float(nodes[-1, 0])
 
 
 def _near(guess: np.ndarray, sol) -> bool:
@@ -460,7 +509,9 @@ def equilibrium(act: Actuator, cond: Condition, objects: tuple[Object, ...], poi
         s=s, x=x, y=y, theta=theta, lam=lam, gaps=gaps, contacts=tuple(contacts), base_moment=-float(point.u[0]),
         base_force=(-float(ext[0]), -float(ext[1])), unknowns=np.array(point.u), iterations=point.iterations,
         residual=point.residual, force=tip[0].normal_force if tip else None,
-        contact_angle=float(theta[-1]) if tip else None, lam_t=lam_t, mu=float(mu))
+        contact_angle=float(theta[-1]) if tip else None, lam_t=lam_t, mu=float(mu),
+        notes=tuple(f"snapped to another state past a fold at {p / 1e3:.6g} kPa (its stability is not checked)"
+                    for p in point.snaps))
 
 
 def _runs(active: np.ndarray) -> list[list[int]]:

@@ -35,6 +35,8 @@ def run_objects(args: argparse.Namespace, act: Actuator) -> int:
     out: dict[str, object] = dict(eq.summary())
     out.update(method=eq.method, iterations=eq.iterations, residual=eq.residual, converged=True,
                objects=[o.describe() for o in objects], mu=args.mu)
+    if eq.notes:
+        out["notes"] = list(eq.notes)
     if args.shape:
         out["shape"] = {"x_mm": (eq.x * 1e3).tolist(), "y_mm": (eq.y * 1e3).tolist()}
     if args.json:
@@ -43,11 +45,13 @@ def run_objects(args: argparse.Namespace, act: Actuator) -> int:
     print(f"pressure {args.pressure_kpa:g} kPa among {', '.join(o.describe() for o in objects)}"
           f"  (EI {act.ei:g} N·m², EA {act.ea:g} N, body contact, {eq.gaps.shape[0]} nodes, mu {args.mu:g})")
     for k, v in out.items():
-        if k in ("contacts", "objects", "shape"):
+        if k in ("contacts", "objects", "shape", "notes"):
             continue
         print(f"  {k:18s} {v:.6g}" if isinstance(v, float) else f"  {k:18s} {v}")
     if not eq.contacts:
         print("  no contact")
+    for n in eq.notes:
+        print(f"  note: {n}")
     for ct in eq.contacts:
         span = f"s {ct.s * 1e3:.4g}–{ct.s_end * 1e3:.4g} mm" if ct.s_end is not None else f"s {ct.s * 1e3:.4g} mm"
         print(f"  contact {ct.kind:4s} object {ct.obj}  {span}  at ({ct.x * 1e3:.4g}, {ct.y * 1e3:.4g}) mm  "
