@@ -11,8 +11,9 @@ node's force; the residuals (:mod:`usba_ctrl.contact.functions`) are the tip's f
 conditions and, at every node and object, the complementarity functions of contact and of
 Coulomb's law. The square, piecewise smooth system is solved by semismooth Newton (the
 primal–dual active-set method) with exact Jacobians, along the loading path: the dead loads at
-zero pressure, then the pressure raised (or an object moved) in steps. Friction makes the state
-depend on that path: each step's slip is measured from the state before it.
+zero pressure, then the pressure raised (or an object moved) in steps; past a fold the state
+snaps to one found from the free shape. Friction makes the state depend on that path: each
+step's slip is measured from the state before it.
 
 Accuracy. Contact is enforced at the nodes: between two nodes, the rod can enter a disc by at
 most about ``h²/8·(κ + 1/r)`` (``h = l0/N``), 4e-5 m for a 75 mm disc at ``N = 120``; a point
