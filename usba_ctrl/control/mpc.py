@@ -213,7 +213,8 @@ class MPC:
         u = ca.SX.sym("u")
         self._g = ca.Function("usba_red_g", [x], [smooth_table(m.pressures, m.outputs, x[k], width)])
 
-        def discrete(h: float) -> ca.Function:
+        def discrete(h: float) -> tuple[ca.Function, tuple[np.ndarray, ...]]:
+            """The step over ``h`` and its matrices ``(Ad, Bu, Bg, c, e)`` (``P_mid = c·x + e·u``)."""
             from scipy.linalg import expm
 
             aug = np.zeros((nx + 2, nx + 2))
@@ -226,13 +227,11 @@ class MPC:
             p_mid = ca.mtimes(ca.DM(Eh[k:k + 1, :nx]), x) + Eh[k, nx] * u  # P at mid-interval (g-free)
             g = smooth_table(m.pressures, m.outputs, p_mid, width)
             xn = ca.mtimes(ca.DM(Ad), x) + ca.DM(Bud) * u + ca.DM(Bgd) * g
-            step = ca.Function("usba_red_step", [x, u], [xn])
-            step.matrices = (Ad, Bud, Bgd, Eh[k, :nx], Eh[k, nx])
-            return step
+            return ca.Function("usba_red_step", [x, u], [xn]), (Ad, Bud, Bgd, Eh[k, :nx], Eh[k, nx])
 
-        self._step_ctrl = discrete(self.dt)
+        self._step_ctrl, self._matrices_ctrl = discrete(self.dt)
         self._gain = self._observer_gain(Ac, Bg, k)
-        self._step_pred = discrete(self.dt_pred)
+        self._step_pred, self._matrices_pred = discrete(self.dt_pred)
         self._slopes = np.diff(m.outputs) / np.diff(m.pressures)
         self._width = width
         if self.solver == "rti":
@@ -303,7 +302,7 @@ class MPC:
         Yx, Yu, Yg = np.zeros((H, nx)), np.zeros((H, H)), np.zeros((H, H))
         for j in range(H):
             # the first interval is the control period (the command is held that long), then dt_pred
-            Ad, Bu, Bg, c, e = (self._step_ctrl if (j == 0 and self.first_interval_dt) else self._step_pred).matrices
+            Ad, Bu, Bg, c, e = self._matrices_ctrl if (j == 0 and self.first_interval_dt) else self._matrices_pred
             Mx[j], Mu[j] = c @ Xx, c @ Xu
             Mu[j, j] += e
             assert np.allclose(c @ Xg, 0.0)  # the pressure does not see the output
