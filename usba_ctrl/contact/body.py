@@ -35,7 +35,7 @@ from ..model.equilibrium import Condition, state_summary
 from ..model.rod import param_vector
 from . import functions as cf
 from .functions import N_NODES
-from .objects import Disc, HalfPlane, Object
+from .objects import N_PARAMS as OBJ_PARAMS, Disc, HalfPlane, Object
 
 MAX_NEWTON = 20
 TOL_MU = 1e-13  # N·m, tip moment
@@ -158,7 +158,7 @@ def _op(objects: Sequence[Object]) -> np.ndarray:
 
 def _anchor(kinds: tuple[str, ...], op: np.ndarray) -> np.ndarray:
     """Each object's reference point (a disc's centre, a plane's point): ``2K``, for its displacement."""
-    offs = np.cumsum([0] + [{"disc": 3, "plane": 4}[t] for t in kinds])
+    offs = np.cumsum([0] + [OBJ_PARAMS[t] for t in kinds])
     return np.concatenate([op[offs[k]:offs[k] + 2] for k in range(len(kinds))])
 
 
@@ -176,8 +176,8 @@ def _evaluate(st: _Setting, u, c, op, xprev, op_prev, jac: bool = True):
     fn = numeric(cf.contact_function, st.kinds, st.friction, st.n_nodes)
     fr = np.array([st.mu, _kc(c)])
     dop = _anchor(st.kinds, op) - _anchor(st.kinds, op_prev)
-    r, nodes, gaps, A, B, G, H, C0 = fn(u, c, op, xprev, dop, fr)
-    J = cf.jacobian(A, B, G, H, C0) if jac else None
+    r, nodes, gaps, *derivatives = fn(u, c, op, xprev, dop, fr)
+    J = cf.jacobian(*derivatives) if jac else None
     return r.ravel(), J, nodes, gaps
 
 
@@ -230,7 +230,7 @@ def _tolerances(st: _Setting, c: np.ndarray, op: np.ndarray) -> np.ndarray:
     ``k_c`` times the gap the object's numbers resolve (``8·eps·max|params|``, 1.8e-9 m for a
     disc of 1e6 m standing in for a plane), whichever is larger; ``TOL_F`` for friction rows."""
     kc = _kc(c)
-    offs = np.cumsum([0] + [{"disc": 3, "plane": 4}[t] for t in st.kinds])
+    offs = np.cumsum([0] + [OBJ_PARAMS[t] for t in st.kinds])
     per_obj = []
     for k in range(len(st.kinds)):
         per_obj.append(max(TOL_F, kc * (1e-13 + 8 * np.finfo(float).eps * float(np.max(np.abs(op[offs[k]:offs[k + 1]]))))))
@@ -400,7 +400,7 @@ def _snap(act: Actuator, cond: Condition, objects: tuple[Object, ...], st: _Sett
         _, _, _, gaps = _evaluate(st, free, c, clear, xy, clear, jac=False)
         if np.all(gaps > 0):
             break
-        offs = np.cumsum([0] + [{"disc": 3, "plane": 4}[t] for t in st.kinds])
+        offs = np.cumsum([0] + [OBJ_PARAMS[t] for t in st.kinds])
         for k, kind in enumerate(st.kinds):
             j = int(np.argmin(gaps[:, k]))
             if gaps[j, k] > 0:
