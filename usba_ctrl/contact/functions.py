@@ -45,7 +45,9 @@ def per_node(friction: bool) -> int:
 def _node_step(kinds: tuple[str, ...], friction: bool, sub: int, derivatives: bool = False) -> ca.Function:
     """``([st; n], S, h, k, lam, op, xprev, dop, fr, kc) → ([st; n]⁺, phi, gap, node, points)``.
 
-    With ``derivatives``, also the node's Jacobians ``A = ∂acc⁺/∂acc``, ``B = ∂acc⁺/∂lam``,
+    With ``derivatives`` the node also carries ``P``, the transition of ``[st; n]`` from the clamp
+    to its start (an input after ``[st; n]``, accumulated), and returns ``P⁺ = A·P`` after ``[st; n]⁺``
+    and, at the end, ``U = G·P``, ``B`` and ``H``, where ``A = ∂acc⁺/∂acc``, ``B = ∂acc⁺/∂lam``,
     ``G = ∂phi/∂acc`` and ``H = ∂phi/∂lam`` (``phi`` is taken at the segment's end, before the
     node's own forces act, so it depends on ``acc`` and ``lam`` only through these).
     """
@@ -93,7 +95,8 @@ def _node_step(kinds: tuple[str, ...], friction: bool, sub: int, derivatives: bo
 
 def _fold(kinds: tuple[str, ...], friction: bool, n_nodes: int, sub: int = 1, derivatives: bool = False):
     """The MX graph: symbols ``(u, c, op, xprev, dop, fr)`` and ``(r, nodes, gaps, points)``, plus,
-    with ``derivatives``, ``(A, B, G, H, C0)``: the nodes' Jacobians side by side and
+    with ``derivatives``, ``(P, U, B, H, C0)``: the transitions from the clamp ``T_1..T_N``, the
+    nodes' ``U_j``, ``B_j``, ``H_j`` side by side (:func:`_node_step`) and
     ``C0 = ∂[st; n]_0/∂[μ0, n0]``."""
     K, m = len(kinds), per_node(friction)
     u, c = ca.MX.sym("u", 3 + m * K * n_nodes), ca.MX.sym("c", N_PARAMS)
@@ -126,7 +129,7 @@ def _fold(kinds: tuple[str, ...], friction: bool, n_nodes: int, sub: int = 1, de
 
 @functools.lru_cache(maxsize=None)
 def contact_function(kinds: tuple[str, ...], friction: bool = False, n_nodes: int = N_NODES) -> ca.Function:
-    """``(u, c, op, xprev, dop, fr) → (r, nodes, gaps, A, B, G, H, C0)``; :func:`jacobian`
+    """``(u, c, op, xprev, dop, fr) → (r, nodes, gaps, P, U, B, H, C0)``; :func:`jacobian`
     assembles ``∂r/∂u`` from the last five.
 
     ``nodes`` is ``(N+1) × [θ, x, y, μ, s, κ]`` from the clamp, ``gaps`` is ``N × K``; ``xprev``
