@@ -357,15 +357,16 @@ def test_grasp_inverse_reaches_the_target_and_reports_the_contact_limit(capsys):
     from usba_ctrl.grasp import ContactLimitError, Gripper, Sphere, grasp, grasp_pressure
 
     gripper, ball = Gripper(3, 0.1), Sphere(0.075)
-    res = grasp_pressure(1.0, gripper, ball, safety=1.5, n_nodes=60, tol=20.0)
+    res = grasp_pressure(1.0, gripper, ball, safety=1.5, n_nodes=40)
     assert res.grasp.holding_force >= 1.5
     # the forward model a little below the answer does not hold the target (the smallest pressure)
-    below = grasp(res.grasp.pressure - 100.0, gripper, ball, n_nodes=60)
+    below = grasp(res.grasp.pressure - 100.0, gripper, ball, n_nodes=40)
     assert below.holding_force < 1.5
     with pytest.raises(ContactLimitError, match="contact"):
-        grasp_pressure(1.0, gripper, ball, safety=1.5, max_contact=0.05, n_nodes=60)
+        grasp_pressure(1.0, gripper, ball, safety=1.5, max_contact=0.05, n_nodes=40)
+    capsys.readouterr()  # what the calls above printed (a first compilation says so on stderr)
     rc, out, err = _run(capsys, "grasp", "--object", "sphere:75", "--target-hold-n", "1", "--max-contact-n", "0.05",
-                        "--p-max-kpa", "12", "--json")  # --json: no progress lines on stderr
+                        "--p-max-kpa", "12", "--nodes", "40", "--json")  # --json: no progress lines on stderr
     assert rc == 3 and out == "" and len(err.strip().splitlines()) == 1 and "contact" in err
 
 
