@@ -89,6 +89,8 @@ def _setup(args: argparse.Namespace) -> tuple[Gripper, GraspObject]:
         raise UsageError("--max-contact-n limits the inverse: it goes with --target-hold-n")
     if args.radii_mm is not None and args.table is None:
         raise UsageError("--radii-mm goes with --table")
+    if args.plot is not None and args.table is not None:
+        raise UsageError("--plot draws one grasp: it goes with --pressure-kpa or --target-hold-n, not --table")
     if not 10 <= args.nodes <= 400:
         raise UsageError(f"--nodes {args.nodes}: choose 10 to 400")
     gripper = Gripper(args.fingers, args.base_radius_mm * 1e-3, args.layout, actuator_from_args(args))
@@ -162,11 +164,15 @@ def _print(out: dict, g: Grasp) -> None:
               f"tangential {ct['tangential_force_n']:.3g} N")
     for n in out["notes"]:
         print(f"  note: {n}")
+    for k in ("plot", "recording"):
+        if k in out:
+            print(f"  wrote {k} {out[k]}")
 
 
 def _table(args: argparse.Namespace, gripper: Gripper, obj: GraspObject, p_max: float | None) -> int:
     from dataclasses import replace
 
+    from ..contact.grasp import check
     from ..contact.grasp_output import grasp_table, table_csv
     from ..output.atomic import write_text_atomic
 
@@ -176,13 +182,9 @@ def _table(args: argparse.Namespace, gripper: Gripper, obj: GraspObject, p_max: 
             radii = [float(v) * 1e-3 for v in args.radii_mm.split(",")]
         except ValueError:
             raise UsageError(f"--radii-mm {args.radii_mm!r}: expected numbers separated by commas") from None
-    objects = []
-    for r in radii:
-        o = replace(obj, r=r, depth=None if obj.depth is None else obj.depth)
-        from ..contact.grasp import check
-
+    objects = [replace(obj, r=r) for r in radii]
+    for o in objects:
         check(gripper, o, args.mu, args.object_weight_n)
-        objects.append(o)
     top = gripper.actuator.p_max_or_default if p_max is None else p_max
     step = args.table_step_kpa * 1e3
     n = int(math.floor(top / step + 1e-9))
