@@ -42,6 +42,10 @@ def _compiled_functions(request: pytest.FixtureRequest, tmp_path_factory: pytest
         numeric(rod_newton_function, contact)
         numeric(branch_function, contact)
         numeric(sensitivity_columns_function, contact, ("ei", "ea", "pressure"))
+    # a function first compiled inside a test stays silent too (the line is said once a process)
+    from usba_ctrl import compiled
+
+    compiled._said.add("compile")
 
 
 @pytest.fixture(autouse=True)
