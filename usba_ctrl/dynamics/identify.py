@@ -25,7 +25,7 @@ from pathlib import Path
 import casadi as ca
 import numpy as np
 
-from ..errors import UsageError
+from ..errors import UsageError, read_user_text
 from ..model.actuator import Actuator
 from ..model.equilibrium import Condition
 from ..output.atomic import write_text_atomic
@@ -97,14 +97,7 @@ def parse_step_log(text: str, name: str = "<step log>") -> StepLog:
 
 def read_step_log(path: str | os.PathLike[str]) -> StepLog:
     """Read a step log (:func:`parse_step_log`)."""
-    path = Path(path)
-    try:
-        text = path.read_text(encoding="utf-8")
-    except FileNotFoundError:
-        raise UsageError(f"{path}: no such step log") from None
-    except (OSError, UnicodeDecodeError) as exc:
-        raise UsageError(f"{path}: cannot read the step log ({exc.__class__.__name__})") from None
-    return parse_step_log(text, str(path))
+    return parse_step_log(read_user_text(path, "step log"), str(Path(path)))
 
 
 def format_step_log(log: StepLog) -> str:

@@ -14,7 +14,7 @@ from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any
 
-from ..errors import UsageError
+from ..errors import UsageError, read_user_text
 from ..output.atomic import write_text_atomic
 from .effects import EFFECT_NAMES, from_public, get_effect, to_public
 
@@ -139,12 +139,7 @@ def actuator_from_dict(data: dict[str, Any], where: str = "actuator") -> Actuato
 def load_actuator(path: str | os.PathLike[str]) -> Actuator:
     """Read and validate an actuator TOML file; errors are :class:`UsageError` naming the file."""
     path = Path(path)
-    try:
-        text = path.read_text(encoding="utf-8")
-    except FileNotFoundError:
-        raise UsageError(f"{path}: no such actuator file") from None
-    except (OSError, UnicodeDecodeError) as exc:
-        raise UsageError(f"{path}: cannot read actuator file ({exc.__class__.__name__})") from None
+    text = read_user_text(path, "actuator file")
     try:
         data = tomllib.loads(text)
     except tomllib.TOMLDecodeError as exc:
