@@ -159,15 +159,20 @@ def residuals_figure(d: "Discovery", log: "ExperimentLog") -> "Figure":
     fits = [("base model", d.base)] + ([(f"with {effects}", final)] if final is not None and effects else [])
     fig, axes = new_figure(len(fits), 1, size=(6.0 * len(fits), 4.5))
     for ax, (title, fit) in zip(axes, fits):
-        for k, label in enumerate(sweeps):
-            res = [r for r in fit.residuals if r.sweep == label]
-            if res:
-                ax.plot([r.pressure / 1e3 for r in res], [r.normalized for r in res], "o", ms=3.5,
-                        color=f"C{k % 10}", label=label)
-        ax.axhspan(-2, 2, color="0.85", zorder=0, label="±2σ (noise)")
-        finish_axes(ax, "pressure [kPa]", "residual / effective σ", f"{title}: χ² = {fit.chi2:.4g} on {fit.dof} dof",
-                     legend_size="x-small")
+        _residual_panel(ax, fit, sweeps, title)
     return fig
+
+
+def _residual_panel(ax: "Axes", fit: "FitResult", sweeps: Sequence[str], title: str) -> None:
+    """One fit's normalized residuals against pressure, a colour per sweep, with the ±2σ band."""
+    for k, sweep in enumerate(sweeps):
+        res = [r for r in fit.residuals if r.sweep == sweep]
+        if res:
+            ax.plot([r.pressure / 1e3 for r in res], [r.normalized for r in res], "o", ms=3.5,
+                    color=f"C{k % 10}", label=sweep)
+    ax.axhspan(-2, 2, color="0.85", zorder=0, label="±2σ (noise)")
+    finish_axes(ax, "pressure [kPa]", "residual / effective σ", f"{title}: χ² = {fit.chi2:.4g} on {fit.dof} dof",
+                legend_size="x-small")
 
 
 def step_residuals_figure(before: "FitResult", after: "FitResult", title: str,
@@ -176,14 +181,7 @@ def step_residuals_figure(before: "FitResult", after: "FitResult", title: str,
     fig, axes = new_figure(2, 1, size=(12.0, 4.5))
     sweeps = list(dict.fromkeys(r.sweep for r in (*before.residuals, *after.residuals)))
     for ax, (label, fit) in zip(axes, (("before", before), ("after", after))):
-        for k, sweep in enumerate(sweeps):
-            res = [r for r in fit.residuals if r.sweep == sweep]
-            if res:
-                ax.plot([r.pressure / 1e3 for r in res], [r.normalized for r in res], "o", ms=3.5,
-                        color=f"C{k % 10}", label=sweep)
-        ax.axhspan(-2, 2, color="0.85", zorder=0, label="±2σ (noise)")
-        finish_axes(ax, "pressure [kPa]", "residual / effective σ",
-                    f"{title}, {label}: χ² = {fit.chi2:.4g} on {fit.dof} dof", legend_size="x-small")
+        _residual_panel(ax, fit, sweeps, f"{title}, {label}")
     if outlier_rows:
         axes[0].text(0.01, 0.01, f"{len(outlier_rows)} outlier rows left out", transform=axes[0].transAxes,
                      fontsize="x-small")
