@@ -35,7 +35,7 @@ from ..model.equilibrium import Condition, state_summary
 from ..model.rod import param_vector
 from . import functions as cf
 from .functions import N_NODES
-from .objects import N_PARAMS as OBJ_PARAMS, Disc, HalfPlane, Object
+from .objects import Disc, HalfPlane, Object, param_slices
 
 MAX_NEWTON = 20
 TOL_MU = 1e-13  # N·m, tip moment
@@ -158,8 +158,7 @@ def _op(objects: Sequence[Object]) -> np.ndarray:
 
 def _anchor(kinds: tuple[str, ...], op: np.ndarray) -> np.ndarray:
     """Each object's reference point (a disc's centre, a plane's point): ``2K``, for its displacement."""
-    offs = np.cumsum([0] + [OBJ_PARAMS[t] for t in kinds])
-    return np.concatenate([op[offs[k]:offs[k] + 2] for k in range(len(kinds))])
+    return np.concatenate([op[w][:2] for w in param_slices(kinds)])
 
 
 def _q(act: Actuator, cond: Condition) -> tuple[float, float]:
@@ -171,13 +170,17 @@ def _kc(c: np.ndarray) -> float:
     return 3 * c[3] / c[0] ** 3
 
 
-def _evaluate(st: _Setting, u, c, op, xprev, op_prev, jac: bool = True):
-    """``(r, J, nodes, gaps)`` at ``u`` (``J`` is ``None`` without ``jac``)."""
+def _evaluate(st: _Setting, u, c, op, xprev, op_prev, jac: bool = True, core: bool = False):
+    """``(r, J, nodes, gaps)`` at ``u`` (``J`` is ``None`` without ``jac``; with ``core``, only its
+    3 × 3 block of the free end in the base unknowns)."""
     fn = numeric(cf.contact_function, st.kinds, st.friction, st.n_nodes)
     fr = np.array([st.mu, _kc(c)])
     dop = _anchor(st.kinds, op) - _anchor(st.kinds, op_prev)
     r, nodes, gaps, *derivatives = fn(u, c, op, xprev, dop, fr)
-    J = cf.jacobian(*derivatives) if jac else None
+    if core:
+        J = cf.core_jacobian(derivatives[0], derivatives[-1])
+    else:
+        J = cf.jacobian(*derivatives) if jac else None
     return r.ravel(), J, nodes, gaps
 
 
@@ -230,10 +233,9 @@ def _tolerances(st: _Setting, c: np.ndarray, op: np.ndarray) -> np.ndarray:
     ``k_c`` times the gap the object's numbers resolve (``8·eps·max|params|``, 1.8e-9 m for a
     disc of 1e6 m standing in for a plane), whichever is larger; ``TOL_F`` for friction rows."""
     kc = _kc(c)
-    offs = np.cumsum([0] + [OBJ_PARAMS[t] for t in st.kinds])
     per_obj = []
-    for k in range(len(st.kinds)):
-        per_obj.append(max(TOL_F, kc * (1e-13 + 8 * np.finfo(float).eps * float(np.max(np.abs(op[offs[k]:offs[k + 1]]))))))
+    for where in param_slices(st.kinds):
+        per_obj.append(max(TOL_F, kc * (1e-13 + 8 * np.finfo(float).eps * float(np.max(np.abs(op[where]))))))
         if st.friction:
             per_obj.append(max(TOL_F, per_obj[-1] * st.mu))
     return np.concatenate([[TOL_MU, TOL_F, TOL_F], np.tile(per_obj, st.n_nodes)])
@@ -400,15 +402,14 @@ def _snap(act: Actuator, cond: Condition, objects: tuple[Object, ...], st: _Sett
         _, _, _, gaps = _evaluate(st, free, c, clear, xy, clear, jac=False)
         if np.all(gaps > 0):
             break
-        offs = np.cumsum([0] + [OBJ_PARAMS[t] for t in st.kinds])
-        for k, kind in enumerate(st.kinds):
+        for k, (kind, where) in enumerate(zip(st.kinds, param_slices(st.kinds))):
             j = int(np.argmin(gaps[:, k]))
             if gaps[j, k] > 0:
                 continue
-            _, nx, ny = _CLASSES[kind].gap_normal(clear[offs[k]:offs[k + 1]], float(xy[0, j]), float(xy[1, j]))
+            _, nx, ny = _CLASSES[kind].gap_normal(clear[where], float(xy[0, j]), float(xy[1, j]))
             d = -float(gaps[j, k]) * 1.05 + 1e-4
-            clear[offs[k]] -= d * float(nx)
-            clear[offs[k] + 1] -= d * float(ny)
+            clear[where.start] -= d * float(nx)
+            clear[where.start + 1] -= d * float(ny)
     else:
         return None
     start = PathPoint(free, pressure, clear, xy)
@@ -470,11 +471,9 @@ def replace_pressure(cond: Condition, pressure: float) -> Condition:
 
 def objects_at(objects: tuple[Object, ...], op: np.ndarray) -> tuple[Object, ...]:
     """The objects with the parameters ``op`` (as moved along a path)."""
-    out, i = [], 0
-    for o in objects:
-        n = len(o.params())
-        prm = op[i:i + n]
-        i += n
+    out = []
+    for o, where in zip(objects, param_slices(tuple(o.kind for o in objects))):
+        prm = op[where]
         out.append(Disc(*map(float, prm)) if o.kind == "disc" else
                    HalfPlane(float(prm[0]), float(prm[1]), o.angle))
     return tuple(out)
@@ -563,8 +562,8 @@ def _free_newton(st: _Setting, u: np.ndarray, c: np.ndarray, op: np.ndarray, xy:
     u = np.array(u, dtype=float)
     u[3:] = 0.0
     for _ in range(MAX_NEWTON):
-        r, J, _, _ = _evaluate(st, u, c, op, xy, op)
-        r, J = r[:3], J[:3, :3]
+        r, J, _, _ = _evaluate(st, u, c, op, xy, op, core=True)
+        r = r[:3]
         if abs(r[0]) <= TOL_MU and np.all(np.abs(r[1:]) <= TOL_F):
             return u
         u[:3] += np.linalg.solve(J, -r)

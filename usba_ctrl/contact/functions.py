@@ -26,7 +26,7 @@ import casadi as ca
 import numpy as np
 
 from ..model.rod import K_SIZE, N_PARAMS, _rk4_step, _step_terms
-from .objects import KINDS, N_PARAMS as OBJ_PARAMS
+from .objects import KINDS, N_PARAMS as OBJ_PARAMS, param_slices
 
 N_NODES = 120
 
@@ -65,10 +65,9 @@ def _node_step(kinds: tuple[str, ...], friction: bool, sub: int, derivatives: bo
         st = step(st, S + i * hh, hh, k_seg)
         points.append(st)
     n = n - ca.vertcat(qx, qy) * h
-    offs = np.cumsum([0] + [OBJ_PARAMS[t] for t in kinds])
     phis, gaps = [], []
-    for kk, kind in enumerate(kinds):
-        g, nx, ny = KINDS[kind].gap_normal(op[int(offs[kk]):int(offs[kk + 1])], st[1], st[2])
+    for kk, (kind, where) in enumerate(zip(kinds, param_slices(kinds))):
+        g, nx, ny = KINDS[kind].gap_normal(op[where], st[1], st[2])
         ln = lam[m * kk]
         gaps.append(g)
         phis.append(ca.fmin(ln, kc * g))
@@ -173,9 +172,15 @@ def jacobian(P: np.ndarray, U: np.ndarray, B: np.ndarray, H: np.ndarray, C0: np.
             for i in range(mk):
                 J[3 + j + mk * np.arange(n_nodes), 3 + i + mk * np.arange(n_nodes)] = Hs[:, j, i]
         tip = T[-1][[3, 5, 6]]
-        J[:3, :3] = tip @ C0
+        J[:3, :3] = core_jacobian(P, C0)
         J[:3, 3:] = tip @ Wbig
     return J
+
+
+def core_jacobian(P: np.ndarray, C0: np.ndarray) -> np.ndarray:
+    """``∂[μ(l0), n(l0)]/∂[μ0, n0]``, the 3 × 3 block of :func:`jacobian` the free-end Newton
+    needs, from the transition to the tip alone."""
+    return P[[3, 5, 6], -7:] @ C0
 
 
 @functools.lru_cache(maxsize=None)

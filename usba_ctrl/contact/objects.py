@@ -115,6 +115,15 @@ N_PARAMS = {"disc": 3, "plane": 4}
 KINDS = {"disc": Disc, "plane": HalfPlane}
 
 
+def param_slices(kinds: tuple[str, ...]) -> list[slice]:
+    """Where each object's numbers lie in the parameter vector of objects of ``kinds``."""
+    out, i = [], 0
+    for kind in kinds:
+        out.append(slice(i, i + N_PARAMS[kind]))
+        i += N_PARAMS[kind]
+    return out
+
+
 def spec_numbers(text: str, counts: dict[str, tuple[int, ...]], expected: str) -> tuple[str, list[float]]:
     """``KIND:N1,N2,...`` → the kind and its finite numbers; ``counts`` gives each kind's allowed
     counts. Raises :class:`UsageError` (one line, naming ``--object`` and ``expected``) otherwise."""
