@@ -145,7 +145,9 @@ def run(args: argparse.Namespace) -> int:
 
 
 def _describe(obj) -> str:
-    return f"{obj.kind}:{obj.r * 1e3:g},{(obj.r if obj.depth is None else obj.depth) * 1e3:g}"
+    from ..contact.grasp import centre_depth
+
+    return f"{obj.kind}:{obj.r * 1e3:g},{centre_depth(obj) * 1e3:g}"
 
 
 def _print(out: dict, g: Grasp) -> None:

@@ -286,7 +286,8 @@ def _check_objects(objects: tuple[Object, ...]) -> None:
             raise UsageError(f"object {i} ({o.describe()}) overlaps the actuator's base")
 
 
-def _check_mu(mu: float) -> None:
+def check_mu(mu: float) -> None:
+    """Raise :class:`UsageError` unless ``mu`` is a finite friction coefficient ≥ 0."""
     if not (isinstance(mu, (int, float)) and math.isfinite(mu) and mu >= 0):
         raise UsageError(f"the friction coefficient must be a finite number ≥ 0, got {mu!r}")
 
@@ -296,7 +297,7 @@ def start_point(act: Actuator, cond: Condition, objects: tuple[Object, ...], *, 
     """The path's first state: the dead loads at zero pressure, touching no object (else
     :class:`UsageError`)."""
     _check_objects(objects)
-    _check_mu(mu)
+    check_mu(mu)
     st = _Setting(tuple(o.kind for o in objects), float(mu), n_nodes)
     op = _op(objects)
     u = _zero_pressure_start(act, cond, st)

@@ -32,7 +32,7 @@ import numpy as np
 from ..errors import ConvergenceError, NoSolutionError, UsageError
 from ..model.actuator import DEFAULT_ACTUATOR, Actuator
 from ..model.equilibrium import Condition
-from .body import ContactEquilibrium, PathPoint, _runs, advance, equilibrium, start_point
+from .body import ContactEquilibrium, PathPoint, _runs, advance, check_mu, equilibrium, start_point
 from .objects import Disc
 
 LAYOUTS = ("radial", "opposed")
@@ -197,8 +197,7 @@ def check(gripper: Gripper, obj: GraspObject, mu: float, weight: float) -> None:
     if obj.r >= gripper.base_radius:
         raise UsageError(f"the {obj.kind} ({2 * obj.r * 1e3:g} mm across) is wider than the gap between the fingers "
                          f"({2 * gripper.base_radius * 1e3:g} mm)")
-    if not (isinstance(mu, (int, float)) and math.isfinite(mu) and mu >= 0):
-        raise UsageError(f"the friction coefficient must be a finite number ≥ 0, got {mu!r}")
+    check_mu(mu)
     if not (isinstance(weight, (int, float)) and math.isfinite(weight)):
         raise UsageError(f"the object's weight must be a finite number, got {weight!r}")
 
