@@ -131,7 +131,7 @@ def test_rod_newton_matches_the_unrolled_rod_and_its_jacobian(effects, cond):
     contact = "contact_dy" in cond
     u = np.array([-0.05, 0.3]) if contact else np.array([-0.05])
     cc = np.append(c, cond["contact_dy"]) if contact else c
-    r, J, out = (np.asarray(v) for v in rod.rod_newton_function(contact)(u, cc))
+    r, J, out, _ = (np.asarray(v) for v in rod.rod_newton_function(contact)(u, cc))
     z = ca.SX.sym("z", 2)
     unrolled = rod.rod_function()(z, ca.DM(c))
     res = ca.vertcat(unrolled[0], unrolled[2] - cond["contact_dy"]) if contact else unrolled[0]

@@ -163,7 +163,7 @@ def test_rk4_discretisation_accuracy_measured():
         c = rod.param_vector(ACT, cond)
         u = np.array(eq.unknowns[:1])
         for _ in range(8):
-            r, J, out = fn(u, c)
+            r, J, out, _ = fn(u, c)
             u = u - float(r) / float(J)
         out = np.asarray(out).ravel()
         errs[n] = math.hypot(out[1] - ref["x"], out[2] - ref["y"])
@@ -352,10 +352,10 @@ def _newton_failing_in_the_event_search(monkeypatch, fail_calls):
             return None
         return newton(mode, u0, c)
 
-    def spying_follow(act, cond, state, target):
+    def spying_follow(act, cond, state, target, history=()):
         if state.mode == "contact":
             starts.append(state)
-        return follow(act, cond, state, target)
+        return follow(act, cond, state, target, history)
 
     monkeypatch.setattr(continuation, "newton", failing_newton)
     monkeypatch.setattr(continuation, "follow", spying_follow)

@@ -176,10 +176,11 @@ def rod_tangent_function(contact: bool, columns: tuple[int, ...] = (), n_steps: 
 
 @functools.lru_cache(maxsize=None)
 def rod_newton_function(contact: bool, n_steps: int = N_STEPS) -> ca.Function:
-    """Residual and Jacobian in the unknowns, in one call (from :func:`rod_tangent_function`).
+    """Residual, its Jacobian, the outputs and their Jacobian in the unknowns, in one call (from
+    :func:`rod_tangent_function`).
 
     Free: unknowns ``[μ0]``, residual ``[μ_tip]``. Contact: unknowns ``[μ0, R]``, residual
-    ``[μ_tip, y_tip − Δy]`` with ``Δy`` appended to ``c``.
+    ``[μ_tip, y_tip − Δy]`` with ``Δy`` appended to ``c``. ``dout = ∂out/∂u`` (6 × unknowns).
     """
     nu = 2 if contact else 1
     u, c = ca.MX.sym("u", nu), ca.MX.sym("c", N_PARAMS)
@@ -189,7 +190,7 @@ def rod_newton_function(contact: bool, n_steps: int = N_STEPS) -> ca.Function:
         r, jac, cc = ca.vertcat(out[0], out[2] - dy), ca.vertcat(dout[0, :], dout[2, :]), ca.vertcat(c, dy)
     else:
         r, jac, cc = out[0:1], dout[0:1, :], c
-    return ca.Function("rod_newton", [u, cc], [r, jac, out], ["u", "c"], ["r", "J", "out"])
+    return ca.Function("rod_newton", [u, cc], [r, jac, out, dout], ["u", "c"], ["r", "J", "out", "dout"])
 
 
 def param_vector(act: Actuator, cond: Condition, pressure: float | None = None, load_scale: float = 1.0) -> np.ndarray:

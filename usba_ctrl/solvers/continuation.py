@@ -25,8 +25,10 @@ from ..model.rod import moment_scale, param_vector, rod_function, rod_newton_fun
 MAX_NEWTON = 12
 TOL_MU = 1e-13  # N·m
 TOL_Y = 1e-13  # m
+PREDICTED_TOL = 1e-2  # a residual predicted below 1 % of the tolerance ends Newton without evaluating it
 MIN_STEP = 10.0  # Pa: folds are located to 10 Pa (the paper's gauge reads to ±250 Pa)
 MAX_STEP = 2000.0  # Pa
+MAX_TURN = 0.6  # rad: a step that turns the tip further is refined (a jump to another branch)
 MAX_BISECTION = 60  # secant/bisection steps locating a contact event
 BRACKET_RETRIES = 6  # trial pressures, each nearer the solved end, before an event counts as not located
 
@@ -59,8 +61,12 @@ def _c(act: Actuator, cond: Condition, pressure: float, load_scale: float = 1.0)
 def newton(mode: str, u0, c: np.ndarray) -> PathState | None:
     """Newton on the rod residual from ``u0``; ``None`` if it does not converge.
 
-    One or two unknowns: the arithmetic is on Python floats (a 2×2 solve by Cramer's rule), which
-    here costs less than numpy's per-call overhead.
+    Converged when the residual is within ``TOL_MU``/``TOL_Y``, or when the last two iterations
+    converge so fast (quadratically) that the next residual, ``ρ_k³/ρ_(k−1)²`` in units of the
+    tolerance, is below ``PREDICTED_TOL``: then the last step is taken without a further
+    evaluation, and the outputs are carried along it to first order (their error is of the
+    step's square, below round-off there). One or two unknowns: the arithmetic is on Python
+    floats (a 2×2 solve by Cramer's rule), which here costs less than numpy's per-call overhead.
     """
     fn = numeric(rod_newton_function, mode == "contact")
     cc = c if mode == "contact" else c[: fn.size1_in(1)]
@@ -68,13 +74,13 @@ def newton(mode: str, u0, c: np.ndarray) -> PathState | None:
     scale = (TOL_MU, TOL_Y)[: len(u)]
     norms: list[float] = []
     for it in range(MAX_NEWTON):
-        r, J, out = fn(u, cc)
+        r, J, out, dout = fn(u, cc)
         rl, jl = r.ravel().tolist(), J.ravel().tolist()
         if not all(map(math.isfinite, rl)) or not all(map(math.isfinite, jl)):
             return None
         ratio = max(abs(a) / s for a, s in zip(rl, scale))
         if ratio <= 1.0:
-            return _state(mode, c, u, J, out, it, rl)
+            return _state(mode, c, u, J, out, it, max(abs(v) for v in rl))
         norms.append(ratio)
         if it >= 5 and norms[-1] > 0.1 * norms[-4]:
             return None  # not converging: let the caller shorten the step
@@ -82,14 +88,20 @@ def newton(mode: str, u0, c: np.ndarray) -> PathState | None:
         if du is None:
             return None
         lim = 0.5 * (abs(u[0]) + 0.05)
-        if abs(du[0]) > lim:
+        limited = abs(du[0]) > lim
+        if limited:
             du = [d * (lim / abs(du[0])) for d in du]
         u = [a + d for a, d in zip(u, du)]
+        if not limited and len(norms) >= 2 and norms[-1] < 1e-2 * norms[-2]:
+            predicted = norms[-1] ** 3 / norms[-2] ** 2
+            if predicted <= PREDICTED_TOL:
+                out = np.asarray(out).ravel() + np.asarray(dout) @ np.asarray(du)
+                return _state(mode, c, u, J, out, it + 1, predicted * max(scale))
         if it > 2 and all(abs(d) <= 1e-15 * (1 + abs(a)) for a, d in zip(u, du)):
-            r, J, out = fn(u, cc)
+            r, J, out, _ = fn(u, cc)
             rl = r.ravel().tolist()
             if all(abs(a) <= 100 * s for a, s in zip(rl, scale)):
-                return _state(mode, c, u, J, out, it, rl)
+                return _state(mode, c, u, J, out, it, max(abs(v) for v in rl))
     return None
 
 
@@ -104,10 +116,10 @@ def _newton_step(jac: list[float], r: list[float]) -> list[float] | None:
     return [-(d * r[0] - b * r[1]) / det, -(a * r[1] - c * r[0]) / det]
 
 
-def _state(mode, c, u, J, out, it, r) -> PathState:
+def _state(mode, c, u, J, out, it, residual: float) -> PathState:
     out = tuple(np.asarray(out).ravel().tolist())
     jac = float(J[0, 0]) if mode == "free" else float(J[0, 0] * J[1, 1] - J[0, 1] * J[1, 0])
-    return PathState(mode, float(c[5]), tuple(float(v) for v in u), out, jac, it, max(abs(v) for v in r))
+    return PathState(mode, float(c[5]), tuple(float(v) for v in u), out, jac, it, float(residual))
 
 
 def apply_loads(act: Actuator, cond: Condition) -> PathState:
@@ -121,9 +133,10 @@ def apply_loads(act: Actuator, cond: Condition) -> PathState:
     n = max(1, int(math.ceil(alpha / 0.5)))
     state = newton("free", [0.0], _c(act, cond, 0.0, 0.0))
     scale, step, buckled = 0.0, 1.0 / n, False
+    ramp = [(0.0, state.u)]
     while scale < 1.0:
         nxt_scale = min(1.0, scale + step)
-        nxt = newton("free", state.u, _c(act, cond, 0.0, nxt_scale))
+        nxt = newton("free", _extrapolate(ramp, nxt_scale), _c(act, cond, 0.0, nxt_scale))
         if nxt is not None and nxt.jac <= 0 < state.jac:
             nxt = None  # crossed a fold onto the unstable branch
         if nxt is None and step > 1e-3 / n:
@@ -132,7 +145,9 @@ def apply_loads(act: Actuator, cond: Condition) -> PathState:
         if nxt is None:  # the straight-ahead state is lost: buckle, a full step on
             nxt_scale = min(1.0, scale + 1.0 / n)
             nxt, buckled = _buckle(act, cond, state, nxt_scale), True
+            ramp = []
         state, scale, step = nxt, nxt_scale, 1.0 / n
+        ramp = [*ramp[-2:], (scale, state.u)]
     return replace(state, snapped=buckled)
 
 
@@ -159,20 +174,26 @@ def _w(act: Actuator, cond: Condition) -> float:
     return act.effects.get("self_weight", {}).get("w", 0.0) if cond.gravity_dir is not None else 0.0
 
 
-def follow(act: Actuator, cond: Condition, state: PathState, target: float) -> PathState:
-    """Move ``state`` quasi-statically to pressure ``target`` (up or down), handling events."""
+def follow(act: Actuator, cond: Condition, state: PathState, target: float,
+           history: tuple[PathState, ...] = ()) -> PathState:
+    """Move ``state`` quasi-statically to pressure ``target`` (up or down), handling events.
+
+    ``history``: states of the same path before ``state`` (oldest first), for the predictor.
+    """
     p = state.pressure
     step = min(MAX_STEP, max(abs(target - p), MIN_STEP))
-    prev: PathState | None = None
+    prev: PathState | None = history[-1] if history else None
+    path = [*history[-2:], state]
     snapped = False
     while p != target:
         direction = 1.0 if target > p else -1.0
         p_next = target if abs(target - p) <= step else p + direction * step
-        guess = _predict(prev, state, p_next)
+        guess = _predict(path, p_next)
+        jumped = False
         nxt = newton(state.mode, guess, _c(act, cond, p_next))
         if nxt is not None and state.mode == "free" and nxt.jac <= 0 < state.jac:
             nxt = None  # crossed a fold onto the unstable branch
-        if nxt is not None and abs(nxt.out[3] - state.out[3]) > 0.6:
+        if nxt is not None and abs(nxt.out[3] - state.out[3]) > MAX_TURN:
             nxt = None  # too large a jump for one step: refine
         if nxt is None:
             if step > MIN_STEP:
@@ -185,21 +206,38 @@ def follow(act: Actuator, cond: Condition, state: PathState, target: float) -> P
                     "would snap along the plane, beyond a frictionless point contact)")
             trend = state.u[0] - prev.u[0] if prev is not None else 0.0
             nxt = snap(act, cond, state, p_next, trend)
-            snapped = True
+            snapped = jumped = True
         event = _event(cond, state, nxt)
         if event is not None:
-            nxt = _switch(act, cond, state, nxt, event)
+            nxt, jumped = _switch(act, cond, state, nxt, event), True
+        turn = abs(nxt.out[3] - state.out[3]) / max(abs(nxt.pressure - state.pressure), MIN_STEP)
         prev, state, p = state, nxt, nxt.pressure
+        path = [nxt] if jumped else [*path[-2:], nxt]
         if nxt.iterations <= 4:
             step = min(step * 2, MAX_STEP)
+        if not jumped:  # a step the tip would turn more than MAX_TURN in is refused: do not take it
+            step = max(min(step, 0.75 * MAX_TURN / max(turn, 1e-12)), MIN_STEP)
     return replace(state, snapped=True) if snapped else state
 
 
-def _predict(prev: PathState | None, state: PathState, p_next: float):
-    if prev is None or prev.mode != state.mode or prev.pressure == state.pressure:
-        return state.u
-    t = (p_next - state.pressure) / (state.pressure - prev.pressure)
-    return tuple(a + t * (a - b) for a, b in zip(state.u, prev.u))
+def _predict(path: list[PathState], p_next: float):
+    """The unknowns at ``p_next`` extrapolated from the last states of ``path`` in the last one's mode."""
+    same = [s for s in path if s.mode == path[-1].mode]
+    return _extrapolate([(s.pressure, s.u) for s in same], p_next)
+
+
+def _extrapolate(points: list[tuple[float, tuple[float, ...]]], x: float) -> tuple[float, ...]:
+    """Lagrange extrapolation to ``x`` through the last (up to three) ``(x_i, u_i)`` of distinct ``x_i``."""
+    pts: list[tuple[float, tuple[float, ...]]] = []
+    for xi, ui in reversed(points):
+        if len(pts) == 3 or any(xi == xj for xj, _ in pts):
+            break
+        pts.append((xi, ui))
+    guess = [0.0] * len(pts[0][1])
+    for i, (xi, ui) in enumerate(pts):
+        w = math.prod((x - xj) / (xi - xj) for j, (xj, _) in enumerate(pts) if j != i)
+        guess = [g + w * v for g, v in zip(guess, ui)]
+    return tuple(guess)
 
 
 def _event(cond: Condition, a: PathState, b: PathState) -> str | None:
@@ -326,16 +364,21 @@ def check_plane(cond: Condition, state: PathState) -> None:
         )
 
 
-def loading_path(act: Actuator, cond: Condition, start: PathState | None = None) -> PathState:
-    """The state reached by the loading path for ``cond`` (from ``start`` along a sweep)."""
+def loading_path(act: Actuator, cond: Condition, start: PathState | None = None,
+                 history: tuple[PathState, ...] = ()) -> PathState:
+    """The state reached by the loading path for ``cond`` (from ``start`` along a sweep).
+
+    ``history``: earlier states of the same path below ``start`` (oldest first), for the predictor.
+    """
     if start is not None and start.mode == "contact" and cond.contact_dy is None:
         start = newton("free", start.u[:1], _c(act, cond, start.pressure))  # the plane is taken away
+        history = ()
     buckled = False
     if start is None:
-        start = apply_loads(act, cond)
+        start, history = apply_loads(act, cond), ()
         check_plane(cond, start)
         buckled = start.snapped
-    state = follow(act, cond, start, cond.pressure)
+    state = follow(act, cond, start, cond.pressure, history)
     if buckled:
         state = replace(state, snapped=True)
     if cond.contact_dy is not None and state.mode != "contact":

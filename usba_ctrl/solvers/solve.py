@@ -48,9 +48,9 @@ def _path_state(act: Actuator, cond: Condition) -> PathState:
     """The loading path's state at ``cond``, continued from the highest remembered state below it."""
     key = _path_key(act, cond)
     states = _PATHS.get(key, [])
-    below = [s for s in states if s.pressure <= cond.pressure]
-    start = max(below, key=lambda s: s.pressure) if below else None
-    state = loading_path(act, cond, start)
+    below = [s for s in states if s.pressure <= cond.pressure]  # sorted by pressure
+    start = below[-1] if below else None
+    state = loading_path(act, cond, start, tuple(below[-3:-1]))
     if start is not None and start.snapped:
         state = replace(state, snapped=True)
     if all(s.pressure != state.pressure for s in states):
@@ -119,7 +119,11 @@ def solve_sweep(act: Actuator, conds: Sequence[Condition], *, method: str = "rod
         raise UsageError(f"unknown method {method!r} (choose from {', '.join(METHODS)})")
     results: list[Equilibrium | Exception] = []
     state: PathState | None = None
+    history: list[PathState] = []  # the rows before ``state`` on the same loads, for the predictor
+    loads = None
     for cond in conds:
+        if replace(cond, pressure=0.0) != loads:
+            history, loads = [], replace(cond, pressure=0.0)
         try:
             check_method(act, cond, method)
             unsupported = None
@@ -127,16 +131,17 @@ def solve_sweep(act: Actuator, conds: Sequence[Condition], *, method: str = "rod
             unsupported = exc
         try:
             # a contact row whose tip is still free continues in free mode until it touches
-            new = loading_path(act, cond, state)
+            new = loading_path(act, cond, state, tuple(history[-2:]))
         except NoSolutionError as exc:
             results.append(exc)
-            state = _free_state_at(act, cond, state)
+            state, history = _free_state_at(act, cond, state), []
             continue
         except ConvergenceError as exc:
             results.append(exc)  # the next row follows the last state that existed to its own pressure
             continue
         # the rod state is this row's state on the loading path, whether or not the elliptic
         # refinement below converges: the next row starts from it
+        history = [*history[-1:], state] if state is not None and state.mode == new.mode and not new.snapped else []
         state = new
         eq = equilibrium_from_state(act, cond, new)
         if method == "elliptic" and unsupported is None:

@@ -63,6 +63,7 @@ from ..model.rod import (
     rod_tangent_function,
 )
 from ..solvers.continuation import (
+    PREDICTED_TOL,
     TOL_MU,
     TOL_Y,
     PathState,
@@ -319,23 +320,36 @@ def _converged(r: np.ndarray, mode: str, scale: float = 1.0) -> bool:
 
 
 def newton_at(mode: str, pressure: float, u0, c: np.ndarray, dy: float, max_iter: int = MAX_NEWTON) -> Sample | None:
-    """Newton on the equilibrium at a fixed pressure from ``u0``; ``None`` if it fails."""
+    """Newton on the equilibrium at a fixed pressure from ``u0``; ``None`` if it fails.
+
+    Ends like :func:`usba_ctrl.solvers.continuation.newton`: on the tolerance, or on a last step
+    whose residual quadratic convergence puts below ``PREDICTED_TOL`` of it (outputs carried to
+    first order).
+    """
     v = np.concatenate([[pressure], np.asarray(u0, dtype=float)])
+    tol = np.array([TOL_MU, TOL_Y][: v.size - 1])
+    norms: list[float] = []
     for it in range(max_iter):
         r, J, out, Jout = _eval(mode, v, c, dy)
         if not (np.all(np.isfinite(r)) and np.all(np.isfinite(J))):
             return None
         if _converged(r, mode):
             return _sample(mode, v, r, J, out, Jout, it)
+        norms.append(float(np.max(np.abs(r) / tol)))
         try:
             du = np.linalg.solve(J[:, 1:], -r)
         except np.linalg.LinAlgError:
             return None
         lim = 0.5 * (abs(v[1]) + 0.05)
-        if abs(du[0]) > lim:
+        limited = abs(du[0]) > lim
+        if limited:
             du = du * (lim / abs(du[0]))
         v = v.copy()
         v[1:] += du
+        if not limited and len(norms) >= 2 and norms[-1] < 1e-2 * norms[-2]:
+            predicted = norms[-1] ** 3 / norms[-2] ** 2
+            if predicted <= PREDICTED_TOL:
+                return _sample(mode, v, predicted * tol, J, out + Jout[:, 1:] @ du, Jout, it + 1)
         if it > 2 and np.all(np.abs(du) <= 1e-15 * (1 + np.abs(v[1:]))):
             r, J, out, Jout = _eval(mode, v, c, dy)
             return _sample(mode, v, r, J, out, Jout, it) if _converged(r, mode, 100) else None
