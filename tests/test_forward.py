@@ -389,3 +389,34 @@ def test_contact_onset_that_cannot_be_located_is_an_error(monkeypatch):
     with pytest.raises(ConvergenceError, match="contact onset"):
         solve(p_on + 50.0, F, contact_dy=dy)
     assert not starts
+
+
+@pytest.mark.parametrize("contact", [False, True], ids=["free", "contact"])
+def test_newton_states_ended_on_predicted_convergence_hold_when_evaluated(monkeypatch, contact):
+    """A Newton solve that takes its last step without evaluating it (the residual predicted from
+    quadratic convergence) must return a state whose residual, evaluated afresh, is within the
+    tolerance, and whose outputs (carried along the step to first order) are the outputs there."""
+    from usba_ctrl.solvers import continuation
+
+    states = []
+    real_newton = continuation.newton
+
+    def spy(mode, u0, c):
+        s = real_newton(mode, u0, c)
+        if s is not None:
+            states.append((s, np.array(c)))
+        return s
+
+    monkeypatch.setattr(continuation, "newton", spy)
+    clear_path_cache()
+    for p in np.linspace(3e3, 15e3, 5):
+        solve(p, 0.0 if contact else 0.6, contact_dy=0.06 if contact else None)
+    assert states
+    # the solves end one step after a measured residual: re-measure at the returned unknowns
+    predicted = [(s, c) for s, c in states if s.iterations > 0]
+    for s, c in predicted:
+        fn = rod.rod_newton_function(s.mode == "contact")
+        cc = c if s.mode == "contact" else c[: fn.size1_in(1)]
+        r, _, out, _ = (np.asarray(v) for v in fn(np.array(s.u), cc))
+        assert np.all(np.abs(r.ravel()) <= np.array([continuation.TOL_MU, continuation.TOL_Y])[: r.size])
+        np.testing.assert_allclose(s.out, out.ravel(), rtol=1e-13, atol=1e-14)
