@@ -40,7 +40,8 @@ ratios of times measured in this same run, so a noisy machine affects both sides
 * ``dynamics_realtime_factor``: 10 s of motion of the dynamic model (``usba_ctrl.dynamics``)
   divided by the wall time it takes (``examples/mpc_grip.py``'s measure).
 * ``demo_s``: ``usba-ctrl demo`` as a whole process (``--no-demo`` leaves it out).
-* ``batch_solves_per_s``: a grid of ≥ 10 000 conditions solved by one mapped CasADi call.
+* ``batch_solves_per_s``: a 100 × 101 grid of free states (8–14 kPa, 0.3–1 N) by
+  ``usba_ctrl.solvers.batch.solve_free_grid``, timed whole (see :func:`bench_batch`).
 * ``discover_s``: the discrepancy workflow on a 70-row synthetic paper-like log.
 * ``discover_two_effects_s``: the same on a paper-like log with two hidden effects (self-weight
   and a compliant clamp, typical sizes), forward selection and backward check included.
@@ -63,13 +64,12 @@ import sys
 import time
 import warnings
 
-import casadi as ca
 import numpy as np
 from scipy.integrate import solve_ivp
 from scipy.optimize import fsolve
 
 from usba_ctrl.model.actuator import DEFAULT_ACTUATOR as ACT
-from usba_ctrl.model.elliptic import elliptic_params, warm_call, warm_function, warm_solve
+from usba_ctrl.model.elliptic import elliptic_params, warm_call, warm_solve
 from usba_ctrl.model.equilibrium import Condition
 from usba_ctrl.solvers.paper_solver import START_NODES, cold_solve, pso_start
 from usba_ctrl.solvers.solve import solve_condition
@@ -253,46 +253,18 @@ def bench_inverse(repeats: int) -> tuple[float, float]:
     return statistics.median(times) * 1e3, statistics.median(new_plane) * 1e3
 
 
-def bench_batch(n_p: int = 100, n_f: int = 101, jit: bool = True) -> tuple[float, int, int]:
-    """A (pressure × load) grid of free states, warm-started from a coarse loading-path table.
-
-    The tip angle and the sign of the base curvature (the elliptic branch) are interpolated from
-    a 7 × 8 table of loading-path solutions; each branch's points go through one mapped call of
-    the one-call warm solver, compiled to C (``jit``; the compile time is not counted).
+def bench_batch(n_p: int = 100, n_f: int = 101) -> tuple[float, int, int, int]:
+    """A (pressure × load) grid of free states by :func:`usba_ctrl.solvers.batch.solve_free_grid`,
+    timed whole: its table of loading-path states, the compiled mapped Newton solves (hundreds of
+    points a call, on every core with OpenMP) and the points it leaves to the loading path.
+    Returns solved states per second, the grid's size, the states solved and those left to the path.
     """
-    from scipy.interpolate import RegularGridInterpolator
+    from usba_ctrl.solvers.batch import solve_free_grid
 
-    pressures = np.linspace(8e3, 14e3, n_p)
-    loads = np.linspace(0.3, 1.0, n_f)
-    coarse_p, coarse_f = np.linspace(8e3, 14e3, 7), np.linspace(0.3, 1.0, 8)
-    eqs = [[solve_condition(ACT, Condition(p, f)) for f in coarse_f] for p in coarse_p]
-    theta = RegularGridInterpolator((coarse_p, coarse_f), np.array([[e.tip_angle for e in r] for r in eqs]))
-    kappa0 = RegularGridInterpolator((coarse_p, coarse_f), np.array([[e.theta[1] - e.theta[0] for e in r] for r in eqs]))
-    P, F = np.meshgrid(pressures, loads, indexing="ij")
-    pts = np.column_stack([P.ravel(), F.ravel()])
-    u0 = theta(pts)
-    branch = np.where(kappa0(pts) >= 0, 1, -1)
-    params = np.column_stack([elliptic_params(ACT, Condition(p, f)) for p, f in pts])
-    calls = []
-    for b in (1, -1):
-        idx = np.nonzero(branch == b)[0]
-        if idx.size == 0:
-            continue
-        fn = warm_function(False, b)
-        opts = {"jit": True, "compiler": "shell", "jit_options": {"flags": ["-O2"]}} if jit else {}
-        mapped = fn.map(idx.size, "thread", os.cpu_count() or 1)
-        if jit:
-            u_, p_ = ca.MX.sym("u", 1, idx.size), ca.MX.sym("p", 9, idx.size)
-            mapped = ca.Function("batch", [u_, p_], mapped(u_, p_), opts)
-        calls.append((mapped, u0[idx][None, :], params[:, idx]))
-
-    def run():
-        return [np.asarray(m(u, p)[1]) for m, u, p in calls]
-
-    run()
-    t, outs = _timed(run, 3)
-    ok = sum(int(np.sum((np.abs(o[0] - ACT.l0) < 1e-12) & (o[5] > 0.5))) for o in outs)
-    return ok / t, P.size, ok
+    pressures, loads = np.linspace(8e3, 14e3, n_p), np.linspace(0.3, 1.0, n_f)
+    solve_free_grid(ACT, pressures, loads)  # compiled functions loaded
+    t, grid = _timed(lambda: solve_free_grid(ACT, pressures, loads), 5)
+    return int(grid.solved.sum()) / t, grid.solved.size, int(grid.solved.sum()), grid.resolved
 
 
 def bench_api(repeats: int) -> dict[str, float]:
@@ -355,6 +327,7 @@ _COMPILE_ALL = ("import time; t = time.perf_counter(); from usba_ctrl.compiled i
                 "[numeric(fitness_function, c, c and p, n, START_NODES) for c in (False, True) for p in (False, True) "
                 "for n in (START_PARTICLES, 30)]; "
                 "[numeric(contact_function, ('disc',), f, n) for f in (False, True) for n in (60, 120)]; "
+                "from usba_ctrl.solvers.batch import _grid_call; [_grid_call(b, f) for b in (1, -1) for f in 'ab']; "
                 "print(time.perf_counter() - t)")
 
 
@@ -457,14 +430,14 @@ WHAT = {  # the README table's third column, one line per key
     "api_sweep_100_ms": "`solve_sweep` over 100 pressures (50 g)",
     "inverse_force_ms": "grip-force inverse on a plane whose pressure sweep is cached",
     "inverse_new_plane_ms": "grip-force inverse on a plane seen for the first time",
-    "batch_solves_per_s": "10 100-condition grid, one mapped call per branch, compiled to C",
+    "batch_solves_per_s": "`solve_free_grid` on a 100 × 101 grid (8–14 kPa, 0.3–1 N), whole call: start table, compiled mapped Newton, points left to the path",
     "grasp_inverse_ms": "pressure for a 2 N × 1.5 hold of `sphere:75` by 3 fingers on 100 mm (60 nodes, pull tests included)",
     "grasp_friction_ms": "one grasp with friction (μ = 0.3, 12 kPa): closing path and pull test",
     "identify_s": "full fit (EI, EA) of a 70-row paper-like log",
     "discover_s": "discrepancy workflow on the same log (one hidden effect)",
     "discover_two_effects_s": "discrepancy workflow on a 70-row log with two hidden effects",
     "dynamics_realtime_factor": "10 s of motion of the dynamic model / wall time",
-    "compile_s": "building every compiled function (rod, sensitivities, branch, elliptic warm solves, swarm fitness, contact with a disc) into an empty cache",
+    "compile_s": "building every compiled function (rod, sensitivities, branch, elliptic warm solves, swarm fitness, contact with a disc, grid solves) into an empty cache",
     "cli_help_s": "`usba-ctrl --help`, whole process",
     "cli_solve_s": "`usba-ctrl solve --pressure-kpa 10`, whole process",
     "demo_s": "`usba-ctrl demo`, whole process",
@@ -509,9 +482,9 @@ def main(argv: list[str] | None = None) -> int:
     say("dynamics ...")
     res["dynamics_realtime_factor"] = bench_dynamics()
     say("batch ...")
-    rate, n, ok = bench_batch()
+    rate, n, ok, left = bench_batch()
     res["batch_solves_per_s"] = rate
-    res["_batch_conditions"], res["_batch_converged"] = n, ok
+    res["_batch_conditions"], res["_batch_solved"], res["_batch_left_to_the_path"] = n, ok, left
     say("discover ...")
     res["discover_s"] = bench_discover()
     say("discover, two effects ...")

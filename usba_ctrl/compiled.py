@@ -33,7 +33,7 @@ from typing import Callable
 import casadi as ca
 import numpy as np
 
-__all__ = ["compiled", "numeric", "FastFunction", "jit_enabled", "cache_dir", "compiler"]
+__all__ = ["compiled", "numeric", "FastFunction", "jit_enabled", "cache_dir", "compiler", "openmp_flags"]
 
 _CFLAGS = ("-O2", "-fPIC", "-shared")
 _said: set[str] = set()
@@ -80,32 +80,52 @@ def _generate(fn: ca.Function, workdir: Path) -> str:
     return (workdir / name).read_text()
 
 
-def _build(source: str, target: Path, cmd: list[str]) -> None:
+def _build(source: str, target: Path, cmd: list[str], flags: tuple[str, ...] = ()) -> None:
     """Compile ``source`` into the shared library ``target`` atomically (concurrent builders are safe)."""
     target.parent.mkdir(parents=True, exist_ok=True)
     with tempfile.TemporaryDirectory(dir=target.parent, prefix=".build-") as tmp:
         c_file = Path(tmp) / "f.c"
         c_file.write_text(source)
         lib = Path(tmp) / target.name
-        res = subprocess.run([*cmd, *_CFLAGS, str(c_file), "-o", str(lib), "-lm"], capture_output=True, text=True)
+        res = subprocess.run([*cmd, *_CFLAGS, *flags, str(c_file), "-o", str(lib), "-lm"], capture_output=True, text=True)
         if res.returncode != 0:
             raise RuntimeError(" ".join((res.stderr or res.stdout).split())[:300] or f"exit {res.returncode}")
         os.replace(lib, target)
 
 
-def _library(fn: ca.Function) -> Path:
+def _library(fn: ca.Function, flags: tuple[str, ...] = ()) -> Path:
     """The compiled library of ``fn`` in the cache, built if missing (raises on failure)."""
     cmd = compiler()
     if cmd is None:
         raise RuntimeError("no C compiler")
     with tempfile.TemporaryDirectory(prefix="usba-ctrl-gen-") as tmp:
         source = _generate(fn, Path(tmp))
-    digest = hashlib.sha256("\0".join([source, ca.__version__, " ".join(cmd + list(_CFLAGS))]).encode()).hexdigest()
+    digest = hashlib.sha256("\0".join([source, ca.__version__, " ".join(cmd + list(_CFLAGS) + list(flags))]).encode()).hexdigest()
     target = cache_dir() / f"{fn.name()}-{digest[:20]}.so"
     if not target.exists():
         _say_once("compile", f"compiling the model's functions to C (once; cached in {cache_dir()})")
-        _build(source, target, cmd)
+        _build(source, target, cmd, flags)
     return target
+
+
+_OPENMP_PROBE = "#include <omp.h>\nint probe(void) { int n = 0;\n#pragma omp parallel reduction(+:n)\nn += 1;\nreturn n; }\n"
+
+
+@functools.lru_cache(maxsize=1)
+def openmp_flags() -> tuple[str, ...] | None:
+    """The compiler flags of OpenMP (``("-fopenmp",)``) if the C compiler builds with them, else ``None``.
+
+    CasADi maps made with ``parallelization="openmp"`` then run on every core once compiled; on
+    CasADi's virtual machine (which this CasADi build runs serially) use ``"serial"`` instead.
+    """
+    cmd = compiler()
+    if cmd is None or not _jit_requested():
+        return None
+    with tempfile.TemporaryDirectory(prefix="usba-ctrl-omp-") as tmp:
+        c_file, lib = Path(tmp) / "probe.c", Path(tmp) / "probe.so"
+        c_file.write_text(_OPENMP_PROBE)
+        res = subprocess.run([*cmd, *_CFLAGS, "-fopenmp", str(c_file), "-o", str(lib)], capture_output=True)
+    return ("-fopenmp",) if res.returncode == 0 else None
 
 
 def _use_vm() -> bool:
@@ -114,11 +134,11 @@ def _use_vm() -> bool:
     return not jit_enabled()
 
 
-def _external(fn: ca.Function) -> tuple[ca.Function, Path | None]:
+def _external(fn: ca.Function, flags: tuple[str, ...] = ()) -> tuple[ca.Function, Path | None]:
     """``fn`` loaded from its compiled library and that library, or ``fn`` itself (said once) and
     ``None`` if the compilation failed."""
     try:
-        lib = _library(fn)
+        lib = _library(fn, flags)
         return ca.external(fn.name(), str(lib)), lib
     except (OSError, RuntimeError) as exc:
         _say_once("fail", f"compiling {fn.name()} failed ({' '.join(str(exc).split())[:200]}); "
@@ -208,14 +228,15 @@ class FastFunction:
 _loaded: dict[tuple, FastFunction] = {}
 
 
-def numeric(factory: Callable[..., ca.Function], *args) -> FastFunction:
+def numeric(factory: Callable[..., ca.Function], *args, flags: tuple[str, ...] = ()) -> FastFunction:
     """``factory(*args)`` compiled (:func:`compiled`), loaded from the cache without building it when
     possible, and called through buffers (:class:`FastFunction`).
 
     ``factory`` is a module-level function of hashable arguments that returns a CasADi Function
-    and depends on nothing but its arguments and the package's source.
+    and depends on nothing but its arguments and the package's source; ``flags`` are extra
+    compiler flags (e.g. :func:`openmp_flags`).
     """
-    key = (factory.__module__, factory.__qualname__, args)
+    key = (factory.__module__, factory.__qualname__, args, flags)
     if key in _loaded:
         return _loaded[key]
     if _use_vm():
@@ -231,7 +252,7 @@ def numeric(factory: Callable[..., ca.Function], *args) -> FastFunction:
         except (OSError, RuntimeError):
             fn = None
         if fn is None:
-            fn, lib = _external(factory(*args))
+            fn, lib = _external(factory(*args), flags)
             if lib is not None:
                 try:
                     index.parent.mkdir(parents=True, exist_ok=True)

@@ -37,17 +37,35 @@ from .equilibrium import Condition, Equilibrium
 N_CURVE = 101
 
 
-def _pieces(th_t, F, psi, fp, mp, ei, ea, base_sign: int, frac=1.0, nodes: int = NODES):
-    """Symbolic ``(S, s, x, y, θ, valid)`` of the section at fraction ``frac`` of the parameter range."""
+def _pieces(th_t, F, psi, fp, mp, ei, ea, base_sign: int, frac=1.0, nodes: int = NODES, family: str | None = None):
+    """Symbolic ``(S, s, x, y, θ, valid, C)`` of the section at fraction ``frac`` of the parameter range.
+
+    ``family`` ``"a"`` (``C > 0``) or ``"b"`` (``C < 0``) builds that family alone, whose ``valid``
+    then also says whether the state is in it; ``None`` selects by the sign of ``C``.
+    """
     kt = mp / ei
     u0 = -psi / 2
     ut = (th_t - psi) / 2
     C = kt**2 + (2 * F / ei) * (ca.cos(th_t - psi) - 1)
     ncar = 2 * F / (ea + F + fp)
     fac = ea / (ea + fp + F)
+    args = (C, F, psi, kt, u0, ut, ei, ncar, fac, base_sign, frac, nodes)
+    if family == "a":
+        S, s, xs, ys, th, valid = _family_a(*args)
+    elif family == "b":
+        S, s, xs, ys, th, valid = _family_b(*args)
+    else:
+        fam_a = C > 0
+        S, s, xs, ys, th, valid = (ca.if_else(fam_a, a, b) for a, b in zip(_family_a(*args), _family_b(*args)))
+    x = ca.cos(psi) * xs - ca.sin(psi) * ys
+    y = ca.sin(psi) * xs + ca.cos(psi) * ys
+    return S, s, x, y, th, valid, C
 
-    # family C > 0, integrated in u. Each family gets benign inputs where it is not selected:
-    # a NaN there would leak into the derivative of if_else (0·NaN).
+
+# Each family gets benign inputs where it is not selected: a NaN there would leak into the
+# derivative of if_else (0·NaN).
+def _family_a(C, F, psi, kt, u0, ut, ei, ncar, fac, base_sign, frac, nodes):
+    """``C > 0`` (non-inflectional), integrated in ``u``: ``(S, s, x', y', θ, valid)`` in the load's frame."""
     Ca = ca.if_else(C > 0, C, 1.0)
     a = ca.sqrt(Ca)
     m = -4 * F / (ei * Ca)
@@ -61,8 +79,11 @@ def _pieces(th_t, F, psi, fp, mp, ei, ea, base_sign: int, frac=1.0, nodes: int =
     ysA = 4 * (ca.sin(u_end) ** 2 - ca.sin(u0) ** 2) / (k_end_a + k0a)
     thA = psi + 2 * u_end
     validA = ca.logic_and(C > 0, ca.logic_and(ut > u0, base_sign > 0))
+    return SA, sA, xsA, ysA, thA, validA
 
-    # family C < 0, integrated in φ
+
+def _family_b(C, F, psi, kt, u0, ut, ei, ncar, fac, base_sign, frac, nodes):
+    """``C < 0`` (inflectional), integrated in ``φ``: ``(S, s, x', y', θ, valid)`` in the load's frame."""
     Cb = ca.if_else(C < 0, C, -1.0)
     Fb = ca.if_else(C < 0, F, 1.0)
     root = ca.sqrt(Fb / ei)
@@ -86,17 +107,7 @@ def _pieces(th_t, F, psi, fp, mp, ei, ea, base_sign: int, frac=1.0, nodes: int =
     thB = psi + 2 * sig * ca.acos(ca.fmin(ca.fmax(k * ca.sin(phi_end), -1), 1))
     ordered = (phi_0 - phi_t) * sig > 0
     validB = ca.logic_and(ca.logic_and(C < 0, k0sq_raw >= 0), ca.logic_and(sig * ca.sin(ut) > 0, ordered))
-
-    fam_a = C > 0
-    S = ca.if_else(fam_a, SA, SB)
-    s = ca.if_else(fam_a, sA, sB)
-    xs = ca.if_else(fam_a, xsA, xsB)
-    ys = ca.if_else(fam_a, ysA, ysB)
-    th = ca.if_else(fam_a, thA, thB)
-    valid = ca.if_else(fam_a, validA, validB)
-    x = ca.cos(psi) * xs - ca.sin(psi) * ys
-    y = ca.sin(psi) * xs + ca.cos(psi) * ys
-    return S, s, x, y, th, valid, C
+    return SB, sB, xsB, ysB, thB, validB
 
 
 def _load(u, p, contact: bool):
@@ -108,13 +119,15 @@ def _load(u, p, contact: bool):
     return ca.sqrt(fx**2 + (fy - R) ** 2), ca.atan2(fy - R, fx)
 
 
-def symbolic_state(u, p, contact: bool, base_sign: int, pure_contact: bool = False, nodes: int = NODES, frac=1.0):
+def symbolic_state(u, p, contact: bool, base_sign: int, pure_contact: bool = False, nodes: int = NODES, frac=1.0,
+                   family: str | None = None):
     """Symbolic ``(S, s, x, y, θ, valid, C)`` at fraction ``frac`` of the arc, for unknowns ``u``.
 
-    ``u = [θ_t]`` (free) or ``[θ_t, R]`` (contact); ``p`` as for :func:`elliptic_function`.
+    ``u = [θ_t]`` (free) or ``[θ_t, R]`` (contact); ``p`` as for :func:`elliptic_function`;
+    ``family`` as for :func:`_pieces`.
     """
     F, psi = (u[1], -math.pi / 2 + 0 * u[1]) if pure_contact else _load(u, p, contact)
-    return _pieces(u[0], F, psi, p[1], p[2], p[3], p[4], base_sign, frac, nodes)
+    return _pieces(u[0], F, psi, p[1], p[2], p[3], p[4], base_sign, frac, nodes, family)
 
 
 # p = [l0, fp, mp, ei, ea, |F_dead| (unused), fx, fy, dy]
