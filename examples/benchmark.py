@@ -8,7 +8,8 @@ Problems (the paper's): end-free states with 50 g and 100 g hanging, and contact
 ratios of times measured in this same run, so a noisy machine affects both sides alike.
 
 * ``forward_warm_us``: one warm-started elliptic solve (one compiled CasADi call from Python,
-  ``elliptic.warm_call``, started from the state 0.1 kPa below).
+  ``elliptic.warm_call`` on the start's shape family as ``elliptic.warm_solve`` tries first,
+  started from the state 0.1 kPa below).
 * ``forward_cold_ms``: a cold solve of the tip state, the PSO start (space-filling swarm, loose
   tolerance, coarse quadrature) refined by one compiled Newton solve (``paper_solver.cold_solve``);
   ``forward_cold_ipopt_ms``: the same start refined by IPOPT (the paper's path, ``refine="ipopt"``);
@@ -69,7 +70,7 @@ from scipy.integrate import solve_ivp
 from scipy.optimize import fsolve
 
 from usba_ctrl.model.actuator import DEFAULT_ACTUATOR as ACT
-from usba_ctrl.model.elliptic import elliptic_params, warm_call, warm_solve
+from usba_ctrl.model.elliptic import elliptic_params, family_of, warm_call, warm_solve
 from usba_ctrl.model.equilibrium import Condition
 from usba_ctrl.solvers.paper_solver import START_NODES, cold_solve, pso_start
 from usba_ctrl.solvers.solve import solve_condition
@@ -143,8 +144,9 @@ def bench_forward(repeats: int) -> dict[str, float]:
         before = solve_condition(ACT, Condition(cond.pressure - 100.0, cond.load, cond.load_dir, cond.contact_dy), method="elliptic")
         branch = 1 if before.theta[1] - before.theta[0] >= 0 else -1
         p = elliptic_params(ACT, cond)
-        fn = warm_call(cond.contact_dy is not None, branch, cond.contact_dy is not None and cond.load == 0)
+        contact, pure = cond.contact_dy is not None, cond.contact_dy is not None and cond.load == 0
         u0 = np.array(before.unknowns, float)
+        fn = warm_call(contact, branch, pure, family_of(u0, p, contact, pure))  # as warm_solve tries first
         fn(u0, p)
         t, (u, out) = _timed(lambda: fn(u0, p), max(200, 20 * repeats))
         warm_t.append(t)
@@ -314,7 +316,7 @@ _FIRST_SOLVE = ("import time; t = time.perf_counter(); from usba_ctrl import sol
                 "print(time.perf_counter() - t)")
 _COMPILE_ALL = ("import time; t = time.perf_counter(); from usba_ctrl.compiled import numeric; "
                 "from usba_ctrl.model.rod import rod_newton_function, rod_curve_function; "
-                "from usba_ctrl.model.elliptic import warm_function; "
+                "from usba_ctrl.model.elliptic import warm_function, family_warm_function; "
                 "from usba_ctrl.solvers.paper_solver import fitness_function, START_PARTICLES, START_NODES; "
                 "from usba_ctrl.solvers.sensitivity import param_names, sensitivity_columns_function; "
                 "from usba_ctrl.tasks.inverse import branch_function; "
@@ -324,6 +326,8 @@ _COMPILE_ALL = ("import time; t = time.perf_counter(); from usba_ctrl.compiled i
                 "[numeric(sensitivity_columns_function, c, param_names()) for c in (False, True)]; "
                 "[numeric(branch_function, c) for c in (False, True)]; "
                 "[numeric(warm_function, c, b, c and p) for c in (False, True) for b in (1, -1) for p in (False, True)]; "
+                "[numeric(family_warm_function, c, b, c and p, f) for c in (False, True) for b in (1, -1) "
+                "for p in (False, True) for f in 'ab']; "
                 "[numeric(fitness_function, c, c and p, n, START_NODES) for c in (False, True) for p in (False, True) "
                 "for n in (START_PARTICLES, 30)]; "
                 "[numeric(contact_function, ('disc',), f, n) for f in (False, True) for n in (60, 120)]; "
@@ -411,7 +415,7 @@ def bench_grasp() -> tuple[float, float, float]:
 
 
 WHAT = {  # the README table's third column, one line per key
-    "forward_warm_us": "warm elliptic solve, one CasADi `fast_newton` call from Python",
+    "forward_warm_us": "warm elliptic solve, one compiled `fast_newton` call from Python on the start's shape family",
     "forward_cold_ms": "cold solve of the tip state: PSO start (space-filling swarm, loose tolerance, 6-node quadrature) + compiled Newton, IPOPT where Newton fails",
     "forward_cold_ipopt_ms": "the same start refined by IPOPT (`solve --cold --refine ipopt`, the paper's path)",
     "cold_wrong_root": "problems where the cold path lands off the loading path's state",

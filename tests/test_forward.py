@@ -420,3 +420,28 @@ def test_newton_states_ended_on_predicted_convergence_hold_when_evaluated(monkey
         r, _, out, _ = (np.asarray(v) for v in fn(np.array(s.u), cc))
         assert np.all(np.abs(r.ravel()) <= np.array([continuation.TOL_MU, continuation.TOL_Y])[: r.size])
         np.testing.assert_allclose(s.out, out.ravel(), rtol=1e-13, atol=1e-14)
+
+
+@pytest.mark.parametrize("cond", [Condition(8e3, 0.49), Condition(12e3, 0.98), Condition(4e3, 0.98),
+                                  Condition(14e3, 0.2), Condition(12e3, 0.0, contact_dy=0.04),
+                                  Condition(10e3, 0.3, contact_dy=0.08)])
+def test_one_family_warm_solve_finds_the_general_forms_root(cond):
+    """The warm Newton built on one shape family alone gives the root of the general elliptic form
+    (which selects the family by the sign of C), and the other family's says its answer is not
+    in that family."""
+    from usba_ctrl.model.elliptic import elliptic_params, family_of, family_warm_function, warm_function
+
+    eq = solve(cond.pressure, cond.load, contact_dy=cond.contact_dy, method="elliptic")
+    contact, pure = cond.contact_dy is not None, cond.contact_dy is not None and cond.load == 0
+    branch = 1 if eq.theta[1] - eq.theta[0] >= 0 else -1
+    p = elliptic_params(ACT, cond)
+    u0 = np.array(eq.unknowns) * (1 + 1e-3)
+    u_ref, out_ref = (np.asarray(v).ravel() for v in warm_function(contact, branch, pure)(u0, p))
+    fam = "a" if out_ref[6] > 0 else "b"
+    assert family_of(np.array(eq.unknowns), p, contact, pure) == fam
+    u, out = (np.asarray(v).ravel() for v in family_warm_function(contact, branch, pure, fam)(u0, p))
+    np.testing.assert_allclose(u, u_ref, rtol=1e-13, atol=1e-14)
+    np.testing.assert_allclose(out, out_ref, rtol=1e-12, atol=1e-14)
+    _, out_other = (np.asarray(v).ravel() for v in
+                    family_warm_function(contact, branch, pure, "b" if fam == "a" else "a")(u0, p))
+    assert not out_other[5] > 0.5

@@ -225,22 +225,67 @@ def warm_function(contact: bool, base_sign: int, pure: bool = False) -> ca.Funct
     return ca.Function("elliptic_warm", [u0, pp], [us, out(us, pp)])
 
 
-def warm_call(contact: bool, base_sign: int, pure: bool) -> FastFunction:
-    """:func:`warm_function` compiled and called through buffers (:func:`usba_ctrl.compiled.numeric`)."""
-    return numeric(warm_function, contact, base_sign, pure)
+@functools.lru_cache(maxsize=None)
+def family_warm_function(contact: bool, base_sign: int, pure: bool, family: str, max_iter: int = 30) -> ca.Function:
+    """:func:`warm_function` on one shape family alone (``"a"``: ``C > 0``, ``"b"``: ``C < 0``).
+
+    Built in SX with that family's quadrature only: half the arithmetic of the general form
+    (which evaluates both), about 1.8 times faster once compiled, and about 1.5 s to compile.
+    Its ``valid`` output also says whether the root lies in the family.
+    """
+    u = ca.SX.sym("u", 2 if contact else 1)
+    p = ca.SX.sym("p", 9)
+    S, s, x, y, th, valid, C = symbolic_state(u, p, contact, base_sign, pure, NODES, family=family)
+    r = ca.vertcat(S - p[0], y - p[8]) if contact else S - p[0]
+    rf = ca.rootfinder("elliptic_family_rf", "fast_newton", ca.Function("g", [u, p], [r]),
+                       {"abstolStep": 1e-16, "max_iter": max_iter, "error_on_fail": False})
+    out = ca.Function("elliptic_family_out", [u, p], [ca.vertcat(S, s, x, y, th, valid, C)])
+    u0, pp = ca.MX.sym("u0", u.size1()), ca.MX.sym("p", 9)
+    us = rf(u0, pp)
+    return ca.Function("elliptic_family_warm", [u0, pp], [us, out(us, pp)])
+
+
+def family_of(u, p, contact: bool, pure: bool = False):
+    """The shape family (``"a"`` or ``"b"``) of unknowns ``u`` by the sign of the first integral
+    ``C = κ_t² + (2F/EI)(cos(θ_t − ψ) − 1)``; ``p`` as for :func:`elliptic_function`.
+
+    Vectorised: ``u`` of shape ``(unknowns, n)`` and ``p`` of ``(9, n)`` give ``n`` families.
+    """
+    u, p = np.asarray(u, float), np.asarray(p, float)
+    fx, fy = p[6], p[7]
+    if contact:
+        fx, fy = (0.0 * u[1], -u[1]) if pure else (fx, fy - u[1])
+    C = (p[2] / p[3]) ** 2 + 2 * np.hypot(fx, fy) / p[3] * (np.cos(u[0] - np.arctan2(fy, fx)) - 1)
+    family = np.where(C > 0, "a", "b")
+    return str(family) if family.ndim == 0 else family
+
+
+def warm_call(contact: bool, base_sign: int, pure: bool, family: str | None = None) -> FastFunction:
+    """:func:`warm_function` (or, given ``family``, :func:`family_warm_function`) compiled and
+    called through buffers (:func:`usba_ctrl.compiled.numeric`)."""
+    if family is None:
+        return numeric(warm_function, contact, base_sign, pure)
+    return numeric(family_warm_function, contact, base_sign, pure, family)
 
 
 def warm_solve(act: Actuator, cond: Condition, u0, base_sign: int, p: np.ndarray | None = None) -> EllipticSolution | None:
-    """One-call warm Newton solve; ``None`` if its answer is not a valid root."""
+    """One-call warm Newton solve; ``None`` if its answer is not a valid root.
+
+    The family of ``u0`` is tried first on its own (:func:`family_warm_function`); where the root
+    lies in the other family, the general form follows.
+    """
     contact = cond.contact_dy is not None
+    pure = _pure_contact(act, cond)
     p = elliptic_params(act, cond) if p is None else p
-    u, out = warm_call(contact, base_sign, _pure_contact(act, cond))(np.asarray(u0, float), p)
-    u = u.ravel()
-    out = out.ravel()
-    res = abs(out[0] - act.l0) + (abs(out[3] - cond.contact_dy) if contact else 0.0)
-    if not (np.isfinite(res) and res < 1e-12 and out[5] > 0.5):
-        return None
-    return EllipticSolution(tuple(u), tuple(out), 0, float(res))
+    u0 = np.asarray(u0, float)
+    for family in (family_of(u0, p, contact, pure), None):
+        u, out = warm_call(contact, base_sign, pure, family)(u0, p)
+        u = u.ravel()
+        out = out.ravel()
+        res = abs(out[0] - act.l0) + (abs(out[3] - cond.contact_dy) if contact else 0.0)
+        if np.isfinite(res) and res < 1e-12 and out[5] > 0.5:
+            return EllipticSolution(tuple(u), tuple(out), 0, float(res))
+    return None
 
 
 def newton_elliptic(act: Actuator, cond: Condition, u0, base_sign: int, max_iter: int = 40) -> EllipticSolution:

@@ -30,8 +30,7 @@ from scipy.interpolate import RegularGridInterpolator
 from ..compiled import jit_enabled, numeric, openmp_flags
 from ..errors import ConvergenceError, NoSolutionError, UsageError
 from ..model.actuator import Actuator
-from ..model.elliptic import elliptic_params, symbolic_state
-from ..model.elliptic_integrals import NODES
+from ..model.elliptic import elliptic_params, family_of, family_warm_function
 from ..model.equilibrium import HANGING, Condition
 from .continuation import loading_path
 from .solve import check_method, solve_condition
@@ -67,20 +66,14 @@ class FreeGrid:
 
 @functools.lru_cache(maxsize=None)
 def grid_function(base_sign: int, family: str, n: int, parallel: str) -> ca.Function:
-    """``(U0, P) → (U, OUT)``: ``n`` warm elliptic Newton solves of one branch and family.
+    """``(U0, P) → (U, OUT)``: ``n`` warm elliptic Newton solves of one branch and family
+    (:func:`usba_ctrl.model.elliptic.family_warm_function`, mapped).
 
     ``U0`` is ``1 × n`` start tip angles, ``P`` the ``9 × n`` elliptic parameters
     (:func:`usba_ctrl.model.elliptic.elliptic_params`); ``OUT`` rows are
     ``[S, s, x, y, θ_t, valid, C]``. ``parallel`` is CasADi's map parallelization.
     """
-    u, p = ca.SX.sym("u"), ca.SX.sym("p", 9)
-    S, s, x, y, th, valid, C = symbolic_state(u, p, False, base_sign, False, NODES, family=family)
-    rf = ca.rootfinder("grid_rf", "fast_newton", ca.Function("g", [u, p], [S - p[0]]),
-                       {"abstolStep": 1e-16, "max_iter": GRID_NEWTON_ITER, "error_on_fail": False})
-    out = ca.Function("grid_out", [u, p], [ca.vertcat(S, s, x, y, th, valid, C)])
-    u0, pp = ca.MX.sym("u0"), ca.MX.sym("p", 9)
-    us = rf(u0, pp)
-    one = ca.Function("grid_one", [u0, pp], [us, out(us, pp)])
+    one = family_warm_function(False, base_sign, False, family, GRID_NEWTON_ITER)
     U0, P = ca.MX.sym("U0", 1, n), ca.MX.sym("P", 9, n)
     with _quiet_stderr() if parallel == "openmp" else contextlib.nullcontext():
         mapped = one.map(n, parallel)  # this CasADi build warns that its own evaluation is serial
@@ -284,11 +277,8 @@ def _extrapolate(p: np.ndarray, theta: np.ndarray, i: int, up: bool) -> tuple[np
 
 
 def _family(params: np.ndarray, theta: np.ndarray) -> np.ndarray:
-    """``"a"`` where the first integral ``C`` at tip angle ``theta`` is positive, else ``"b"``."""
-    kt = params[2] / params[3]
-    psi = np.arctan2(params[7], params[6])
-    C = kt**2 + 2 * params[5] / params[3] * (np.cos(theta - psi) - 1)
-    return np.where(C > 0, "a", "b")
+    """The shape family (:func:`usba_ctrl.model.elliptic.family_of`) at tip angles ``theta``."""
+    return family_of(theta[None, :], params, False)
 
 
 def _near_snaps(cp: np.ndarray, cf: np.ndarray, snapped: np.ndarray, pts: np.ndarray) -> np.ndarray:
