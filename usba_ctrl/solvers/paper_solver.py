@@ -75,8 +75,8 @@ def swarm_fitness(act: Actuator, cond: Condition, n: int, nodes: int = NODES):
     p = elliptic_params(act, cond)
 
     def evaluate(X: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        f = np.asarray(fn(X.T, p))
-        f = np.where(np.isnan(f), np.inf, f)
+        f = fn(X.T, p)
+        f[np.isnan(f)] = np.inf
         return f.min(axis=0), np.where(f[1] < f[0], -1, 1)
 
     return evaluate
@@ -106,7 +106,7 @@ def pso_start(act: Actuator, cond: Condition, *, seed: int = 0, tol: float | Non
 
     def fitness(X: np.ndarray) -> np.ndarray:
         f, branch = evaluate(X)
-        i = int(np.argmin(f))
+        i = int(f.argmin())
         if f[i] < best["f"]:  # the swarm's best is the best particle ever evaluated
             best.update(f=f[i], branch=int(branch[i]))
         return f

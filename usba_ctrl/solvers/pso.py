@@ -35,10 +35,11 @@ class PSOResult:
 
 
 def _evaluate(fitness: Callable[[np.ndarray], ArrayLike], x: np.ndarray) -> np.ndarray:
-    values = np.asarray(fitness(x), dtype=float)
+    values = np.array(fitness(x), dtype=float)
     if values.shape != (x.shape[0],):
         raise ValueError(f"fitness must return shape ({x.shape[0]},), got {values.shape}")
-    return np.where(np.isnan(values), np.inf, values)
+    values[np.isnan(values)] = np.inf
+    return values
 
 
 def pso_minimize(
@@ -103,12 +104,13 @@ def pso_minimize(
     while best_f[g] >= tol and iterations < max_iter:
         r1, r2 = rng.random((2, n_particles, dim))
         v = inertia * v + c1 * r1 * (best_x - x) + c2 * r2 * (best_x[g] - x)
-        v = np.clip(v, -v_max, v_max)
-        x = np.clip(x + v, lo, hi)
+        np.minimum(np.maximum(v, -v_max, out=v), v_max, out=v)
+        x = x + v
+        np.minimum(np.maximum(x, lo, out=x), hi, out=x)
         f = _evaluate(fitness, x)
         improved = f < best_f
         best_x[improved], best_f[improved] = x[improved], f[improved]
-        g = int(np.argmin(best_f))
+        g = int(best_f.argmin())
         iterations += 1
 
     return PSOResult(
