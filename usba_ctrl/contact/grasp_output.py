@@ -9,6 +9,7 @@ from typing import TYPE_CHECKING, Callable, Sequence
 
 import numpy as np
 
+from ..output.tables import rows_csv
 from .grasp import GRASP_NODES, Grasp, GraspObject, Gripper, centre_depth, grasp_from_point, grasp_path
 
 if TYPE_CHECKING:  # pragma: no cover
@@ -42,14 +43,8 @@ def grasp_table(gripper: Gripper, objects: Sequence[GraspObject], pressures: Seq
 
 
 def table_csv(rows: Sequence[dict[str, object]]) -> str:
-    """CSV text of :func:`grasp_table` rows (header from the first row)."""
-    if not rows:
-        return "\n"
-    cols = list(rows[0])
-    lines = [",".join(cols)]
-    for r in rows:
-        lines.append(",".join(repr(float(v)) if isinstance(v, float) else str(v) for v in (r[k] for k in cols)))
-    return "\n".join(lines) + "\n"
+    """CSV text of :func:`grasp_table` rows (NaN as an empty cell)."""
+    return rows_csv(rows)
 
 
 def _circle(xc: float, yc: float, r: float, n: int = 97) -> np.ndarray:

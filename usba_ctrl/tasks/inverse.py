@@ -73,6 +73,7 @@ from ..solvers.continuation import (
     snap,
 )
 from ..solvers.sensitivity import OUTPUTS, param_index, sensitivities
+from ..output.tables import rows_csv
 from ..solvers.solve import equilibrium_from_state
 
 TARGETS = ("tip_y", "tip_angle", "tip_xy", "force")
@@ -1148,21 +1149,8 @@ def _row(s: Sample, plane: bool, event: str) -> dict[str, object]:
 
 
 def table_csv(rows: Sequence[dict[str, object]]) -> str:
-    """CSV text of :func:`grasp_table` rows (header from the first row; NaN as an empty cell)."""
-    if not rows:
-        return ",".join(TABLE_COLUMNS) + "\n"
-    cols = list(rows[0])
-    lines = [",".join(cols)]
-    for r in rows:
-        cells = []
-        for k in cols:
-            v = r[k]
-            if isinstance(v, (float, np.floating)):
-                cells.append("" if not math.isfinite(v) else repr(float(v)))
-            else:
-                cells.append(str(v))
-        lines.append(",".join(cells))
-    return "\n".join(lines) + "\n"
+    """CSV text of :func:`grasp_table` rows (NaN as an empty cell; the header alone without rows)."""
+    return rows_csv(rows, TABLE_COLUMNS)
 
 
 __all__ = ["InverseResult", "inverse_tip_y", "inverse_tip_angle", "inverse_tip_xy", "inverse_force",
