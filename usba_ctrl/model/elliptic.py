@@ -229,12 +229,13 @@ def warm_function(contact: bool, base_sign: int, pure: bool = False) -> ca.Funct
 def family_warm_function(contact: bool, base_sign: int, pure: bool, family: str, max_iter: int = 30) -> ca.Function:
     """:func:`warm_function` on one shape family alone (``"a"``: ``C > 0``, ``"b"``: ``C < 0``).
 
-    Built in SX with that family's quadrature only: half the arithmetic of the general form
-    (which evaluates both), about 1.8 times faster once compiled, and about 1.5 s to compile.
-    Its ``valid`` output also says whether the root lies in the family.
+    With that family's quadrature only, it does half the arithmetic of the general form (which
+    evaluates both): 1.6-1.8 times faster once compiled. In MX like :func:`warm_function`, it
+    compiles in about a second (in SX, two to four times longer, for 10 % more speed). Its
+    ``valid`` output also says whether the root lies in the family.
     """
-    u = ca.SX.sym("u", 2 if contact else 1)
-    p = ca.SX.sym("p", 9)
+    u = ca.MX.sym("u", 2 if contact else 1)
+    p = ca.MX.sym("p", 9)
     S, s, x, y, th, valid, C = symbolic_state(u, p, contact, base_sign, pure, NODES, family=family)
     r = ca.vertcat(S - p[0], y - p[8]) if contact else S - p[0]
     rf = ca.rootfinder("elliptic_family_rf", "fast_newton", ca.Function("g", [u, p], [r]),
