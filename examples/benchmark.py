@@ -38,6 +38,7 @@ ratios of times measured in this same run, so a noisy machine affects both sides
   100 mm radius, ``sphere:75``, 2 N × 1.5), pull tests included; ``grasp_friction_ms``: one grasp
   with friction (μ = 0.3 at 12 kPa).
 * ``identify_s``: the full fit (EI, EA) of the 70-row log of ``discover_s``.
+* ``jit_vs_vm_rel``: the problems solved with and without compilation (see :func:`bench_jit_vs_vm`).
 * ``dynamics_realtime_factor``: 10 s of motion of the dynamic model (``usba_ctrl.dynamics``)
   divided by the wall time it takes (``examples/mpc_grip.py``'s measure).
 * ``demo_s``: ``usba-ctrl demo`` as a whole process (``--no-demo`` leaves it out).
@@ -335,6 +336,29 @@ _COMPILE_ALL = ("import time; t = time.perf_counter(); from usba_ctrl.compiled i
                 "print(time.perf_counter() - t)")
 
 
+_SOLVE_PROBLEMS = ("import json, sys; sys.path.insert(0, {examples!r}); from benchmark import PROBLEMS, ACT; "
+                   "from usba_ctrl.solvers.solve import solve_condition; "
+                   "from usba_ctrl.solvers.paper_solver import cold_solve; out = []\n"
+                   "for c in PROBLEMS:\n"
+                   "    e = solve_condition(ACT, c); r = solve_condition(ACT, c, method='elliptic')\n"
+                   "    s = cold_solve(ACT, c)[0]\n"
+                   "    out.append([e.tip_x, e.tip_y, e.tip_angle, r.tip_x, r.tip_y, r.tip_angle, *s.out[2:5]])\n"
+                   "print(json.dumps(out))")
+
+
+def bench_jit_vs_vm() -> float:
+    """``jit_vs_vm_rel``: the largest relative difference between the benchmark's problems solved
+    with the compiled functions and on CasADi's virtual machine (``USBA_CTRL_JIT=0``), each in a
+    new process: the rod's loading path, the elliptic refinement and the cold path."""
+    code = _SOLVE_PROBLEMS.format(examples=os.path.dirname(os.path.abspath(__file__)))
+    runs = []
+    for jit in ("1", "0"):
+        res = subprocess.run([sys.executable, "-c", code], check=True, capture_output=True, text=True,
+                             env={**os.environ, "USBA_CTRL_JIT": jit})
+        runs.append(np.array(json.loads(res.stdout.strip().splitlines()[-1])))
+    return float(np.max(np.abs(runs[0] - runs[1]) / np.maximum(np.abs(runs[1]), 1e-3)))
+
+
 def bench_startup() -> tuple[float, float]:
     """``api_first_solve_s`` (import and the first ``solve()`` in a new process, warm cache) and
     ``compile_s`` (every compiled function built into an empty cache)."""
@@ -434,6 +458,7 @@ WHAT = {  # the README table's third column, one line per key
     "api_sweep_100_ms": "`solve_sweep` over 100 pressures (50 g)",
     "inverse_force_ms": "grip-force inverse on a plane whose pressure sweep is cached",
     "inverse_new_plane_ms": "grip-force inverse on a plane seen for the first time",
+    "jit_vs_vm_rel": "largest relative difference of the problems' answers (loading path, elliptic, cold) compiled against CasADi's virtual machine",
     "batch_solves_per_s": "`solve_free_grid` on a 100 × 101 grid (8–14 kPa, 0.3–1 N), whole call: start table, compiled mapped Newton, points left to the path",
     "grasp_inverse_ms": "pressure for a 2 N × 1.5 hold of `sphere:75` by 3 fingers on 100 mm (60 nodes, pull tests included)",
     "grasp_friction_ms": "one grasp with friction (μ = 0.3, 12 kPa): closing path and pull test",
@@ -477,6 +502,7 @@ def main(argv: list[str] | None = None) -> int:
     say("public API ...")
     res.update(bench_api(args.repeats))
     res["api_first_solve_s"], res["compile_s"] = bench_startup()
+    res["jit_vs_vm_rel"] = bench_jit_vs_vm()
     say("inverse ...")
     res["inverse_force_ms"], res["inverse_new_plane_ms"] = bench_inverse(args.repeats)
     say("grasp ...")
@@ -503,7 +529,7 @@ def main(argv: list[str] | None = None) -> int:
             "pso_only_ms", "pso_only_error_mm", "pso_only_wrong_root", "speedup_vs_pso", "speedup_vs_pso_ipopt",
             "shooting_ms", "shooting_wrong_root", "speedup_vs_shooting", "api_solve_free_ms", "api_solve_contact_ms",
             "api_first_solve_s", "api_sweep_100_ms", "inverse_force_ms", "inverse_new_plane_ms", "batch_solves_per_s",
-            "grasp_inverse_ms", "grasp_friction_ms", "identify_s", "discover_s", "discover_two_effects_s", "dynamics_realtime_factor", "compile_s", "cli_help_s", "cli_solve_s", "demo_s",
+            "jit_vs_vm_rel", "grasp_inverse_ms", "grasp_friction_ms", "identify_s", "discover_s", "discover_two_effects_s", "dynamics_realtime_factor", "compile_s", "cli_help_s", "cli_solve_s", "demo_s",
             "problems", "forward_cold_per_problem_ms", "pso_only_per_problem_ms", "shooting_per_problem_ms"]
     keys = [k for k in keys if k in res]
     if args.json:
