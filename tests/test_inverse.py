@@ -250,3 +250,25 @@ def test_grasp_table(tmp_path, capsys):
     table = inv.grasp_table(ACT, [2e3, 4e3])
     assert [r["pressure_kpa"] for r in table] == [2.0, 4.0]
     assert table[1]["tip_y_mm"] == pytest.approx(solve(4e3).tip_y * 1e3, abs=1e-6)
+
+
+def test_branch_samples_ended_on_predicted_convergence_hold_when_evaluated(monkeypatch):
+    """The branch sweep's Newton (``newton_at``) may take its last step without evaluating it:
+    its samples must still satisfy the equations when evaluated afresh, with the outputs there."""
+    samples = []
+    real = inv.newton_at
+
+    def spy(mode, pressure, u0, c, dy, max_iter=inv.MAX_NEWTON):
+        s = real(mode, pressure, u0, c, dy, max_iter)
+        if s is not None:
+            samples.append((s, c, dy))
+        return s
+
+    monkeypatch.setattr(inv, "newton_at", spy)
+    inv.clear_cache()
+    inv.inverse_force(ACT, 0.8, 0.05)
+    assert len(samples) > 10
+    for s, c, dy in samples:
+        r, _, out, _ = inv._eval(s.mode, s.v, c, dy)
+        assert np.all(np.abs(r) <= np.array([inv.TOL_MU, inv.TOL_Y])[: r.size])
+        np.testing.assert_allclose(s.out, out, rtol=1e-13, atol=1e-14)

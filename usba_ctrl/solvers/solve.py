@@ -50,7 +50,9 @@ def _path_state(act: Actuator, cond: Condition) -> PathState:
     states = _PATHS.get(key, [])
     below = [s for s in states if s.pressure <= cond.pressure]  # sorted by pressure
     start = below[-1] if below else None
-    state = loading_path(act, cond, start, tuple(below[-3:-1]))
+    # the predictor's history: states on the same side of any snap (the flag sticks once snapped)
+    history = tuple(s for s in below[-3:-1] if start is not None and s.snapped == start.snapped and s.mode == start.mode)
+    state = loading_path(act, cond, start, history)
     if start is not None and start.snapped:
         state = replace(state, snapped=True)
     if all(s.pressure != state.pressure for s in states):

@@ -62,6 +62,7 @@ from ..model.rod import (
     rod_function,
     rod_tangent_function,
 )
+from ..output.tables import rows_csv
 from ..solvers.continuation import (
     PREDICTED_TOL,
     TOL_MU,
@@ -73,7 +74,6 @@ from ..solvers.continuation import (
     snap,
 )
 from ..solvers.sensitivity import OUTPUTS, param_index, sensitivities
-from ..output.tables import rows_csv
 from ..solvers.solve import equilibrium_from_state
 
 TARGETS = ("tip_y", "tip_angle", "tip_xy", "force")
