@@ -1,18 +1,20 @@
-"""Free states over a grid of pressures and tip loads, hundreds per compiled call.
+"""Free states over a grid of pressures and tip loads, dozens per compiled call.
 
 For maps of the workspace or look-up tables: :func:`solve_free_grid` solves every (pressure,
-load) pair of a grid on the elliptic form (tip loads only, like ``method="elliptic"``).
+load) pair of a grid on the elliptic form (tip loads only, like ``method="elliptic"``; no gravity
+direction, as for a :class:`~usba_ctrl.model.equilibrium.Condition` without one). The steps are
+described in docs/solvers.md ("Grids of free states"):
 
-1. A coarse table of loading-path states (:func:`usba_ctrl.solvers.solve.solve_sweep`, one sweep
-   per load) gives each point a start: its tip angle, branch (the sign of the base curvature) and
-   elliptic family (the sign of the first integral ``C``), interpolated.
-2. The points of each branch and family go through one compiled function that runs a whole
-   Newton solve per point (``fast_newton`` on that family alone, so half the arithmetic of the
-   general form), :data:`CHUNK` points a call, on every core where the compiler has OpenMP.
-3. A point is kept if its residual is at round-off, its state lies in its family, and its tip
-   angle is within :data:`MAX_TURN_FROM_START` of the interpolated start (else it may be another
-   equilibrium than the loading path's). Any other point is solved on its own by the loading path
-   (:func:`usba_ctrl.solvers.solve.solve_condition`); ``resolved`` counts them.
+1. a coarse table of loading-path states (one continuation per load) gives each point a start:
+   its tip angle, branch (the sign of the base curvature) and shape family (the sign of the
+   first integral ``C``), interpolated, and says where the path snaps;
+2. the points of each branch and family go through one compiled function that runs a whole
+   Newton solve per point on that family alone, :data:`CHUNK` points a call, on every core
+   where the compiler has OpenMP; a point is kept if its residual is at round-off, its root lies
+   in its family and its tip angle is near its start;
+3. the rest continue along the pressure in their load's column from the nearest solved states;
+4. points near a snap, and any the steps above did not settle, are each solved by their own
+   loading path (``resolved`` counts them).
 """
 
 from __future__ import annotations
@@ -50,8 +52,8 @@ class FreeGrid:
 
     ``solved`` is false where no state exists (NaN there); ``resolved`` counts the points the
     batch left to the loading path, ``rod_states`` those among them where the elliptic Newton
-    failed (where the base curvature vanishes) and the rod's state stands (the two agree to about
-    1e-9 m).
+    failed (near zero base curvature) and the rod's state stands (the two formulations agree to
+    about 1e-6 there, in metres and radians).
     """
 
     pressures: np.ndarray
