@@ -192,6 +192,10 @@ class FastFunction:
             sp = fn.sparsity_out(i)
             rows, cols = sp.get_triplet()
             self._out.append((sp.size1(), sp.size2(), sp.is_dense(), np.array(rows, int), np.array(cols, int)))
+        self._flat = []  # (dense buffer, result, where its nonzeros go in it or None if dense)
+        for res, (n1, n2, dense, rows, cols) in zip(self._res, self._out):
+            self._flat.append((res, res, None) if dense else (np.zeros(n1 * n2), res, cols * n1 + rows))
+        self._dense = [d for d, _, _ in self._flat]
         self._buffer, self._trigger = fn.buffer()
         for i, a in enumerate(self._args):
             self._buffer.set_arg(i, memoryview(a))
@@ -220,6 +224,18 @@ class FastFunction:
                 full[rows, cols] = res
                 outs.append(full)
         return outs[0] if len(outs) == 1 else tuple(outs)
+
+    def flat(self, *args) -> list[np.ndarray]:
+        """The call on flat (column-major) dense arguments, returning the results as flat dense
+        column-major buffers, overwritten by the next call. For the hottest loops, where the
+        reshaping and copying of :meth:`__call__` is a fifth of the time; no checks."""
+        for buf, a in zip(self._args, args):
+            buf[:] = a
+        self._trigger()
+        for dense, res, at in self._flat:
+            if at is not None:
+                dense[at] = res
+        return self._dense
 
     def __getattr__(self, name):
         return getattr(self.function, name)

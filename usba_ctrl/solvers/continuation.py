@@ -71,16 +71,19 @@ def newton(mode: str, u0, c: np.ndarray) -> PathState | None:
     fn = numeric(rod_newton_function, mode == "contact")
     cc = c if mode == "contact" else c[: fn.size1_in(1)]
     u = [float(v) for v in u0]
-    scale = (TOL_MU, TOL_Y)[: len(u)]
+    nu = len(u)
+    scale = (TOL_MU, TOL_Y)[:nu]
     norms: list[float] = []
     for it in range(MAX_NEWTON):
-        r, J, out, dout = fn(u, cc)
-        rl, jl = r.ravel().tolist(), J.ravel().tolist()
+        r, J, out, dout = fn.flat(u, cc)  # buffers, column-major: J and dout are read at once
+        rl, jl = r.tolist(), J.tolist()
+        if nu == 2:
+            jl = [jl[0], jl[2], jl[1], jl[3]]  # row-major
         if not all(map(math.isfinite, rl)) or not all(map(math.isfinite, jl)):
             return None
         ratio = max(abs(a) / s for a, s in zip(rl, scale))
         if ratio <= 1.0:
-            return _state(mode, c, u, J, out, it, max(abs(v) for v in rl))
+            return _state(mode, c, u, jl, out, it, max(abs(v) for v in rl))
         norms.append(ratio)
         if it >= 5 and norms[-1] > 0.1 * norms[-4]:
             return None  # not converging: let the caller shorten the step
@@ -95,13 +98,15 @@ def newton(mode: str, u0, c: np.ndarray) -> PathState | None:
         if not limited and len(norms) >= 2 and norms[-1] < 1e-2 * norms[-2]:
             predicted = norms[-1] ** 3 / norms[-2] ** 2
             if predicted <= PREDICTED_TOL:
-                out = np.asarray(out).ravel() + np.asarray(dout) @ np.asarray(du)
-                return _state(mode, c, u, J, out, it + 1, predicted * max(scale))
+                out = out + dout.reshape(nu, out.size).T @ np.asarray(du)
+                return _state(mode, c, u, jl, out, it + 1, predicted * max(scale))
         if it > 2 and all(abs(d) <= 1e-15 * (1 + abs(a)) for a, d in zip(u, du)):
-            r, J, out, _ = fn(u, cc)
-            rl = r.ravel().tolist()
+            r, J, out, _ = fn.flat(u, cc)
+            rl, jl = r.tolist(), J.tolist()
+            if nu == 2:
+                jl = [jl[0], jl[2], jl[1], jl[3]]
             if all(abs(a) <= 100 * s for a, s in zip(rl, scale)):
-                return _state(mode, c, u, J, out, it, max(abs(v) for v in rl))
+                return _state(mode, c, u, jl, out, it, max(abs(v) for v in rl))
     return None
 
 
@@ -116,10 +121,11 @@ def _newton_step(jac: list[float], r: list[float]) -> list[float] | None:
     return [-(d * r[0] - b * r[1]) / det, -(a * r[1] - c * r[0]) / det]
 
 
-def _state(mode, c, u, J, out, it, residual: float) -> PathState:
+def _state(mode, c, u, jac: list[float], out, it, residual: float) -> PathState:
+    """The state at ``u``; ``jac`` is the row-major Jacobian, kept as its determinant."""
     out = tuple(np.asarray(out).ravel().tolist())
-    jac = float(J[0, 0]) if mode == "free" else float(J[0, 0] * J[1, 1] - J[0, 1] * J[1, 0])
-    return PathState(mode, float(c[5]), tuple(float(v) for v in u), out, jac, it, float(residual))
+    det = jac[0] if mode == "free" else jac[0] * jac[3] - jac[1] * jac[2]
+    return PathState(mode, float(c[5]), tuple(float(v) for v in u), out, float(det), it, float(residual))
 
 
 def apply_loads(act: Actuator, cond: Condition) -> PathState:
