@@ -36,3 +36,21 @@ def test_the_path_memo_is_per_actuator_and_loads():
     other_load = solve(10e3, load=0.98)
     assert len(solve_module._PATHS) == 3
     assert abs(a.tip_y - stiff.tip_y) > 1e-3 and abs(a.tip_y - other_load.tip_y) > 1e-3
+
+
+@pytest.mark.parametrize("load_dir", [-np.pi / 2, np.pi], ids=["hanging", "compressive (buckles past ~1.3 N)"])
+def test_remembered_load_ramps_give_the_states_of_the_ramp_from_zero(load_dir):
+    """A new load continues the zero-pressure load ramp from the largest smaller load remembered:
+    the states must be those of the ramp from the straight rod, buckling included."""
+    loads = [0.3, 0.8, 1.2, 1.5, 2.0]
+    fresh = {}
+    for f in loads:
+        clear_path_cache()
+        e = solve(9e3, f, load_dir)
+        fresh[f] = (e.tip_x, e.tip_y, e.tip_angle, e.notes)
+    clear_path_cache()
+    for f in np.random.default_rng(3).permutation(loads):
+        e = solve(9e3, f, load_dir)
+        np.testing.assert_allclose((e.tip_x, e.tip_y, e.tip_angle), fresh[f][:3], rtol=1e-10, atol=1e-12)
+        assert e.notes == fresh[f][3]
+    assert any(len(known) > 1 for known in solve_module._LOADED.values())  # the memo was used

@@ -128,18 +128,19 @@ def _state(mode, c, u, jac: list[float], out, it, residual: float) -> PathState:
     return PathState(mode, float(c[5]), tuple(float(v) for v in u), out, float(det), it, float(residual))
 
 
-def apply_loads(act: Actuator, cond: Condition) -> PathState:
+def apply_loads(act: Actuator, cond: Condition, start: tuple[float, PathState] | None = None) -> PathState:
     """The free state at zero pressure with the dead loads ramped on from the straight rod.
 
     Where the ramp meets a fold or a bifurcation (a compressive load past the unpressurised
     actuator's buckling load), the step is refined; if the state ahead is still lost, the rod
-    buckles (snaps) to the nearest stable state one full step on.
+    buckles (snaps) to the nearest stable state one full step on. ``start``, ``(scale, state)``:
+    the ramp's state at ``scale`` of the loads, known already (not buckled), to go on from.
     """
     alpha = (cond.load * act.l0**2 + _w(act, cond) * act.l0**3) / act.ei
     n = max(1, int(math.ceil(alpha / 0.5)))
-    state = newton("free", [0.0], _c(act, cond, 0.0, 0.0))
-    scale, step, buckled = 0.0, 1.0 / n, False
-    ramp = [(0.0, state.u)]
+    scale, state = start if start is not None else (0.0, newton("free", [0.0], _c(act, cond, 0.0, 0.0)))
+    step, buckled = 1.0 / n, False
+    ramp = [(scale, state.u)]
     while scale < 1.0:
         nxt_scale = min(1.0, scale + step)
         nxt = newton("free", _extrapolate(ramp, nxt_scale), _c(act, cond, 0.0, nxt_scale))

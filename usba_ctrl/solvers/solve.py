@@ -26,18 +26,49 @@ from ..model.actuator import DEFAULT_ACTUATOR, Actuator
 from ..model.elliptic import dead_tip_force
 from ..model.equilibrium import HANGING, Condition, Equilibrium
 from ..model.rod import param_vector, rod_curve_function
-from .continuation import PathState, loading_path
+from .continuation import PathState, apply_loads, check_plane, loading_path
 
 METHODS = ("rod", "elliptic")
 PATH_CACHE_SIZE = 64  # loading paths remembered (actuator and loads)
 PATH_STATES_KEPT = 256  # states remembered per path, the highest pressures
 
 _PATHS: "OrderedDict[tuple, list[PathState]]" = OrderedDict()
+# zero-pressure states under a tip load alone, per actuator and load direction: {load: state}
+_LOADED: "OrderedDict[tuple, dict[float, PathState]]" = OrderedDict()
 
 
 def clear_path_cache() -> None:
     """Forget every remembered loading path."""
     _PATHS.clear()
+    _LOADED.clear()
+
+
+def _loaded_state(act: Actuator, cond: Condition) -> PathState:
+    """The zero-pressure state of the load ramp (``continuation.apply_loads``).
+
+    Where the tip load is the only dead load, the ramp to a load ``F`` passes through the state
+    of every smaller load ``F'`` in the same direction (at scale ``F'/F``): it goes on from the
+    largest such state remembered. A ramp that buckles on the way is run again from zero.
+    """
+    scalable = cond.load > 0 and dead_tip_force(act, cond) == cond.tip_force and \
+        not (cond.gravity_dir is not None and act.effects.get("self_weight", {}).get("w", 0.0))
+    if not scalable:
+        return apply_loads(act, cond)
+    key = (param_vector(act, replace(cond, load=0.0, contact_dy=None), 0.0).tobytes(), cond.load_dir)
+    known = _LOADED.setdefault(key, {})
+    below = [f for f in known if f <= cond.load]
+    start = (max(below) / cond.load, known[max(below)]) if below else None
+    state = apply_loads(act, cond, start)
+    if state.snapped and start is not None:
+        state = apply_loads(act, cond)
+    if not state.snapped:
+        known[cond.load] = state
+        while len(known) > PATH_STATES_KEPT:
+            known.pop(next(iter(known)))
+    _LOADED.move_to_end(key)
+    while len(_LOADED) > PATH_CACHE_SIZE:
+        _LOADED.popitem(last=False)
+    return state
 
 
 def _path_key(act: Actuator, cond: Condition) -> tuple:
@@ -49,11 +80,15 @@ def _path_state(act: Actuator, cond: Condition) -> PathState:
     key = _path_key(act, cond)
     states = _PATHS.get(key, [])
     below = [s for s in states if s.pressure <= cond.pressure]  # sorted by pressure
-    start = below[-1] if below else None
-    # the predictor's history: states on the same side of any snap (the flag sticks once snapped)
-    history = tuple(s for s in below[-3:-1] if start is not None and s.snapped == start.snapped and s.mode == start.mode)
+    if below:
+        start = below[-1]
+        # the predictor's history: states on the same side of any snap (the flag sticks once snapped)
+        history = tuple(s for s in below[-3:-1] if s.snapped == start.snapped and s.mode == start.mode)
+    else:
+        start, history = _loaded_state(act, cond), ()
+        check_plane(cond, start)
     state = loading_path(act, cond, start, history)
-    if start is not None and start.snapped:
+    if start.snapped:
         state = replace(state, snapped=True)
     if all(s.pressure != state.pressure for s in states):
         states = sorted([*states, state], key=lambda s: s.pressure)[-PATH_STATES_KEPT:]
