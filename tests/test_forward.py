@@ -445,3 +445,15 @@ def test_one_family_warm_solve_finds_the_general_forms_root(cond):
     _, out_other = (np.asarray(v).ravel() for v in
                     family_warm_function(contact, branch, pure, "b" if fam == "a" else "a")(u0, p))
     assert not out_other[5] > 0.5
+
+
+@pytest.mark.parametrize("pressure,load", [(8545.45, 0.839), (8727.27, 0.860)])
+def test_elliptic_refinement_where_the_base_curvature_nearly_vanishes(pressure, load):
+    """Near the boundary between shape types the base curvature is almost zero: the elliptic
+    equations must still be solved on the right branch (they once failed with 'not finite',
+    after a branch read from the sign of θ's first step), agreeing with the rod formulation."""
+    rod_eq = solve(pressure, load)
+    assert abs(rod_eq.theta[1] - rod_eq.theta[0]) < 1e-3  # the base is nearly straight in bending
+    ell = solve(pressure, load, method="elliptic")
+    np.testing.assert_allclose([ell.tip_x, ell.tip_y, ell.tip_angle], [rod_eq.tip_x, rod_eq.tip_y, rod_eq.tip_angle],
+                               rtol=0, atol=1e-8)

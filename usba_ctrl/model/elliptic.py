@@ -327,11 +327,21 @@ def refine_elliptic(act: Actuator, cond: Condition, eq: Equilibrium) -> Equilibr
     for name in act.effects:
         if name not in ("pressure_threshold", "pressure_stiffening", "self_weight", "tip_weight"):
             raise ConvergenceError(f"the elliptic form does not model {name}")
-    kappa0 = eq.theta[1] - eq.theta[0]
+    # the sign of the base curvature (M_p + μ0)/EI, μ0 = −base_moment (not θ's first step, whose
+    # sign differs where κ(0) is near zero and κ grows along the arc)
+    kappa0 = elliptic_params(act, cond)[2] - eq.base_moment
     base_sign = 1 if kappa0 >= 0 else -1
     contact = cond.contact_dy is not None
     u0 = (eq.tip_angle, eq.force) if contact else (eq.tip_angle,)
-    sol = newton_elliptic(act, cond, u0, base_sign)
+    try:
+        sol = newton_elliptic(act, cond, u0, base_sign)
+    except ConvergenceError:
+        # at a base curvature this near zero both branches describe the shape: the other one,
+        # if its root is the rod's state
+        base_sign = -base_sign
+        sol = newton_elliptic(act, cond, u0, base_sign)
+        if abs(sol.out[4] - eq.tip_angle) > 1e-6 or math.hypot(sol.out[2] - eq.tip_x, sol.out[3] - eq.tip_y) > 1e-6:
+            raise ConvergenceError("the elliptic Newton fails on the rod state's branch") from None
     return equilibrium_from_elliptic(act, cond, sol, base_sign, eq.shape_type, eq.notes)
 
 

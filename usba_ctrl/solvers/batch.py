@@ -52,8 +52,9 @@ class FreeGrid:
 
     ``solved`` is false where no state exists (NaN there); ``resolved`` counts the points the
     batch left to the loading path, ``rod_states`` those among them where the elliptic Newton
-    failed (near zero base curvature) and the rod's state stands (the two formulations agree to
-    about 1e-6 there, in metres and radians).
+    failed (in a narrow band around the boundary of the two shape families, ``C ≈ 0``, where the
+    quadrature loses accuracy) and the rod's state stands (the formulations agree to about 1e-6
+    there, in metres and radians).
     """
 
     pressures: np.ndarray
@@ -243,7 +244,7 @@ def solve_free_grid(act: Actuator, pressures, loads, *, load_dir: float = HANGIN
         cond = Condition(pts[i, 0], pts[i, 1], load_dir)
         try:
             eq = solve_condition(act, cond, method="elliptic")
-        except ConvergenceError:  # the elliptic Newton can fail where the base curvature vanishes
+        except ConvergenceError:  # the elliptic Newton can fail where C is near zero
             try:
                 eq = solve_condition(act, cond)
             except (NoSolutionError, ConvergenceError):
