@@ -246,18 +246,26 @@ def family_warm_function(contact: bool, base_sign: int, pure: bool, family: str,
     return ca.Function("elliptic_family_warm", [u0, pp], [us, out(us, pp)])
 
 
-def family_of(u, p, contact: bool, pure: bool = False):
-    """The shape family (``"a"`` or ``"b"``) of unknowns ``u`` by the sign of the first integral
-    ``C = κ_t² + (2F/EI)(cos(θ_t − ψ) − 1)``; ``p`` as for :func:`elliptic_function`.
+def first_integral(u, p, contact: bool, pure: bool = False) -> tuple[np.ndarray, np.ndarray]:
+    """``C = κ_t² + (2F/EI)(cos(θ_t − ψ) − 1)`` at unknowns ``u`` and its scale ``κ_t² + 4F/EI``
+    (the range of ``κ²`` along the arc); ``p`` as for :func:`elliptic_function` (numpy).
 
-    Vectorised: ``u`` of shape ``(unknowns, n)`` and ``p`` of ``(9, n)`` give ``n`` families.
+    Vectorised: ``u`` of shape ``(unknowns, n)`` and ``p`` of ``(9, n)`` give ``n`` values.
     """
     u, p = np.asarray(u, float), np.asarray(p, float)
     fx, fy = p[6], p[7]
     if contact:
         fx, fy = (0.0 * u[1], -u[1]) if pure else (fx, fy - u[1])
-    C = (p[2] / p[3]) ** 2 + 2 * np.hypot(fx, fy) / p[3] * (np.cos(u[0] - np.arctan2(fy, fx)) - 1)
-    family = np.where(C > 0, "a", "b")
+    F, kt2 = np.hypot(fx, fy), (p[2] / p[3]) ** 2
+    return kt2 + 2 * F / p[3] * (np.cos(u[0] - np.arctan2(fy, fx)) - 1), kt2 + 4 * F / p[3]
+
+
+def family_of(u, p, contact: bool, pure: bool = False):
+    """The shape family (``"a"`` or ``"b"``) of unknowns ``u`` by the sign of :func:`first_integral`.
+
+    Vectorised like it: an array of families for arrays, a string for one state.
+    """
+    family = np.where(first_integral(u, p, contact, pure)[0] > 0, "a", "b")
     return str(family) if family.ndim == 0 else family
 
 
@@ -334,14 +342,23 @@ def refine_elliptic(act: Actuator, cond: Condition, eq: Equilibrium) -> Equilibr
     contact = cond.contact_dy is not None
     u0 = (eq.tip_angle, eq.force) if contact else (eq.tip_angle,)
     try:
-        sol = newton_elliptic(act, cond, u0, base_sign)
-    except ConvergenceError:
-        # at a base curvature this near zero both branches describe the shape: the other one,
-        # if its root is the rod's state
-        base_sign = -base_sign
-        sol = newton_elliptic(act, cond, u0, base_sign)
-        if abs(sol.out[4] - eq.tip_angle) > 1e-6 or math.hypot(sol.out[2] - eq.tip_x, sol.out[3] - eq.tip_y) > 1e-6:
-            raise ConvergenceError("the elliptic Newton fails on the rod state's branch") from None
+        try:
+            sol = newton_elliptic(act, cond, u0, base_sign)
+        except ConvergenceError:
+            # at a base curvature this near zero both branches describe the shape: the other one,
+            # if its root is the rod's state
+            base_sign = -base_sign
+            sol = newton_elliptic(act, cond, u0, base_sign)
+            if abs(sol.out[4] - eq.tip_angle) > 1e-6 or math.hypot(sol.out[2] - eq.tip_x, sol.out[3] - eq.tip_y) > 1e-6:
+                raise ConvergenceError("the elliptic Newton fails on the rod state's branch") from None
+    except ConvergenceError as exc:
+        C, scale = first_integral(u0, elliptic_params(act, cond), contact, _pure_contact(act, cond))
+        if abs(C) < 1e-2 * scale:
+            raise ConvergenceError(
+                "the elliptic form cannot be solved at this state: it lies at the boundary of its two shape "
+                f"families (first integral C = {C:.2g}, against {scale:.2g} for the arc's range), where its "
+                "quadrature loses accuracy; --method rod solves it") from exc
+        raise
     return equilibrium_from_elliptic(act, cond, sol, base_sign, eq.shape_type, eq.notes)
 
 
