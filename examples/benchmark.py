@@ -242,13 +242,17 @@ def bench_cli(runs: int = CLI_RUNS) -> tuple[float, float]:
 def bench_inverse(repeats: int) -> tuple[float, float]:
     """Grip-force inverse solves on planes whose pressure sweep is cached (the control-loop case),
     and, for the record, on planes seen for the first time (the sweep 0 → p_max included)."""
-    from usba_ctrl.tasks.inverse import inverse_force
+    from usba_ctrl.tasks.inverse import clear_cache, inverse_force
 
     new_plane = []
-    for dy in (0.04, 0.08, 0.06):
-        t = time.perf_counter()
-        inverse_force(ACT, 0.8, dy)
-        new_plane.append(time.perf_counter() - t)
+    for _ in range(max(1, repeats)):  # each plane new again: its cached sweep forgotten
+        for dy in (0.04, 0.08, 0.06):
+            clear_cache()
+            t = time.perf_counter()
+            inverse_force(ACT, 0.8, dy)
+            new_plane.append(time.perf_counter() - t)
+    for dy in (0.04, 0.08):
+        inverse_force(ACT, 0.8, dy)  # the planes' sweeps cached
     times = []
     for force, dy in ((0.5, 0.04), (1.0, 0.04), (0.7, 0.08), (1.2, 0.08)):
         t, _ = _timed(lambda: inverse_force(ACT, force, dy), repeats)
