@@ -448,3 +448,36 @@ def test_past_the_tip_on_plane_fold_the_finger_snaps_onto_the_plane():
     assert np.array(after.base_force) + f.sum(axis=0) == pytest.approx([0.0, 0.0], abs=1e-9)
     tip = _rod_under(after, lambda j, st: f[j])
     assert tip[3] == pytest.approx(0.0, abs=1e-7) and tip[4:6] == pytest.approx([0.0, 0.0], abs=1e-6)
+
+
+@pytest.mark.parametrize("mu", [0.0, 0.5], ids=["frictionless", "friction"])
+def test_newton_step_matches_a_finite_difference_jacobian(mu):
+    """The contact Newton step assembles only the rows of the free end and of the nodes in
+    contact: it must equal −J⁻¹r with J by central differences of the residual (every row)."""
+    from usba_ctrl.compiled import numeric
+    from usba_ctrl.contact import body
+    from usba_ctrl.contact import functions as cf
+    from usba_ctrl.model.rod import param_vector
+
+    disc = (Disc(0.15, 0.2, 0.03),)
+    cond = Condition(20e3, 0.0)
+    point = body.advance(ACT, cond, disc, body.start_point(ACT, cond, disc, mu=mu, n_nodes=40), 20e3,
+                         mu=mu, n_nodes=40)
+    st = body._Setting(("disc",), mu, 40)
+    active = body._active(st, point.u)
+    assert 0 < len(active) < 40  # some nodes in contact, most free
+    c = param_vector(ACT, cond, 20e3)
+    op, xprev = point.op, point.xy
+    args = (c, op, xprev, np.zeros(2), np.array([mu, body._kc(c)]))
+    u = point.u * (1 + 1e-4) + 1e-7  # near the root, off it: a residual to step on
+    fn = numeric(cf.contact_function, ("disc",), mu > 0, 40)
+    r, _, _, *derivs = fn(u, *args)
+    step = cf.newton_step(r.ravel(), *derivs)
+    h = 1e-7 * np.maximum(np.abs(u), 1e-3)
+    J = np.empty((u.size, u.size))
+    for k in range(u.size):
+        e = np.zeros(u.size)
+        e[k] = h[k]
+        J[:, k] = (fn(u + e, *args)[0].ravel() - fn(u - e, *args)[0].ravel()) / (2 * h[k])
+    reference = np.linalg.solve(J, -r.ravel())
+    np.testing.assert_allclose(step, reference, rtol=1e-4, atol=1e-6 * np.max(np.abs(reference)))

@@ -171,17 +171,17 @@ def _kc(c: np.ndarray) -> float:
 
 
 def _evaluate(st: _Setting, u, c, op, xprev, op_prev, jac: bool = True, core: bool = False):
-    """``(r, J, nodes, gaps)`` at ``u`` (``J`` is ``None`` without ``jac``; with ``core``, only its
-    3 × 3 block of the free end in the base unknowns)."""
+    """``(r, D, nodes, gaps)`` at ``u``: ``D`` the derivatives :func:`_newton_step` takes (``None``
+    without ``jac``; with ``core``, the 3 × 3 Jacobian of the free end in the base unknowns)."""
     fn = numeric(cf.contact_function, st.kinds, st.friction, st.n_nodes)
     fr = np.array([st.mu, _kc(c)])
     dop = _anchor(st.kinds, op) - _anchor(st.kinds, op_prev)
     r, nodes, gaps, *derivatives = fn(u, c, op, xprev, dop, fr)
     if core:
-        J = cf.core_jacobian(derivatives[0], derivatives[-1])
+        D = cf.core_jacobian(derivatives[0], derivatives[-1])
     else:
-        J = cf.jacobian(*derivatives) if jac else None
-    return r.ravel(), J, nodes, gaps
+        D = derivatives if jac else None
+    return r.ravel(), D, nodes, gaps
 
 
 def newton(st: _Setting, u0: np.ndarray, c: np.ndarray, op: np.ndarray, xprev: np.ndarray,
@@ -199,7 +199,7 @@ def newton(st: _Setting, u0: np.ndarray, c: np.ndarray, op: np.ndarray, xprev: n
 def _newton(st: _Setting, u0, c, op, xprev, op_prev, line_search: bool):
     u = np.array(u0, dtype=float)
     scale = _tolerances(st, c, op)
-    r, J, nodes, _ = _evaluate(st, u, c, op, xprev, op_prev)
+    r, D, nodes, _ = _evaluate(st, u, c, op, xprev, op_prev)
     tip0 = float(nodes[-1, 0])
     history: list[float] = []
     for it in range(MAX_NEWTON):
@@ -211,7 +211,7 @@ def _newton(st: _Setting, u0, c, op, xprev, op_prev, line_search: bool):
         history.append(merit)
         if it >= 6 and merit > 1e-2 * history[-5]:
             return None  # not converging: let the caller shorten the step
-        du = _newton_step(J, r)
+        du = _newton_step(D, r)
         if du is None:
             return None
         t = 1.0
@@ -224,7 +224,7 @@ def _newton(st: _Setting, u0, c, op, xprev, op_prev, line_search: bool):
             if line_search:
                 return None
         u = u + t * du
-        r, J, nodes, _ = _evaluate(st, u, c, op, xprev, op_prev)
+        r, D, nodes, _ = _evaluate(st, u, c, op, xprev, op_prev)
     return None
 
 
@@ -241,26 +241,11 @@ def _tolerances(st: _Setting, c: np.ndarray, op: np.ndarray) -> np.ndarray:
     return np.concatenate([[TOL_MU, TOL_F, TOL_F], np.tile(per_obj, st.n_nodes)])
 
 
-def _newton_step(J: np.ndarray, r: np.ndarray) -> np.ndarray | None:
-    """``J⁻¹·(−r)`` using the rows of nodes on their ``λ`` branch (``J`` row = unit vector).
-
-    Those rows give ``Δλ_j = −r_j`` directly; only the core and the contact rows are solved.
-    """
-    n = r.size
-    if not np.all(np.isfinite(J)):
-        return None
-    eye_rows = np.zeros(n, dtype=bool)
-    idx = np.arange(3, n)
-    eye_rows[3:] = (J[idx, idx] == 1.0) & (np.count_nonzero(J[3:], axis=1) == 1)
-    du = np.zeros(n)
-    du[eye_rows] = -r[eye_rows]
-    keep = ~eye_rows
-    rhs = -r[keep] - J[np.ix_(keep, eye_rows)] @ du[eye_rows]
-    try:
-        du[keep] = np.linalg.solve(J[np.ix_(keep, keep)], rhs)
-    except np.linalg.LinAlgError:
-        return None
-    return du
+def _newton_step(derivatives, r: np.ndarray) -> np.ndarray | None:
+    """``J⁻¹·(−r)`` from the contact function's derivatives (:func:`contact.functions.newton_step`:
+    the rows of nodes on their ``λ`` branch give ``Δλ_j = −r_j`` directly; only the free end and
+    the contact rows are assembled and solved)."""
+    return cf.newton_step(r, *derivatives)
 
 
 def _active(st: _Setting, u: np.ndarray) -> frozenset[int]:

@@ -128,8 +128,8 @@ def _fold(kinds: tuple[str, ...], friction: bool, n_nodes: int, sub: int = 1, de
 
 @functools.lru_cache(maxsize=None)
 def contact_function(kinds: tuple[str, ...], friction: bool = False, n_nodes: int = N_NODES) -> ca.Function:
-    """``(u, c, op, xprev, dop, fr) → (r, nodes, gaps, P, U, B, H, C0)``; :func:`jacobian`
-    assembles ``∂r/∂u`` from the last five.
+    """``(u, c, op, xprev, dop, fr) → (r, nodes, gaps, P, U, B, H, C0)``; :func:`newton_step`
+    takes the Newton step ``−(∂r/∂u)⁻¹·r`` from the last five.
 
     ``nodes`` is ``(N+1) × [θ, x, y, μ, s, κ]`` from the clamp, ``gaps`` is ``N × K``; ``xprev``
     (``2 × N``) are the nodes' positions and ``dop`` (``2K``) the objects' displacement since the
@@ -140,45 +140,62 @@ def contact_function(kinds: tuple[str, ...], friction: bool = False, n_nodes: in
                        ["u", "c", "op", "xprev", "dop", "fr"], ["r", "nodes", "gaps", "P", "U", "B", "H", "C0"])
 
 
-def jacobian(P: np.ndarray, U: np.ndarray, B: np.ndarray, H: np.ndarray, C0: np.ndarray) -> np.ndarray:
-    """``∂r/∂u`` from the nodes' derivatives, by the chain rule along the rod.
+def newton_step(r: np.ndarray, P: np.ndarray, U: np.ndarray, B: np.ndarray, H: np.ndarray,
+                C0: np.ndarray) -> np.ndarray | None:
+    """``−J⁻¹·r`` with ``J = ∂r/∂u``, by the chain rule along the rod, never assembled whole.
 
     With ``T_j`` the transition of the state ``[st; n]`` from the clamp to the start of node ``j``
     (``P`` holds ``T_1..T_N``; ``T_0 = I``), node ``i``'s forces reach node ``j > i`` through
     ``T_j·T_(i+1)⁻¹·B_i``. So the contact rows are ``U_j·C0`` on ``[μ0, n0]``,
     ``U_j·T_(i+1)⁻¹·B_i`` on the forces of earlier nodes and ``H_j`` on their own, with
-    ``U_j = ∂φ_j/∂[st; n]·T_j`` computed in the fold; the tip rows are those of ``T_N``.
+    ``U_j = ∂φ_j/∂[st; n]·T_j`` computed in the fold; the free end's rows are those of ``T_N``.
+    A contact row whose derivative is a unit vector (a node on the ``λ`` branch of its
+    complementarity function, away from every object) gives its step directly; only the rows of
+    the free end and of the nodes in contact, usually a handful of the ``3 + N·m``, are assembled
+    and solved. ``None`` where ``J`` is not finite or singular.
     """
     n_nodes = U.shape[1] // 7
     mk = B.shape[1] // n_nodes
     M = mk * n_nodes
     n = 3 + M
-    with np.errstate(all="ignore"):  # a wild trial state gives a non-finite J: the caller rejects it
-        T = P.reshape(7, n_nodes, 7).transpose(1, 0, 2)  # T[j] = T_(j+1)
+    with np.errstate(all="ignore"):
+        T = P.reshape(7, n_nodes, 7).transpose(1, 0, 2)
         Bs = B.reshape(7, n_nodes, mk).transpose(1, 0, 2)
         try:
-            W = np.linalg.solve(T, Bs)  # W[i] = T_(i+1)⁻¹·B_i
+            W = np.linalg.solve(T, Bs)
         except np.linalg.LinAlgError:
-            return np.full((n, n), np.nan)
+            return None
         Wbig = W.transpose(1, 0, 2).reshape(7, M)
-        Us = U.reshape(mk, n_nodes, 7).transpose(1, 0, 2)
-        Ubig = Us.reshape(M, 7)
-        J = np.zeros((n, n))
-        J[3:, :3] = Ubig @ C0
-        node = np.repeat(np.arange(n_nodes), mk)
-        J[3:, 3:] = np.where(node[:, None] > node[None, :], Ubig @ Wbig, 0.0)
-        Hs = H.reshape(mk, n_nodes, mk).transpose(1, 0, 2)
-        for j in range(mk):
-            for i in range(mk):
-                J[3 + j + mk * np.arange(n_nodes), 3 + i + mk * np.arange(n_nodes)] = Hs[:, j, i]
-        tip = T[-1][[3, 5, 6]]
-        J[:3, :3] = core_jacobian(P, C0)
-        J[:3, 3:] = tip @ Wbig
-    return J
+        Ubig = U.reshape(mk, n_nodes, 7).transpose(1, 0, 2).reshape(M, 7)
+        Hrows = H.reshape(mk, n_nodes, mk).transpose(1, 0, 2).reshape(M, mk)  # row q: node q // mk
+        comp = np.arange(M) % mk
+        unit = (~np.any(Ubig != 0, axis=1)) & (Hrows[np.arange(M), comp] == 1.0) & (np.count_nonzero(Hrows, axis=1) == 1)
+        solve_q = np.nonzero(~unit)[0]
+        rows = np.concatenate([[0, 1, 2], 3 + solve_q])
+        Jk = np.zeros((rows.size, n))
+        Jk[:3, :3] = core_jacobian(P, C0)
+        Jk[:3, 3:] = T[-1][[3, 5, 6]] @ Wbig
+        if solve_q.size:
+            Uq = Ubig[solve_q]
+            node_q = solve_q // mk
+            Jk[3:, :3] = Uq @ C0
+            Jk[3:, 3:] = np.where(node_q[:, None] > (np.arange(M) // mk)[None, :], Uq @ Wbig, 0.0)
+            own = 3 + node_q[:, None] * mk + np.arange(mk)[None, :]
+            Jk[np.arange(3, rows.size)[:, None], own] = Hrows[solve_q]
+        if not np.all(np.isfinite(Jk)):
+            return None
+        du = np.zeros(n)
+        eye = 3 + np.nonzero(unit)[0]
+        du[eye] = -r[eye]
+        try:
+            du[rows] = np.linalg.solve(Jk[:, rows], -r[rows] - Jk[:, eye] @ du[eye])
+        except np.linalg.LinAlgError:
+            return None
+    return du
 
 
 def core_jacobian(P: np.ndarray, C0: np.ndarray) -> np.ndarray:
-    """``∂[μ(l0), n(l0)]/∂[μ0, n0]``, the 3 × 3 block of :func:`jacobian` the free-end Newton
+    """``∂[μ(l0), n(l0)]/∂[μ0, n0]``, the 3 × 3 block of ``∂r/∂u`` the free-end Newton
     needs, from the transition to the tip alone."""
     return P[[3, 5, 6], -7:] @ C0
 
