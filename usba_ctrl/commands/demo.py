@@ -108,7 +108,7 @@ def run(args: argparse.Namespace) -> int:
     summary["grasp"] = {"fingers": 3, "base_radius_mm": 100.0, "object": "sphere:75", "target_hold_n": GRASP_HOLD_N,
                         "safety": GRASP_SAFETY, "pressure_kpa": held.grasp.pressure / 1e3,
                         "holding_force_n": held.grasp.holding_force,
-                        "max_contact_force_n": held.grasp.max_contact_force,
+                        "max_contact_force_n": held.grasp.max_contact_force, "object_weight_n": held.grasp.weight,
                         "contact_force_holding_n": held.grasp.contact_force_at(held.grasp.weight + held.target),
                         "notes": list(held.grasp.notes)}
 
@@ -185,8 +185,8 @@ def _table(s: dict, effect: str) -> str:
     g = s["grasp"]
     lines += [f"  grasp: {g['target_hold_n']:g} N x {g['safety']:g} held at {g['pressure_kpa']:.3f} kPa "
               f"({g['fingers']} fingers on {g['base_radius_mm']:g} mm, {g['object']} mm; holding "
-              f"{g['holding_force_n']:.3g} N; largest contact {g['max_contact_force_n']:.3g} N at rest, "
-              f"{g['contact_force_holding_n']:.3g} N holding the target)"]
+              f"{g['holding_force_n']:.3g} N; largest contact {g['max_contact_force_n']:.3g} N carrying its "
+              f"weight in water ({g['object_weight_n']:g} N), {g['contact_force_holding_n']:.3g} N holding the target)"]
     dd = s["discover"]
     params = ", ".join(f"{k} = {v:.4g}" for k, v in dd["params"].items())
     lines += ["", f"  discover: effect {effect} {params}",
