@@ -69,3 +69,21 @@ def test_effects_outside_the_elliptic_form_are_refused():
     act = ACT.with_effect("base_compliance", {"k_base": 5.0})
     with pytest.raises(UsageError, match="clamp"):
         solve_free_grid(act, [8e3, 9e3], [0.5])
+
+
+def test_the_workspace_example_runs(tmp_path, capsys):
+    """examples/workspace_map.py: the grid, its own check against solve() and the figure."""
+    import importlib.util
+    import json
+    from pathlib import Path
+
+    path = Path(__file__).resolve().parents[1] / "examples" / "workspace_map.py"
+    spec = importlib.util.spec_from_file_location("workspace_map", path)
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    out = tmp_path / "w.png"
+    assert module.main(["--out", str(out), "--pressures-kpa", "2", "12", "6", "--loads-n", "0.1", "0.8", "4",
+                        "--checks", "3"]) == 0
+    res = json.loads(capsys.readouterr().out)
+    assert res["solved"] == res["states"] == 24 and res["worst_check_mm"] < 1e-6
+    assert out.stat().st_size > 10_000
