@@ -200,6 +200,7 @@ def solve_free_grid(act: Actuator, pressures, loads, *, load_dir: float = HANGIN
     pads: dict[tuple[int, str], tuple[float, np.ndarray]] = {}
 
     def attempt(idx: np.ndarray, guess: np.ndarray, b_of: np.ndarray, f_of: np.ndarray, turn: float) -> None:
+        """Solve the points ``idx`` from ``guess``; keep the roots within ``turn`` of it."""
         for b in (1, -1):
             for fam in ("a", "b"):
                 sel = (b_of == b) & (f_of == fam)
@@ -208,7 +209,6 @@ def solve_free_grid(act: Actuator, pressures, loads, *, load_dir: float = HANGIN
                 i, g = idx[sel], guess[sel]
                 out = _solve_points(_grid_call(b, fam), g, params[:, i], pads.get((b, fam)))
                 good = (np.abs(out[0] - params[0, i]) < 1e-12) & (out[5] > 0.5) & (np.abs(out[4] - g) <= turn)
-                good &= np.abs(out[4] - start[i]) <= MAX_TURN_FROM_START
                 theta[i[good]], tip[:, i[good]], solved_branch[i[good]] = out[4, good], out[2:5, good], b
                 if np.any(good) and (b, fam) not in pads:
                     k = i[good][0]
