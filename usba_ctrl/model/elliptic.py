@@ -337,7 +337,8 @@ def refine_elliptic(act: Actuator, cond: Condition, eq: Equilibrium) -> Equilibr
             raise ConvergenceError(f"the elliptic form does not model {name}")
     # the sign of the base curvature (M_p + μ0)/EI, μ0 = −base_moment (not θ's first step, whose
     # sign differs where κ(0) is near zero and κ grows along the arc)
-    kappa0 = elliptic_params(act, cond)[2] - eq.base_moment
+    p = elliptic_params(act, cond)
+    kappa0 = p[2] - eq.base_moment
     base_sign = 1 if kappa0 >= 0 else -1
     contact = cond.contact_dy is not None
     u0 = (eq.tip_angle, eq.force) if contact else (eq.tip_angle,)
@@ -352,7 +353,7 @@ def refine_elliptic(act: Actuator, cond: Condition, eq: Equilibrium) -> Equilibr
             if abs(sol.out[4] - eq.tip_angle) > 1e-6 or math.hypot(sol.out[2] - eq.tip_x, sol.out[3] - eq.tip_y) > 1e-6:
                 raise ConvergenceError("the elliptic Newton fails on the rod state's branch") from None
     except ConvergenceError as exc:
-        C, scale = first_integral(u0, elliptic_params(act, cond), contact, _pure_contact(act, cond))
+        C, scale = first_integral(u0, p, contact, _pure_contact(act, cond))
         if abs(C) < 1e-2 * scale:
             raise ConvergenceError(
                 "the elliptic form cannot be solved at this state: it lies at the boundary of its two shape "

@@ -75,10 +75,7 @@ def newton(mode: str, u0, c: np.ndarray) -> PathState | None:
     scale = (TOL_MU, TOL_Y)[:nu]
     norms: list[float] = []
     for it in range(MAX_NEWTON):
-        r, J, out, dout = fn.flat(u, cc)  # buffers, column-major: J and dout are read at once
-        rl, jl = r.tolist(), J.tolist()
-        if nu == 2:
-            jl = [jl[0], jl[2], jl[1], jl[3]]  # row-major
+        rl, jl, out, dout = _evaluate(fn, u, cc)
         if not all(map(math.isfinite, rl)) or not all(map(math.isfinite, jl)):
             return None
         ratio = max(abs(a) / s for a, s in zip(rl, scale))
@@ -95,19 +92,34 @@ def newton(mode: str, u0, c: np.ndarray) -> PathState | None:
         if limited:
             du = [d * (lim / abs(du[0])) for d in du]
         u = [a + d for a, d in zip(u, du)]
-        if not limited and len(norms) >= 2 and norms[-1] < 1e-2 * norms[-2]:
-            predicted = norms[-1] ** 3 / norms[-2] ** 2
-            if predicted <= PREDICTED_TOL:
-                out = out + dout.reshape(nu, out.size).T @ np.asarray(du)
-                return _state(mode, c, u, jl, out, it + 1, predicted * max(scale))
+        predicted = None if limited else predicted_residual(norms)
+        if predicted is not None:
+            out = out + dout.reshape(nu, out.size).T @ np.asarray(du)
+            return _state(mode, c, u, jl, out, it + 1, predicted * max(scale))
         if it > 2 and all(abs(d) <= 1e-15 * (1 + abs(a)) for a, d in zip(u, du)):
-            r, J, out, _ = fn.flat(u, cc)
-            rl, jl = r.tolist(), J.tolist()
-            if nu == 2:
-                jl = [jl[0], jl[2], jl[1], jl[3]]
+            rl, jl, out, _ = _evaluate(fn, u, cc)
             if all(abs(a) <= 100 * s for a, s in zip(rl, scale)):
                 return _state(mode, c, u, jl, out, it, max(abs(v) for v in rl))
     return None
+
+
+def predicted_residual(norms: list[float]) -> float | None:
+    """The next residual (in units of the tolerance) when the last two, ``norms[-2:]``, show
+    quadratic convergence and it falls below ``PREDICTED_TOL``: ``ρ_k³/ρ_(k−1)²``; else ``None``."""
+    if len(norms) < 2 or not norms[-1] < 1e-2 * norms[-2]:
+        return None
+    predicted = norms[-1] ** 3 / norms[-2] ** 2
+    return predicted if predicted <= PREDICTED_TOL else None
+
+
+def _evaluate(fn, u: list[float], cc: np.ndarray) -> tuple[list[float], list[float], np.ndarray, np.ndarray]:
+    """The rod's residual and row-major Jacobian (Python floats), outputs and their Jacobian
+    (column-major buffers, valid until the next call) at ``u``."""
+    r, J, out, dout = fn.flat(u, cc)
+    rl, jl = r.tolist(), J.tolist()
+    if len(rl) == 2:
+        jl = [jl[0], jl[2], jl[1], jl[3]]  # row-major
+    return rl, jl, out, dout
 
 
 def _newton_step(jac: list[float], r: list[float]) -> list[float] | None:

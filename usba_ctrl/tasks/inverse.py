@@ -64,13 +64,13 @@ from ..model.rod import (
 )
 from ..output.tables import rows_csv
 from ..solvers.continuation import (
-    PREDICTED_TOL,
     TOL_MU,
     TOL_Y,
     PathState,
     apply_loads,
     check_plane,
     follow,
+    predicted_residual,
     snap,
 )
 from ..solvers.sensitivity import OUTPUTS, param_index, sensitivities
@@ -324,8 +324,8 @@ def newton_at(mode: str, pressure: float, u0, c: np.ndarray, dy: float, max_iter
     """Newton on the equilibrium at a fixed pressure from ``u0``; ``None`` if it fails.
 
     Ends like :func:`usba_ctrl.solvers.continuation.newton`: on the tolerance, or on a last step
-    whose residual quadratic convergence puts below ``PREDICTED_TOL`` of it (outputs carried to
-    first order).
+    whose residual quadratic convergence predicts below the tolerance
+    (:func:`~usba_ctrl.solvers.continuation.predicted_residual`; outputs carried to first order).
     """
     v = np.concatenate([[pressure], np.asarray(u0, dtype=float)])
     tol = np.array([TOL_MU, TOL_Y][: v.size - 1])
@@ -347,10 +347,9 @@ def newton_at(mode: str, pressure: float, u0, c: np.ndarray, dy: float, max_iter
             du = du * (lim / abs(du[0]))
         v = v.copy()
         v[1:] += du
-        if not limited and len(norms) >= 2 and norms[-1] < 1e-2 * norms[-2]:
-            predicted = norms[-1] ** 3 / norms[-2] ** 2
-            if predicted <= PREDICTED_TOL:
-                return _sample(mode, v, predicted * tol, J, out + Jout[:, 1:] @ du, Jout, it + 1)
+        predicted = None if limited else predicted_residual(norms)
+        if predicted is not None:
+            return _sample(mode, v, predicted * tol, J, out + Jout[:, 1:] @ du, Jout, it + 1)
         if it > 2 and np.all(np.abs(du) <= 1e-15 * (1 + np.abs(v[1:]))):
             r, J, out, Jout = _eval(mode, v, c, dy)
             return _sample(mode, v, r, J, out, Jout, it) if _converged(r, mode, 100) else None
