@@ -28,7 +28,7 @@ ratios of times measured in this same run, so a noisy machine affects both sides
 * ``pso_only_wrong_root``, ``shooting_wrong_root``: how many of the problems each baseline
   answered with a state more than ``WRONG_ROOT_MM`` from the reference tip (another
   equilibrium, or none); their times count all the same.
-* ``inverse_force_ms``: the pressure for a grip force (``usba_ctrl.tasks.inverse.inverse_force``) on a
+* ``inverse_force_ms``: the pressure for a grip force (``usba_ctrl.solvers.inverse.inverse_force``) on a
   plane whose pressure sweep is cached; ``inverse_new_plane_ms`` on a plane seen for the first time.
 * ``api_solve_free_ms``, ``api_solve_contact_ms``, ``api_sweep_100_ms``: the public ``solve()`` on
   new loads or a new plane, and ``solve_sweep`` over 100 pressures (see :func:`bench_api`);
@@ -242,7 +242,7 @@ def bench_cli(runs: int = CLI_RUNS) -> tuple[float, float]:
 def bench_inverse(repeats: int) -> tuple[float, float]:
     """Grip-force inverse solves on planes whose pressure sweep is cached (the control-loop case),
     and, for the record, on planes seen for the first time (the sweep 0 → p_max included)."""
-    from usba_ctrl.tasks.inverse import clear_cache, inverse_force
+    from usba_ctrl.solvers.inverse import clear_cache, inverse_force
 
     new_plane = []
     for _ in range(max(1, repeats)):  # each plane new again: its cached sweep forgotten
@@ -324,7 +324,7 @@ _COMPILE_ALL = ("import time; t = time.perf_counter(); from usba_ctrl.compiled i
                 "from usba_ctrl.model.elliptic import warm_function, family_warm_function; "
                 "from usba_ctrl.solvers.paper_solver import fitness_function, START_PARTICLES, START_NODES; "
                 "from usba_ctrl.solvers.sensitivity import param_names, sensitivity_columns_function; "
-                "from usba_ctrl.tasks.inverse import branch_function; "
+                "from usba_ctrl.solvers.branch import branch_function; "
                 "from usba_ctrl.contact.functions import contact_function; "
                 "[numeric(rod_newton_function, c) for c in (False, True)]; numeric(rod_curve_function); "
                 "[numeric(sensitivity_columns_function, c, ('ei', 'ea', 'pressure')) for c in (False, True)]; "

@@ -164,7 +164,7 @@ def test_demo_report_failing_halfway_leaves_the_old_report(tmp_path: Path, monke
     from usba_ctrl.experiments import identify as identify_mod
     from usba_ctrl.tasks import compare as compare_mod
     from usba_ctrl.tasks import compare_report
-    from usba_ctrl.tasks import inverse as inverse_mod
+    from usba_ctrl.solvers import inverse as inverse_mod
 
     from usba_ctrl.contact import grasp as grasp_mod
     from usba_ctrl.contact import grasp_output

@@ -337,7 +337,7 @@ def _newton_failing_in_the_event_search(monkeypatch, fail_calls):
     contact event is being located (``_switch`` on the stack); record where contact starts."""
     import sys
 
-    from usba_ctrl.solvers import continuation
+    from usba_ctrl.solvers import continuation, path
 
     newton, follow = continuation.newton, continuation.follow
     failed, starts = [0], []
@@ -345,7 +345,7 @@ def _newton_failing_in_the_event_search(monkeypatch, fail_calls):
     def failing_newton(mode, u0, c):
         f, locating = sys._getframe(1), False
         while f is not None:
-            locating |= f.f_code.co_name == "_switch" and f.f_globals.get("__name__") == continuation.__name__
+            locating |= f.f_code.co_name == "_switch" and f.f_globals.get("__name__") == path.__name__
             f = f.f_back
         if locating and mode == "free" and failed[0] < fail_calls:
             failed[0] += 1

@@ -142,8 +142,8 @@ def test_contact_onset_on_a_plane_and_a_huge_disc():
     # the disc's lowest point sits where the reference's free tip is at its onset (sag-free there)
     x_on = reference_loading_path(ACT, Condition(p_ref)).x
     for obj in (HalfPlane(0.0, D, 0.0), Disc(x_on, D + 1e6, 1e6)):
-        assert contact_onset(ACT, Condition(P), [obj], P) == pytest.approx(p_ref, rel=1e-6)
-    assert contact_onset(ACT, Condition(P), [HalfPlane(0.0, 0.3, 0.0)], P) is None
+        assert contact_onset(ACT, Condition(P), P, [obj]) == pytest.approx(p_ref, rel=1e-6)
+    assert contact_onset(ACT, Condition(P), P, [HalfPlane(0.0, 0.3, 0.0)]) is None
 
 
 @pytest.mark.slow

@@ -18,7 +18,10 @@ from usba_ctrl.model.actuator import DEFAULT_ACTUATOR as ACT
 from usba_ctrl.model.actuator import Actuator
 from usba_ctrl.model.equilibrium import Condition
 from usba_ctrl.solvers.solve import solve, solve_sweep
-from usba_ctrl.tasks import inverse as inv
+from usba_ctrl.contact.body import contact_onset
+from usba_ctrl.solvers import branch as br
+from usba_ctrl.solvers import inverse as inv
+from usba_ctrl.solvers.pressure_table import pressure_table
 
 TOL_TIP = 1e-9  # m
 TOL_ANGLE = 1e-9  # rad
@@ -72,7 +75,7 @@ def test_round_trip_tip_y_and_angle(case):
 def test_round_trip_force(case, dy):
     act, load, psi = CASES[case]
     rng = np.random.default_rng(7 + len(case))
-    onset = inv.contact_onset(act, dy, load=load, load_dir=psi, gravity_dir=G)
+    onset = contact_onset(act, Condition(0.0, load, psi, dy, G))
     for p_true in rng.uniform(onset + 500, onset + 9e3, 2):
         f = solve(p_true, load, psi, dy, G, actuator=act).force
         res = inv.inverse_force(act, f, dy, load=load, load_dir=psi, gravity_dir=G)
@@ -113,7 +116,7 @@ def test_target_just_before_a_snap_is_found():
 
 def test_contact_onset_matches_the_forward_model():
     for load, dy in ((0.0, 0.1), (0.3, 0.02)):
-        p = inv.contact_onset(ACT, dy, load=load)
+        p = contact_onset(ACT, Condition(0.0, load, G, dy, G))
         with pytest.raises(NoSolutionError):
             solve(p * (1 - 1e-7), load, G, dy, G)
         eq = solve(p * (1 + 1e-7), load, G, dy, G)
@@ -224,7 +227,7 @@ def test_cli_json(capsys):
     assert {"dforce_dp_n_per_kpa", "residual_n", "other_pressures_kpa", "tip_x_mm"} <= set(obj)
 
 
-def test_grasp_table(tmp_path, capsys):
+def test_pressure_table(tmp_path, capsys):
     dy = 0.1
     path = tmp_path / "grasp.csv"
     code, out, _ = _cli(capsys, "--table", str(path), "--contact-dy-mm", "100", "--p-max-kpa", "12", "--json")
@@ -232,7 +235,7 @@ def test_grasp_table(tmp_path, capsys):
     with path.open() as fh:
         rows = list(csv.DictReader(fh))
     assert rows[0]["pressure_kpa"] == "0.0" and float(rows[-1]["pressure_kpa"]) == 12.0
-    onset = inv.contact_onset(ACT, dy)
+    onset = contact_onset(ACT, Condition(0.0, contact_dy=dy, gravity_dir=G))
     (on,) = [r for r in rows if r["event"] == "contact_onset"]
     assert float(on["pressure_kpa"]) * 1e3 == pytest.approx(onset, abs=1e-9)
     ps = [float(r["pressure_kpa"]) for r in rows]
@@ -247,7 +250,7 @@ def test_grasp_table(tmp_path, capsys):
             assert f == pytest.approx(eq.force, abs=1e-9)
             assert float(r["tip_x_mm"]) == pytest.approx(eq.tip_x * 1e3, abs=1e-6)
     # the table in the API: free tip, with its rates
-    table = inv.grasp_table(ACT, [2e3, 4e3])
+    table = pressure_table(ACT, [2e3, 4e3])
     assert [r["pressure_kpa"] for r in table] == [2.0, 4.0]
     assert table[1]["tip_y_mm"] == pytest.approx(solve(4e3).tip_y * 1e3, abs=1e-6)
 
@@ -256,19 +259,19 @@ def test_branch_samples_ended_on_predicted_convergence_hold_when_evaluated(monke
     """The branch sweep's Newton (``newton_at``) may take its last step without evaluating it:
     its samples must still satisfy the equations when evaluated afresh, with the outputs there."""
     samples = []
-    real = inv.newton_at
+    real = br.newton_at
 
-    def spy(mode, pressure, u0, c, dy, max_iter=inv.MAX_NEWTON):
+    def spy(mode, pressure, u0, c, dy, max_iter=br.LIMITS["branch"].max_newton):
         s = real(mode, pressure, u0, c, dy, max_iter)
         if s is not None:
             samples.append((s, c, dy))
         return s
 
-    monkeypatch.setattr(inv, "newton_at", spy)
+    monkeypatch.setattr(br, "newton_at", spy)
     inv.clear_cache()
     inv.inverse_force(ACT, 0.8, 0.05)
     assert len(samples) > 10
     for s, c, dy in samples:
-        r, _, out, _ = inv._eval(s.mode, s.v, c, dy)
-        assert np.all(np.abs(r) <= np.array([inv.TOL_MU, inv.TOL_Y])[: r.size])
+        r, _, out, _ = br._eval(s.mode, s.v, c, dy)
+        assert np.all(np.abs(r) <= np.array([br.TOL_MU, br.TOL_Y])[: r.size])
         np.testing.assert_allclose(s.out, out, rtol=1e-13, atol=1e-14)

@@ -67,7 +67,7 @@ def run(args: argparse.Namespace) -> int:
     from ..output.atomic import atomic_directory, relocate, write_text_atomic
     from ..tasks.compare import compare_models
     from ..tasks.compare_report import effects_note, write_report
-    from ..tasks.inverse import inverse_force
+    from ..solvers.inverse import inverse_force
 
     t0 = time.perf_counter()
     quiet = args.json

@@ -28,7 +28,7 @@ from .common import (
 from .solve import add_condition_options, condition_from_args
 
 if TYPE_CHECKING:
-    from ..tasks.inverse import InverseResult
+    from ..solvers.inverse import InverseResult
 
 MAX_TABLE_ROWS = 100_000  # a table this long is already far finer than any gauge
 
@@ -81,7 +81,7 @@ def target_kind(args: argparse.Namespace) -> str | None:
 
 
 def run(args: argparse.Namespace) -> int:
-    from ..tasks.inverse import inverse_force, inverse_tip_angle, inverse_tip_xy, inverse_tip_y
+    from ..solvers.inverse import inverse_force, inverse_tip_angle, inverse_tip_xy, inverse_tip_y
 
     kind = target_kind(args)
     if args.method != "rod":
@@ -140,7 +140,8 @@ def _print(res: InverseResult, args: argparse.Namespace) -> None:
 
 def _table(args: argparse.Namespace, act, cond, kw) -> int:
     from ..output.atomic import write_text_atomic
-    from ..tasks.inverse import contact_onset, grasp_table, table_csv
+    from ..contact.body import contact_onset
+    from ..solvers.pressure_table import pressure_table, table_csv
 
     p_max = act.p_max_or_default if kw["p_max"] is None else kw["p_max"]
     step = args.table_step_kpa * 1e3
@@ -151,16 +152,14 @@ def _table(args: argparse.Namespace, act, cond, kw) -> int:
     pressures = [k * step for k in range(n + 1)]
     if pressures[-1] < p_max:
         pressures.append(p_max)
-    rows = grasp_table(act, pressures, cond.contact_dy, **kw)
+    rows = pressure_table(act, pressures, cond.contact_dy, **kw)
     write_text_atomic(args.table, table_csv(rows))
     onset = None
     if cond.contact_dy is not None:
         onset = next((r["pressure_kpa"] for r in rows if r.get("event") == "contact_onset"), None)
         if onset is None:  # tell the caller why there is no onset row
-            try:
-                onset = contact_onset(act, cond.contact_dy, **kw) / 1e3
-            except NoSolutionError:
-                onset = None
+            p_on = contact_onset(act, cond, kw["p_max"])
+            onset = None if p_on is None else p_on / 1e3
     end = next((r["pressure_kpa"] for r in rows if r.get("event") == "branch_end"), None)
     out = {"table": str(args.table), "rows": len(rows), "columns": list(rows[0]) if rows else [],
            "p_max_kpa": p_max / 1e3, "pressure_step_kpa": args.table_step_kpa}

@@ -23,7 +23,7 @@ contact between nodes is carried by the one or two nodes beside it.
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from typing import Callable, Sequence
 
 import numpy as np
@@ -33,15 +33,12 @@ from ..errors import ConvergenceError, UsageError
 from ..model.actuator import DEFAULT_ACTUATOR, Actuator
 from ..model.equilibrium import Condition, state_summary
 from ..model.rod import param_vector
+from ..solvers.branch import branch, check_p_max
+from ..solvers.path import LIMITS, TOL_F, TOL_MU, march
 from . import functions as cf
 from .functions import N_NODES
 from .objects import Disc, HalfPlane, Object, param_slices
 
-MAX_NEWTON = 20
-TOL_MU = 1e-13  # N·m, tip moment
-TOL_F = 1e-12  # N, tip force balance and complementarity
-MAX_STEP = 1000.0  # Pa
-MIN_STEP = 1.0  # Pa
 MAX_MOVE = 1e-3  # m: the largest step of an object moved along a path
 MAX_CORRECTION = 0.05  # rad: a step whose solution turns the tip this far from the prediction is refined
 _CLASSES = {"disc": Disc, "plane": HalfPlane}
@@ -202,7 +199,7 @@ def _newton(st: _Setting, u0, c, op, xprev, op_prev, line_search: bool):
     r, D, nodes, _ = _evaluate(st, u, c, op, xprev, op_prev)
     tip0 = float(nodes[-1, 0])
     history: list[float] = []
-    for it in range(MAX_NEWTON):
+    for it in range(LIMITS["contact"].max_newton):
         if not np.all(np.isfinite(r)):
             return None
         merit = float(np.max(np.abs(r) / scale))
@@ -301,10 +298,11 @@ def start_point(act: Actuator, cond: Condition, objects: tuple[Object, ...], *, 
 
 def advance(act: Actuator, cond: Condition, objects: tuple[Object, ...], point: PathPoint, pressure: float,
             op_target: np.ndarray | None = None, *, mu: float = 0.0, n_nodes: int = N_NODES,
-            max_step: float = MAX_STEP, max_move: float = MAX_MOVE,
+            max_step: float = LIMITS["contact"].max_step, max_move: float = MAX_MOVE,
             on_step: Callable[[PathPoint], bool] | None = None, snap: bool = True) -> PathPoint:
     """Follow the path from ``point`` to ``pressure`` [Pa] with the objects moved (linearly, along
-    the way) to the parameters ``op_target`` (default: where they are).
+    the way) to the parameters ``op_target`` (default: where they are), on the loading-path
+    engine (:func:`usba_ctrl.solvers.path.march`, limits ``LIMITS["contact"]``).
 
     Steps are at most ``max_step`` Pa and ``max_move`` m of object travel, cut by 4 on a failure.
     A step may change the contact set by one node at most (a sliding contact is followed node by
@@ -321,49 +319,59 @@ def advance(act: Actuator, cond: Condition, objects: tuple[Object, ...], point: 
     if span == 0.0:
         return point
     dt_max = 1.0 / span  # the largest step in the path parameter t ∈ [0, 1]
-    dt_min = dt_max * MIN_STEP / max_step
-    t, dt = 0.0, dt_max
-    cur, prev = point, None
-    prev_t = None
+    dt_min = dt_max * LIMITS["contact"].min_step / max_step
+    limits = replace(LIMITS["contact"], max_step=dt_max, min_step=dt_min, floor=dt_min)
 
     def at(tt: float) -> tuple[float, np.ndarray]:
         return point.pressure + tt * (pressure - point.pressure), op0 + tt * (op1 - op0)
 
-    while t < 1.0:
-        t_next = min(1.0, t + dt)
+    def correct(cur: _At, trail: list[_At], t_next: float, small: bool) -> tuple[_At | None, str]:
         p_next, op_next = at(t_next)
-        extrapolate = prev is not None and _active(st, prev.u) == _active(st, cur.u)
-        guess = cur.u + (cur.u - prev.u) * (t_next - t) / (t - prev_t) if extrapolate else cur.u
+        prev = trail[-2] if len(trail) > 1 else None
+        extrapolate = prev is not None and _active(st, prev.point.u) == _active(st, cur.point.u)
+        guess = (cur.point.u + (cur.point.u - prev.point.u) * (t_next - cur.t) / (cur.t - prev.t)
+                 if prev is not None and extrapolate else cur.point.u)
         c = param_vector(act, cond, p_next)
-        small = dt <= dt_min * (1 + 1e-9)
         # a shorter step is cheaper than a line search: that is kept for the smallest steps
-        sol = newton(st, guess, c, op_next, cur.xy, cur.op, line_search=small)
+        sol = newton(st, guess, c, op_next, cur.point.xy, cur.point.op, line_search=small)
         if sol is None and extrapolate:
-            sol = newton(st, cur.u, c, op_next, cur.xy, cur.op, line_search=small)
+            sol = newton(st, cur.point.u, c, op_next, cur.point.xy, cur.point.op, line_search=small)
         if sol is not None and not small:
-            if len(_active(st, sol[0]) ^ _active(st, cur.u)) > 1:
+            if len(_active(st, sol[0]) ^ _active(st, cur.point.u)) > 1:
                 sol = None
             elif not _near(guess, sol):
                 sol = None  # Newton went far from the prediction: perhaps another branch; refine
-        snapped = False
-        if sol is None and small:
-            if snap:  # a fold: the state jumps
-                sol, snapped = _snap(act, cond, objects, st, cur, c, p_next, op_next), True
-            if sol is None:
-                raise ConvergenceError(f"the contact state is lost near {cur.pressure / 1e3:.5g} kPa "
-                                       f"(no converged state a step further, and none to snap to)")
+        return (None, "newton") if sol is None else (_At(t_next, _point(sol, p_next, op_next, cur.point.snaps)), "")
+
+    def failed(cur: _At, trail, previous, t_next: float, why: str, small: bool) -> _At | None:
+        if not small:
+            return None
+        p_next, op_next = at(t_next)
+        sol = _snap(act, cond, objects, st, cur.point, param_vector(act, cond, p_next), p_next, op_next) if snap else None
         if sol is None:
-            dt = max(dt / 4, dt_min)
-            continue
-        prev, prev_t = (None, None) if snapped else (cur, t)
-        cur = PathPoint(sol[0], p_next, op_next, sol[3][1:, 1:3].T.copy(), sol[1], sol[2],
-                        cur.snaps + ((p_next,) if snapped else ()))
-        t = t_next
-        if on_step is not None and on_step(cur):
-            return cur
-        if sol[1] <= 4:
-            dt = min(2 * dt, dt_max)
-    return cur
+            raise ConvergenceError(f"the contact state is lost near {cur.point.pressure / 1e3:.5g} kPa "
+                                   f"(no converged state a step further, and none to snap to)")
+        return _At(t_next, _point(sol, p_next, op_next, cur.point.snaps + (p_next,)))
+
+    end, _ = march(_At(0.0, point), 1.0, limits, correct, failed, position=lambda a: a.t,
+                   accept=None if on_step is None else (lambda a: on_step(a.point)))
+    return end.point
+
+
+@dataclass(frozen=True)
+class _At:
+    """A path point at the path parameter ``t`` (what the engine steps along)."""
+
+    t: float
+    point: PathPoint
+
+    @property
+    def iterations(self) -> int:
+        return self.point.iterations
+
+
+def _point(sol, pressure: float, op: np.ndarray, snaps: tuple[float, ...]) -> PathPoint:
+    return PathPoint(sol[0], pressure, op, sol[3][1:, 1:3].T.copy(), sol[1], sol[2], snaps)
 
 
 def _snap(act: Actuator, cond: Condition, objects: tuple[Object, ...], st: _Setting, cur: PathPoint,
@@ -547,7 +555,7 @@ def _free_newton(st: _Setting, u: np.ndarray, c: np.ndarray, op: np.ndarray, xy:
     """Newton on ``μ(l0) = 0, n(l0) = F_tip`` with every contact force held at zero."""
     u = np.array(u, dtype=float)
     u[3:] = 0.0
-    for _ in range(MAX_NEWTON):
+    for _ in range(LIMITS["contact"].max_newton):
         r, J, _, _ = _evaluate(st, u, c, op, xy, op, core=True)
         r = r[:3]
         if abs(r[0]) <= TOL_MU and np.all(np.abs(r[1:]) <= TOL_F):
@@ -556,11 +564,21 @@ def _free_newton(st: _Setting, u: np.ndarray, c: np.ndarray, op: np.ndarray, xy:
     return None
 
 
-def contact_onset(act: Actuator, cond: Condition, objects: Sequence[Object], p_max: float,
+def contact_onset(act: Actuator, cond: Condition, p_max: float | None = None, objects: Sequence[Object] = (),
                   *, n_nodes: int = N_NODES, tol: float = 1e-6) -> float | None:
-    """The pressure [Pa] at which the free actuator first touches one of ``objects`` on the way
-    to ``p_max``, or ``None`` if it does not: the free state's smallest node gap is followed in
-    steps and its first zero located by bisection to ``tol`` Pa."""
+    """The pressure [Pa] at which the free actuator first touches, on the way to ``p_max`` (the
+    actuator's by default), or ``None`` if it does not.
+
+    Without ``objects``: the tip on the plane ``y = cond.contact_dy``, located exactly on the
+    inverse model's branch (:attr:`usba_ctrl.solvers.branch.Branch.onset`). With ``objects``:
+    the first of them that any point of the body touches; the free state's smallest node gap is
+    followed in steps and its first zero located by bisection to ``tol`` Pa.
+    """
+    p_top = check_p_max(act, p_max)
+    if not objects:
+        if cond.contact_dy is None:
+            raise UsageError("a contact onset needs a contact plane or objects")
+        return branch(act, replace_pressure(cond, 0.0), p_top).onset
     objects = tuple(objects)
     st = _Setting(tuple(o.kind for o in objects), 0.0, n_nodes)
     op = _op(objects)
@@ -578,8 +596,8 @@ def contact_onset(act: Actuator, cond: Condition, objects: Sequence[Object], p_m
     if g0 <= 0:
         raise UsageError("an object overlaps the actuator at zero pressure")
     p, step = 0.0, 250.0
-    while p < p_max:
-        p_next = min(p + step, p_max)
+    while p < p_top:
+        p_next = min(p + step, p_top)
         g1, u1 = gap(p_next, u)
         if g1 <= 0:
             lo, hi, ulo = p, p_next, u

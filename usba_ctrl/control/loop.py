@@ -3,7 +3,7 @@
 One loop per *task*: the tip height of a free actuator (optionally holding a load,
 :class:`TipHeight`) or the grip force on a contact plane (:class:`GripForce`). Data flow::
 
-    target r ──► inverse model (usba_ctrl.tasks.inverse) ──► u_ff ────────┐
+    target r ──► inverse model (usba_ctrl.solvers.inverse) ──► u_ff ────────┐
        │                                                            ▼
        └──►(+)── e ──► C(s) (PI/PID) ── u_fb ──────────────────────(+)── u_cmd ─► [0, p_max] ─► u
             ▲ −                                                                                │
@@ -106,8 +106,8 @@ class TipHeight:
         return eq.tip_y
 
     def feedforward(self, act: Actuator, target: float, p_max: float | None = None):
-        """The static inverse: ``usba_ctrl.tasks.inverse.inverse_tip_y`` (an ``InverseResult``)."""
-        from ..tasks.inverse import inverse_tip_y
+        """The static inverse: ``usba_ctrl.solvers.inverse.inverse_tip_y`` (an ``InverseResult``)."""
+        from ..solvers.inverse import inverse_tip_y
 
         return inverse_tip_y(act, target, load=self.load, load_dir=self.load_dir,
                              gravity_dir=self.gravity_dir, p_max=p_max)
@@ -148,8 +148,8 @@ class GripForce:
         return float(eq.force) if eq.force is not None else 0.0
 
     def feedforward(self, act: Actuator, target: float, p_max: float | None = None):
-        """The static inverse: ``usba_ctrl.tasks.inverse.inverse_force`` (an ``InverseResult``)."""
-        from ..tasks.inverse import inverse_force
+        """The static inverse: ``usba_ctrl.solvers.inverse.inverse_force`` (an ``InverseResult``)."""
+        from ..solvers.inverse import inverse_force
 
         return inverse_force(act, target, self.contact_dy, load=self.load, load_dir=self.load_dir,
                              gravity_dir=self.gravity_dir, p_max=p_max)

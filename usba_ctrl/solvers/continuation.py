@@ -21,16 +21,20 @@ from ..errors import BranchEndError, ConvergenceError, NoSolutionError, UsageErr
 from ..model.actuator import Actuator
 from ..model.equilibrium import Condition
 from ..model.rod import moment_scale, param_vector, rod_function, rod_newton_function
-
-MAX_NEWTON = 12
-TOL_MU = 1e-13  # N·m
-TOL_Y = 1e-13  # m
-PREDICTED_TOL = 1e-2  # a residual predicted below 1 % of the tolerance ends Newton without evaluating it
-MIN_STEP = 10.0  # Pa: folds are located to 10 Pa (the paper's gauge reads to ±250 Pa)
-MAX_STEP = 2000.0  # Pa
-MAX_TURN = 0.6  # rad: a step that turns the tip further is refined (a jump to another branch)
-MAX_BISECTION = 60  # secant/bisection steps locating a contact event
-BRACKET_RETRIES = 6  # trial pressures, each nearer the solved end, before an event counts as not located
+from .path import (
+    BRACKET_RETRIES,
+    LIMITS,
+    MAX_TURN,
+    TOL_MU,
+    TOL_Y,
+    _event,
+    _switch,
+    extrapolate,
+    locate,
+    march,
+    predicted_residual,
+    turn_limit,
+)
 
 
 @dataclass(frozen=True)
@@ -63,7 +67,7 @@ def newton(mode: str, u0, c: np.ndarray) -> PathState | None:
 
     Converged when the residual is within ``TOL_MU``/``TOL_Y``, or when the last two iterations
     converge so fast (quadratically) that the next residual, ``ρ_k³/ρ_(k−1)²`` in units of the
-    tolerance, is below ``PREDICTED_TOL``: then the last step is taken without a further
+    tolerance, is below ``path.PREDICTED_TOL``: then the last step is taken without a further
     evaluation, and the outputs are carried along it to first order (their error is of the
     step's square, below round-off there). One or two unknowns: the arithmetic is on Python
     floats (a 2×2 solve by Cramer's rule), which here costs less than numpy's per-call overhead.
@@ -74,7 +78,7 @@ def newton(mode: str, u0, c: np.ndarray) -> PathState | None:
     nu = len(u)
     scale = (TOL_MU, TOL_Y)[:nu]
     norms: list[float] = []
-    for it in range(MAX_NEWTON):
+    for it in range(LIMITS["forward"].max_newton):
         rl, jl, out, dout = _evaluate(fn, u, cc)
         if not all(map(math.isfinite, rl)) or not all(map(math.isfinite, jl)):
             return None
@@ -101,15 +105,6 @@ def newton(mode: str, u0, c: np.ndarray) -> PathState | None:
             if all(abs(a) <= 100 * s for a, s in zip(rl, scale)):
                 return _state(mode, c, u, jl, out, it, max(abs(v) for v in rl))
     return None
-
-
-def predicted_residual(norms: list[float]) -> float | None:
-    """The next residual (in units of the tolerance) when the last two, ``norms[-2:]``, show
-    quadratic convergence and it falls below ``PREDICTED_TOL``: ``ρ_k³/ρ_(k−1)²``; else ``None``."""
-    if len(norms) < 2 or not norms[-1] < 1e-2 * norms[-2]:
-        return None
-    predicted = norms[-1] ** 3 / norms[-2] ** 2
-    return predicted if predicted <= PREDICTED_TOL else None
 
 
 def _evaluate(fn, u: list[float], cc: np.ndarray) -> tuple[list[float], list[float], np.ndarray, np.ndarray]:
@@ -155,7 +150,7 @@ def apply_loads(act: Actuator, cond: Condition, start: tuple[float, PathState] |
     ramp = [(scale, state.u)]
     while scale < 1.0:
         nxt_scale = min(1.0, scale + step)
-        nxt = newton("free", _extrapolate(ramp, nxt_scale), _c(act, cond, 0.0, nxt_scale))
+        nxt = newton("free", extrapolate(ramp, nxt_scale), _c(act, cond, 0.0, nxt_scale))
         if nxt is not None and nxt.jac <= 0 < state.jac:
             nxt = None  # crossed a fold onto the unstable branch
         if nxt is None and step > 1e-3 / n:
@@ -195,128 +190,73 @@ def _w(act: Actuator, cond: Condition) -> float:
 
 def follow(act: Actuator, cond: Condition, state: PathState, target: float,
            history: tuple[PathState, ...] = ()) -> PathState:
-    """Move ``state`` quasi-statically to pressure ``target`` (up or down), handling events.
+    """Move ``state`` quasi-statically to pressure ``target`` (up or down), handling events, on the
+    loading-path engine (:func:`usba_ctrl.solvers.path.march`, limits ``LIMITS["forward"]``).
 
     ``history``: states of the same path before ``state`` (oldest first), for the predictor.
     """
-    p = state.pressure
-    step = min(MAX_STEP, max(abs(target - p), MIN_STEP))
-    prev: PathState | None = history[-1] if history else None
-    path = [*history[-2:], state]
-    snapped = False
-    while p != target:
-        direction = 1.0 if target > p else -1.0
-        p_next = target if abs(target - p) <= step else p + direction * step
-        guess = _predict(path, p_next)
-        jumped = False
-        nxt = newton(state.mode, guess, _c(act, cond, p_next))
-        if nxt is not None and state.mode == "free" and nxt.jac <= 0 < state.jac:
-            nxt = None  # crossed a fold onto the unstable branch
-        if nxt is not None and abs(nxt.out[3] - state.out[3]) > MAX_TURN:
-            nxt = None  # too large a jump for one step: refine
-        if nxt is None:
-            if step > MIN_STEP:
-                step = max(step / 4, MIN_STEP)
-                continue
-            if state.mode != "free":
-                raise BranchEndError(
-                    f"the contact branch ends near {p / 1e3:.4g} kPa (tip angle {math.degrees(state.out[3]):.0f} deg, "
-                    f"force {state.u[1]:.3g} N): no state on the plane was found past it (a fold, where the finger "
-                    "would snap along the plane, beyond a frictionless point contact)")
-            trend = state.u[0] - prev.u[0] if prev is not None else 0.0
-            nxt = snap(act, cond, state, p_next, trend)
-            snapped = jumped = True
-        event = _event(cond, state, nxt)
-        if event is not None:
-            nxt, jumped = _switch(act, cond, state, nxt, event), True
-        turn = abs(nxt.out[3] - state.out[3]) / max(abs(nxt.pressure - state.pressure), MIN_STEP)
-        prev, state, p = state, nxt, nxt.pressure
-        path = [nxt] if jumped else [*path[-2:], nxt]
-        if nxt.iterations <= 4:
-            step = min(step * 2, MAX_STEP)
-        if not jumped:  # a step the tip would turn more than MAX_TURN in is refused: do not take it
-            step = max(min(step, 0.75 * MAX_TURN / max(turn, 1e-12)), MIN_STEP)
-    return replace(state, snapped=True) if snapped else state
+    snapped = [False]
+
+    def correct(s: PathState, trail: list[PathState], p: float, smallest: bool) -> tuple[PathState | None, str]:
+        nxt = newton(s.mode, _predict(trail, p), _c(act, cond, p))
+        if nxt is not None and s.mode == "free" and nxt.jac <= 0 < s.jac:
+            return None, "fold"  # crossed a fold onto the unstable branch
+        if nxt is not None and abs(nxt.out[3] - s.out[3]) > MAX_TURN:
+            return None, "turn"  # too large a jump for one step: refine
+        return nxt, "" if nxt is not None else "newton"
+
+    def failed(s: PathState, trail, prev: PathState | None, p: float, why: str, smallest: bool) -> PathState | None:
+        if not smallest:
+            return None
+        if s.mode != "free":
+            raise BranchEndError(
+                f"the contact branch ends near {s.pressure / 1e3:.4g} kPa (tip angle {math.degrees(s.out[3]):.0f} deg, "
+                f"force {s.u[1]:.3g} N): no state on the plane was found past it (a fold, where the finger "
+                "would snap along the plane, beyond a frictionless point contact)")
+        snapped[0] = True
+        return snap(act, cond, s, p, s.u[0] - prev.u[0] if prev is not None else 0.0)
+
+    def begin(onset: PathState, mode: str, b: PathState) -> PathState:
+        new = newton(mode, (onset.u[0], 0.0) if mode == "contact" else (onset.u[0],), _c(act, cond, onset.pressure))
+        if new is None:
+            raise ConvergenceError(f"could not switch to the {mode} state at {onset.pressure / 1e3:.4g} kPa")
+        return follow(act, cond, new, b.pressure)
+
+    def cross(a: PathState, b: PathState, event: str) -> PathState:
+        return _switch(a, b, event, lambda lo, hi, ev: _onset(act, cond, lo, hi, ev),
+                       lambda at, mode: begin(at, mode, b), _lost)
+
+    limits = LIMITS["forward"]
+    end, _ = march(state, target, limits, correct, failed, position=_pressure,
+                   step=min(limits.max_step, max(abs(target - state.pressure), limits.min_step)),
+                   previous=history[-1] if history else None, trail=history,
+                   event=lambda a, b: _event(cond.contact_dy, a, b), cross=cross,
+                   limit_step=lambda a, b, h: turn_limit(a, b, h, limits))
+    return replace(end, snapped=True) if snapped[0] else end
+
+
+def _pressure(s: PathState) -> float:
+    return s.pressure
+
+
+def _lost(a: PathState, b: PathState) -> PathState:
+    raise ConvergenceError(f"lost the loading path between {a.pressure / 1e3:.6g} and {b.pressure / 1e3:.6g} kPa")
 
 
 def _predict(path: list[PathState], p_next: float):
     """The unknowns at ``p_next`` extrapolated from the last states of ``path`` in the last one's mode."""
     same = [s for s in path if s.mode == path[-1].mode]
-    return _extrapolate([(s.pressure, s.u) for s in same], p_next)
+    return extrapolate([(s.pressure, s.u) for s in same], p_next)
 
 
-def _extrapolate(points: list[tuple[float, tuple[float, ...]]], x: float) -> tuple[float, ...]:
-    """Lagrange extrapolation to ``x`` through the last (up to three) ``(x_i, u_i)`` of distinct ``x_i``."""
-    pts: list[tuple[float, tuple[float, ...]]] = []
-    for xi, ui in reversed(points):
-        if len(pts) == 3 or any(xi == xj for xj, _ in pts):
-            break
-        pts.append((xi, ui))
-    guess = [0.0] * len(pts[0][1])
-    for i, (xi, ui) in enumerate(pts):
-        w = math.prod((x - xj) / (xi - xj) for j, (xj, _) in enumerate(pts) if j != i)
-        guess = [g + w * v for g, v in zip(guess, ui)]
-    return tuple(guess)
-
-
-def _event(cond: Condition, a: PathState, b: PathState) -> str | None:
-    if cond.contact_dy is None:
-        return None
-    if a.mode == "free" and a.out[2] < cond.contact_dy <= b.out[2]:
-        return "touch"
-    if a.mode == "contact" and b.u[1] < 0:
-        return "lift"
-    return None
-
-
-def _switch(act: Actuator, cond: Condition, a: PathState, b: PathState, event: str) -> PathState:
-    """Locate the event between ``a`` and ``b`` by secant/bisection and carry on in the new mode.
-
-    Where Newton fails at a trial pressure, nearer pressures on the solved side are tried; if the
-    event cannot be located to tolerance, :class:`ConvergenceError` is raised: the state before
-    the event is never taken for its onset.
-    """
+def _onset(act: Actuator, cond: Condition, a: PathState, b: PathState, event: str) -> PathState:
+    """The state at the contact onset or lift-off between ``a`` and ``b`` (secant/bisection on the
+    tip's height or the reaction, :func:`usba_ctrl.solvers.path.locate`), in ``a``'s mode."""
     def g(s: PathState) -> float:
         return s.out[2] - cond.contact_dy if event == "touch" else s.u[1]
 
-    what = "contact onset" if event == "touch" else "lift-off"
-    lo, hi = a, b
-    onset: PathState | None = None
-    kept, kept_side = 0, ""
-    for _ in range(MAX_BISECTION):
-        ga, gb = g(lo), g(hi)
-        # secant, but bisect once one end has stayed put twice (the other end creeping to the root)
-        p = hi.pressure - gb * (hi.pressure - lo.pressure) / (gb - ga) if gb != ga and kept < 2 else 0.5 * (lo.pressure + hi.pressure)
-        if not min(lo.pressure, hi.pressure) < p < max(lo.pressure, hi.pressure):
-            p = 0.5 * (lo.pressure + hi.pressure)
-        mid = _bracket_state(act, cond, lo, hi, p)
-        if mid is None:
-            raise ConvergenceError(
-                f"could not locate the {what} between {lo.pressure / 1e3:.6g} and {hi.pressure / 1e3:.6g} kPa "
-                "(Newton fails inside the bracket)")
-        if abs(g(mid)) < 1e-14 or abs(hi.pressure - lo.pressure) < 1e-9:
-            onset = mid
-            break
-        side = "lo" if (g(mid) < 0) == (ga < 0) else "hi"
-        if side == "lo":
-            lo = mid
-        else:
-            hi = mid
-        kept = kept + 1 if side == kept_side else 1
-        kept_side = side
-    if onset is None:
-        raise ConvergenceError(f"could not locate the {what} between {lo.pressure / 1e3:.6g} and "
-                               f"{hi.pressure / 1e3:.6g} kPa to tolerance")
-    if event == "touch":
-        start = (onset.u[0], 0.0)
-        new = newton("contact", start, _c(act, cond, onset.pressure))
-        mode = "contact"
-    else:
-        new = newton("free", (onset.u[0],), _c(act, cond, onset.pressure))
-        mode = "free"
-    if new is None:
-        raise ConvergenceError(f"could not switch to the {mode} state at {onset.pressure / 1e3:.4g} kPa")
-    return follow(act, cond, new, b.pressure)
+    return locate(g, a, b, _pressure, lambda lo, hi, p: _bracket_state(act, cond, lo, hi, p),
+                  "contact onset" if event == "touch" else "lift-off")
 
 
 def _bracket_state(act: Actuator, cond: Condition, lo: PathState, hi: PathState, p: float) -> PathState | None:
