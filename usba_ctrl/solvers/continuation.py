@@ -6,7 +6,8 @@ state. Two events switch the unknowns: a free tip rising through the contact pla
 starts with ``R = 0``) and a contact reaction falling through zero (lift-off). Where a fold ends
 the branch (Newton finds no nearby root, or the root found has lost stability, i.e. the sign of
 ``∂μ(l0)/∂μ(0)``), the actuator snaps: the stable root reached by moving on in the direction the
-state was moving is returned.
+state was moving is returned. The steps, events and failures are the loading-path engine's
+(:mod:`usba_ctrl.solvers.path`); this module supplies the rod's Newton, predictor and snap.
 """
 
 from __future__ import annotations
