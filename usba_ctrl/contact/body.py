@@ -24,7 +24,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, field, replace
-from typing import Callable, Sequence
+from typing import Any, Callable, Sequence
 
 import numpy as np
 
@@ -41,7 +41,7 @@ from .objects import Disc, HalfPlane, Object, param_slices
 
 MAX_MOVE = 1e-3  # m: the largest step of an object moved along a path
 MAX_CORRECTION = 0.05  # rad: a step whose solution turns the tip this far from the prediction is refined
-_CLASSES = {"disc": Disc, "plane": HalfPlane}
+_CLASSES: dict[str, type[Disc] | type[HalfPlane]] = {"disc": Disc, "plane": HalfPlane}
 
 
 @dataclass(frozen=True)
@@ -159,7 +159,9 @@ def _anchor(kinds: tuple[str, ...], op: np.ndarray) -> np.ndarray:
 
 
 def _q(act: Actuator, cond: Condition) -> tuple[float, float]:
-    w = act.effects.get("self_weight", {}).get("w", 0.0) if cond.gravity_dir is not None else 0.0
+    if cond.gravity_dir is None:
+        return (0.0, 0.0)
+    w = act.effects.get("self_weight", {}).get("w", 0.0)
     return (w * math.cos(cond.gravity_dir), w * math.sin(cond.gravity_dir)) if w else (0.0, 0.0)
 
 
@@ -174,6 +176,7 @@ def _evaluate(st: _Setting, u, c, op, xprev, op_prev, jac: bool = True, core: bo
     fr = np.array([st.mu, _kc(c)])
     dop = _anchor(st.kinds, op) - _anchor(st.kinds, op_prev)
     r, nodes, gaps, *derivatives = fn(u, c, op, xprev, dop, fr)
+    D: Any
     if core:
         D = cf.core_jacobian(derivatives[0], derivatives[-1])
     else:
@@ -285,9 +288,10 @@ def start_point(act: Actuator, cond: Condition, objects: tuple[Object, ...], *, 
     u = _zero_pressure_start(act, cond, st)
     c0 = param_vector(act, cond, 0.0)
     xy0 = np.zeros((2, n_nodes))
-    u = _free_newton(st, u, c0, op, xy0)
-    if u is None:
+    free = _free_newton(st, u, c0, op, xy0)
+    if free is None:
         raise ConvergenceError("could not solve the loaded state at zero pressure")
+    u = free
     _, _, nodes, gaps = _evaluate(st, u, c0, op, xy0, op, jac=False)
     if np.any(gaps <= 0):
         j, k = np.unravel_index(int(np.argmin(gaps)), gaps.shape)
@@ -468,8 +472,8 @@ def objects_at(objects: tuple[Object, ...], op: np.ndarray) -> tuple[Object, ...
     out = []
     for o, where in zip(objects, param_slices(tuple(o.kind for o in objects))):
         prm = op[where]
-        out.append(Disc(*map(float, prm)) if o.kind == "disc" else
-                   HalfPlane(float(prm[0]), float(prm[1]), o.angle))
+        out.append(HalfPlane(float(prm[0]), float(prm[1]), o.angle) if isinstance(o, HalfPlane) else
+                   Disc(*map(float, prm)))
     return tuple(out)
 
 

@@ -422,7 +422,7 @@ def grasp_pressure(target_hold: float, gripper: Gripper = Gripper(), obj: GraspO
                         f"holding {target:.4g} N ({target_hold:.4g} N × {safety:g}) at {best.pressure / 1e3:.4g} kPa "
                         f"takes a contact force of {loaded:.4g} N, over the limit {max_contact:.4g} N; "
                         f"the grasp holds {best.holding_force:.4g} N there")
-            lo = (p, point, too_hard(prev) if prev else -max_contact)
+            lo = (p, point, too_hard(prev) if prev else -(max_contact or 0.0))
             best, (pa, _) = crossing(too_hard, lo, (p_next, nxt, too_hard(g), g))
             raise ContactLimitError(
                 f"the contact-force limit {max_contact:.4g} N is reached at {best.pressure / 1e3:.4g} kPa before "

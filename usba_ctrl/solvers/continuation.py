@@ -146,7 +146,12 @@ def apply_loads(act: Actuator, cond: Condition, start: tuple[float, PathState] |
     """
     alpha = (cond.load * act.l0**2 + _w(act, cond) * act.l0**3) / act.ei
     n = max(1, int(math.ceil(alpha / 0.5)))
-    scale, state = start if start is not None else (0.0, newton("free", [0.0], _c(act, cond, 0.0, 0.0)))
+    if start is None:
+        straight = newton("free", [0.0], _c(act, cond, 0.0, 0.0))
+        if straight is None:
+            raise ConvergenceError("could not solve the unloaded rod at zero pressure")
+        start = (0.0, straight)
+    scale, state = start
     step, buckled = 1.0 / n, False
     ramp = [(scale, state.u)]
     while scale < 1.0:
@@ -253,8 +258,10 @@ def _predict(path: list[PathState], p_next: float):
 def _onset(act: Actuator, cond: Condition, a: PathState, b: PathState, event: str) -> PathState:
     """The state at the contact onset or lift-off between ``a`` and ``b`` (secant/bisection on the
     tip's height or the reaction, :func:`usba_ctrl.solvers.path.locate`), in ``a``'s mode."""
+    dy = cond.contact_dy or 0.0
+
     def g(s: PathState) -> float:
-        return s.out[2] - cond.contact_dy if event == "touch" else s.u[1]
+        return s.out[2] - dy if event == "touch" else s.u[1]
 
     return locate(g, a, b, _pressure, lambda lo, hi, p: _bracket_state(act, cond, lo, hi, p),
                   "contact onset" if event == "touch" else "lift-off")

@@ -32,7 +32,7 @@ from __future__ import annotations
 import functools
 import math
 from dataclasses import dataclass, replace
-from typing import Sequence
+from typing import Any, Sequence
 
 import casadi as ca
 import numpy as np
@@ -153,12 +153,12 @@ def nlp_solver(contact: bool) -> ca.Function:
     f = ca.sum1(w * (q - qt) ** 2)
     g = rr / sr
     p = ca.vertcat(c, dy, w, qt, sv, sr)
-    opts = {"ipopt.print_level": 0, "print_time": False, "ipopt.sb": "yes", "ipopt.tol": 1e-13,
+    opts: dict[str, Any] = {"ipopt.print_level": 0, "print_time": False, "ipopt.sb": "yes", "ipopt.tol": 1e-13,
             "ipopt.acceptable_tol": 1e-10, "ipopt.max_iter": 200}
     return ca.nlpsol("inverse_nlp", "ipopt", {"x": x, "p": p, "f": f, "g": g}, opts)
 
 
-def ipopt_solve(branch: Branch, mode: str, weights: Sequence[float], targets: Sequence[float], v0,
+def ipopt_solve(branch: Branch, mode: str, weights: Sequence[float] | np.ndarray, targets: Sequence[float] | np.ndarray, v0,
                 bracket: tuple[float, float]) -> tuple[np.ndarray, bool]:
     """Solve the inverse NLP from ``v0`` with the pressure in ``bracket``: ``(v, success)``."""
     solver = nlp_solver(mode == "contact")
@@ -324,7 +324,7 @@ def _unreachable(b: Branch, kind: str, target: float) -> NoSolutionError:
     where = f"[0, {b.p_end / 1e3:.6g}] kPa"
     if kind == "force":
         lo = 0.0
-        where = f"[{b.onset / 1e3:.6g}, {b.p_end / 1e3:.6g}] kPa (contact onset to " + (
+        where = f"[{(b.onset or 0.0) / 1e3:.6g}, {b.p_end / 1e3:.6g}] kPa (contact onset to " + (
             "the end of the contact branch)" if b.ends[-1] == "branch_end" else "p_max)")
     elif b.ends[-1] == "branch_end":
         where += " (the branch ends there)"

@@ -207,16 +207,15 @@ def resolve(act: Actuator, cond: Condition, previous: Equilibrium) -> Equilibriu
         return solve_condition(act, cond)
     mode = "contact" if previous.in_contact else "free"
     c = param_vector(act, cond)
-    if mode == "contact":
+    if mode == "contact" and cond.contact_dy is not None:
         c = np.append(c, cond.contact_dy)
     u = previous.unknowns[:2] if mode == "contact" else previous.unknowns[:1]
     state = newton(mode, u, c)
-    ok = state is not None and (state.jac > 0 if mode == "free" else state.u[1] >= 0)
-    if ok and mode == "free" and cond.contact_dy is not None and state.out[2] >= cond.contact_dy:
-        ok = False
-    if ok and abs(state.out[3] - previous.tip_angle) > 0.5:
-        ok = False
-    if not ok:
+    if state is None or not (state.jac > 0 if mode == "free" else state.u[1] >= 0):
+        return solve_condition(act, cond)
+    if mode == "free" and cond.contact_dy is not None and state.out[2] >= cond.contact_dy:
+        return solve_condition(act, cond)
+    if abs(state.out[3] - previous.tip_angle) > 0.5:
         return solve_condition(act, cond)
     return equilibrium_from_state(act, cond, state)
 
