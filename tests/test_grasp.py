@@ -287,7 +287,7 @@ def test_gripper_bad_input_is_a_usage_error():
     for make in (lambda: Gripper(0), lambda: Gripper(1), lambda: Gripper(3, -0.1), lambda: Gripper(3, layout="opposed"),
                  lambda: Sphere(-0.01), lambda: Sphere(0.05, 0.02), lambda: grasp(10e3, Gripper(3, 0.05), Sphere(0.075)),
                  lambda: grasp(10e3, Gripper(3, 0.1), Sphere(0.05), mu=-0.1),
-                 lambda: grasp(10e3, Gripper(3, 0.1), Cylinder(0.05))):
+                 lambda: grasp(10e3, Gripper(3, 0.1), Cylinder(0.05)), lambda: grasp(31e3, Gripper(3, 0.1), Sphere(0.05))):
         with pytest.raises(UsageError):
             make()
 
@@ -299,6 +299,7 @@ def test_gripper_bad_input_is_a_usage_error():
     ["--fingers", "0"],
     ["--object", "sphere:120"],                      # wider than the gap between the fingers
     ["--object", "cube:3"],
+    ["--pressure-kpa", "1e6"],                       # above the actuator's working ceiling (30 kPa)
 ])
 def test_cli_grasp_bad_input_exit_2_one_line(capsys, argv):
     rc, out, err = _run(capsys, "grasp", "--pressure-kpa", "10", *argv)

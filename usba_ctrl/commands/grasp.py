@@ -100,7 +100,7 @@ def _setup(args: argparse.Namespace) -> tuple[Gripper, GraspObject]:
 
 
 def run(args: argparse.Namespace) -> int:
-    from ..contact.grasp import grasp, grasp_pressure, with_friction_and_without
+    from ..contact.grasp import check_pressure, grasp, grasp_pressure, with_friction_and_without
 
     gripper, obj = _setup(args)
     p_max = None if args.p_max_kpa is None else args.p_max_kpa * 1e3
@@ -110,6 +110,7 @@ def run(args: argparse.Namespace) -> int:
     if args.pressure_kpa is not None:
         if p_max is not None and args.pressure_kpa * 1e3 > p_max:
             raise UsageError(f"--pressure-kpa {args.pressure_kpa:g} is above --p-max-kpa {args.p_max_kpa:g}")
+        check_pressure(gripper, args.pressure_kpa * 1e3)
         progress(f"grasp at {args.pressure_kpa:g} kPa: closing the fingers, then the pull test", quiet)
         g = grasp(args.pressure_kpa * 1e3, gripper, obj, mu=args.mu, weight=args.object_weight_n, n_nodes=args.nodes)
         out = g.summary()

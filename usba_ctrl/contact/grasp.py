@@ -202,6 +202,17 @@ def check(gripper: Gripper, obj: GraspObject, mu: float, weight: float) -> None:
         raise UsageError(f"the object's weight must be a finite number, got {weight!r}")
 
 
+def check_pressure(gripper: Gripper, pressure: float) -> None:
+    """Raise :class:`UsageError` unless ``pressure`` [Pa] is finite, ≥ 0 and within the actuator's
+    working ceiling (``p_max``, 30 kPa by default)."""
+    if not (isinstance(pressure, (int, float)) and math.isfinite(pressure) and pressure >= 0):
+        raise UsageError(f"the pressure must be a finite number ≥ 0, got {pressure!r}")
+    ceiling = gripper.actuator.p_max_or_default
+    if pressure > ceiling:
+        raise UsageError(f"{pressure / 1e3:.4g} kPa is above the actuator's working ceiling of {ceiling / 1e3:.4g} kPa "
+                         "(p_max_kpa of its actuator file)")
+
+
 def _condition(pressure: float) -> Condition:
     return Condition(pressure, 0.0, -math.pi / 2, None, 0.0)  # gravity down the axis: the finger's +x
 
@@ -329,8 +340,7 @@ def grasp(pressure: float, gripper: Gripper = Gripper(), obj: GraspObject = Sphe
     weight : the object's weight in water [N], down the axis.
     """
     check(gripper, obj, mu, weight)
-    if not (math.isfinite(pressure) and pressure >= 0):
-        raise UsageError(f"the pressure must be a finite number ≥ 0, got {pressure!r}")
+    check_pressure(gripper, pressure)
     ((p, point),) = grasp_path(gripper, obj, [pressure], mu=mu, n_nodes=n_nodes)
     return grasp_from_point(gripper, obj, p, point, mu, weight)
 
