@@ -98,7 +98,7 @@ def a_figure():
 
 
 def test_compare_report_failing_halfway_leaves_the_old_report(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
-    from usba_ctrl.tasks import compare_report
+    from usba_ctrl.experiments import compare_report
 
     target = tmp_path / "rep"
     before = old_report(target, ("fig13_endpoints.png", "fig18_forces.png", "compare.md"))
@@ -160,10 +160,10 @@ class Anything:
 def test_demo_report_failing_halfway_leaves_the_old_report(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
     """The demo's heavy steps are stood in for: only the report writing runs for real."""
     import usba_ctrl.commands.demo as demo
+    from usba_ctrl.experiments import compare as compare_mod
+    from usba_ctrl.experiments import compare_report
     from usba_ctrl.experiments import discover as discover_mod
     from usba_ctrl.experiments import identify as identify_mod
-    from usba_ctrl.tasks import compare as compare_mod
-    from usba_ctrl.tasks import compare_report
     from usba_ctrl.tasks import inverse as inverse_mod
 
     from usba_ctrl.contact import grasp as grasp_mod

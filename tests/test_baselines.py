@@ -1,4 +1,4 @@
-"""Tests of the CBT and PCC baselines (usba_ctrl.tasks.baselines).
+"""Tests of the CBT and PCC baselines (usba_ctrl.experiments.baselines).
 
 References the code was not derived from: the textbook cantilever values (Gere, *Mechanics of
 Materials*: end load ``F L³/(3EI)``, ``F L²/(2EI)``, mid-span ``5 F L³/(48EI)``), the closed-form
@@ -19,7 +19,7 @@ from scipy.optimize import brentq, fsolve
 
 from usba_ctrl.model.actuator import DEFAULT_ACTUATOR, Actuator
 from usba_ctrl.model.equilibrium import Condition
-from usba_ctrl.tasks.baselines import BASELINES, BaselineResult, cbt, pcc
+from usba_ctrl.experiments.baselines import BASELINES, BaselineResult, cbt, pcc
 
 ACT = DEFAULT_ACTUATOR
 G = 9.81

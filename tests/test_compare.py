@@ -1,4 +1,4 @@
-"""Tests of ``usba_ctrl.tasks.compare`` and ``usba-ctrl compare`` (paper §6.2–6.3, Figs. 13 and 18).
+"""Tests of ``usba_ctrl.experiments.compare`` and ``usba-ctrl compare`` (paper §6.2–6.3, Figs. 13 and 18).
 
 References: the analytic limits of the baselines against the proposed rod model (CBT is its
 first order in small loads; PCC is exact without external load), identification on noise-free
@@ -18,20 +18,20 @@ import pytest
 
 from usba_ctrl.cli import main
 from usba_ctrl.errors import ConvergenceError, NoSolutionError, UsageError
-from usba_ctrl.experiments.logs import HEADER, ExperimentLog, read_log, write_log
-from usba_ctrl.model.actuator import DEFAULT_ACTUATOR, Actuator
-from usba_ctrl.model.equilibrium import Condition
-from usba_ctrl.output.recording import read_recording
-from usba_ctrl.solvers.solve import solve_condition, solve_sweep
-from usba_ctrl.tasks.baselines import cbt, pcc
-from usba_ctrl.tasks.compare import (
+from usba_ctrl.experiments.baselines import cbt, pcc
+from usba_ctrl.experiments.compare import (
     MODELS,
     ComparisonResult,
     compare_models,
     fit_model_stiffness,
     identify_model_stiffness,
 )
-from usba_ctrl.tasks.compare_report import lowest
+from usba_ctrl.experiments.compare_report import lowest
+from usba_ctrl.experiments.logs import HEADER, ExperimentLog, read_log, write_log
+from usba_ctrl.model.actuator import DEFAULT_ACTUATOR, Actuator
+from usba_ctrl.model.equilibrium import Condition
+from usba_ctrl.output.recording import read_recording
+from usba_ctrl.solvers.solve import solve_condition, solve_sweep
 
 ACT = DEFAULT_ACTUATOR
 SAMPLE = Path(__file__).resolve().parents[1] / "usba_ctrl" / "data" / "sample_log.csv"
@@ -372,8 +372,8 @@ def test_cli_report_into_a_file_exits_2(tmp_path: Path) -> None:
 
 def test_a_row_without_a_solution_is_counted_as_left_out(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
     """The proposed model fails at one loaded row: its tip error is the mean over the others, and says so."""
-    import usba_ctrl.tasks.compare as compare_module
-    from usba_ctrl.tasks.compare_report import format_table, report_markdown
+    import usba_ctrl.experiments.compare as compare_module
+    from usba_ctrl.experiments.compare_report import format_table, report_markdown
 
     rows = [_row(test="free", pressure_kpa=p, tip_x_mm=x, tip_y_mm=y, length_mm=l, bend_angle_deg=a)
             for p, x, y, l, a in ((2.0, 391.6, 75.1, 400.5, 21.7), (6.0, 325.2, 217.0, 411.0, 67.4),
@@ -416,7 +416,7 @@ def test_the_proposed_model_carries_every_effect_discovery_named(tmp_path: Path)
     and its predictions are those of an actuator given both (not of the first alone)."""
     from types import SimpleNamespace
 
-    from usba_ctrl.tasks.compare_report import effects_note
+    from usba_ctrl.experiments.compare_report import effects_note
 
     rows = [_row(test="free", pressure_kpa=p, tip_x_mm=x, tip_y_mm=y, length_mm=l, bend_angle_deg=a)
             for p, x, y, l, a in ((2.0, 391.6, 75.1, 400.5, 21.7), (6.0, 325.2, 217.0, 411.0, 67.4),

@@ -65,8 +65,8 @@ def run(args: argparse.Namespace) -> int:
     from ..model.actuator import load_actuator, save_actuator
     from ..output import plots
     from ..output.atomic import atomic_directory, relocate, write_text_atomic
-    from ..tasks.compare import compare_models
-    from ..tasks.compare_report import effects_note, write_report
+    from ..experiments.compare import compare_models
+    from ..experiments.compare_report import effects_note, write_report
     from ..tasks.inverse import inverse_force
 
     t0 = time.perf_counter()

@@ -1,5 +1,5 @@
 """What ``compare`` shows: the tables, the markdown report, the figures like the paper's Figs. 13
-and 18, and the rerun recording of every model side by side (:mod:`usba_ctrl.tasks.compare` computes
+and 18, and the rerun recording of every model side by side (:mod:`usba_ctrl.experiments.compare` computes
 the comparison)."""
 
 from __future__ import annotations
@@ -12,7 +12,7 @@ from typing import TYPE_CHECKING, Any, Sequence
 import numpy as np
 
 from ..errors import UsageError
-from ..experiments.predict import ErrorFigure
+from .predict import ErrorFigure
 from ..model.effects import to_public
 from ..output.atomic import atomic_directory, write_text_atomic
 from ..output.plots import finish_axes, new_figure, save_figure
@@ -22,7 +22,7 @@ if TYPE_CHECKING:  # pragma: no cover
     from matplotlib.axes import Axes
     from matplotlib.figure import Figure
 
-    from ..experiments.logs import Sweep
+    from .logs import Sweep
 
 __all__ = ["format_table", "lowest", "effects_note", "report_markdown", "write_report",
            "write_comparison_recording", "comparison_endpoints_figure", "comparison_forces_figure"]
@@ -306,7 +306,7 @@ def _endpoint_sweeps(result: ComparisonResult) -> list[tuple[str, "Sweep"]]:
 def comparison_endpoints_figure(result: ComparisonResult) -> "Figure | None":
     """Fig. 13: each model's end points against the measured ones per free loaded sweep, and the
     tip error against pressure; ``None`` without such sweeps."""
-    from ..experiments.predict import tip_distances
+    from .predict import tip_distances
 
     sweeps = _endpoint_sweeps(result)
     if not sweeps:

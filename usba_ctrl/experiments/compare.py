@@ -6,8 +6,9 @@ Three models are compared on one experiment log (docs/cli.md ``compare``):
   row by row (docs/solvers.md), with the physics the base model lacks on this log: the actuator's
   effects if it has any, otherwise the effect the discrepancy workflow
   (:func:`usba_ctrl.experiments.discover.discover`) names on the log, if any, at the value it fits;
-- ``pcc`` and ``cbt``: :func:`usba_ctrl.tasks.baselines.pcc` and :func:`usba_ctrl.tasks.baselines.cbt`, one
-  call per row (each follows its own loading path from the unloaded state).
+- ``pcc`` and ``cbt``: :func:`usba_ctrl.experiments.baselines.pcc` and
+  :func:`usba_ctrl.experiments.baselines.cbt`, one call per row (each follows its own loading path
+  from the unloaded state).
 
 Fairness: every model identifies its own ``EI`` and ``EA`` from the log's zero-load sweep
 (:meth:`usba_ctrl.experiments.logs.ExperimentLog.identification_rows`) by the same procedure,
@@ -37,7 +38,7 @@ model could not compute them (``tip_error_rows``, ``tip_error_left_out``, likewi
 and ``angle_error_*``; :class:`usba_ctrl.experiments.predict.ErrorFigure`).
 
 The tables, the markdown report, the figures (like the paper's Figs. 13 and 18) and the
-recording are in :mod:`usba_ctrl.tasks.compare_report`.
+recording are in :mod:`usba_ctrl.experiments.compare_report`.
 """
 
 from __future__ import annotations
@@ -51,8 +52,8 @@ import numpy as np
 from scipy.optimize import least_squares
 
 from ..errors import ConvergenceError, NoSolutionError, UsageError
-from ..experiments.logs import ExperimentLog, LogRow, Sweep, sweep_key
-from ..experiments.predict import (
+from .logs import ExperimentLog, LogRow, Sweep, sweep_key
+from .predict import (
     ErrorFigure,
     RowPrediction,
     angle_error_figure,
@@ -66,7 +67,7 @@ from ..solvers.solve import solve_sweep
 from .baselines import BaselineResult, cbt, pcc
 
 if TYPE_CHECKING:
-    from ..experiments.discover import Discovery
+    from .discover import Discovery
 
 __all__ = [
     "MODELS",
@@ -463,7 +464,7 @@ class ComparisonResult:
             "models": {name: m.public() for name, m in self.models.items()},
         }
         if self.discovery is not None:
-            from ..experiments.discover import discovery_json
+            from .discover import discovery_json
 
             full = discovery_json(self.discovery)
             out["discovery"] = {k: full[k] for k in ("effect", "params", "error_before_mm", "error_before_rows",
@@ -584,7 +585,7 @@ def compare_models(
 
 def _discover(act: Actuator, log: ExperimentLog, say: Callable[[str], None]) -> "Discovery | None":
     """The discrepancy workflow on ``log``, or ``None`` (said why) where the log cannot support it."""
-    from ..experiments.discover import discover
+    from .discover import discover
 
     say("proposed: looking for a missing effect (the discrepancy workflow; --no-discover skips it)")
     try:
