@@ -160,14 +160,13 @@ class Anything:
 def test_demo_report_failing_halfway_leaves_the_old_report(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
     """The demo's heavy steps are stood in for: only the report writing runs for real."""
     import usba_ctrl.commands.demo as demo
+    from usba_ctrl.commands import grasp_output
+    from usba_ctrl.contact import grasp as grasp_mod
     from usba_ctrl.experiments import compare as compare_mod
     from usba_ctrl.experiments import compare_report
     from usba_ctrl.experiments import discover as discover_mod
     from usba_ctrl.experiments import identify as identify_mod
     from usba_ctrl.tasks import inverse as inverse_mod
-
-    from usba_ctrl.contact import grasp as grasp_mod
-    from usba_ctrl.contact import grasp_output
 
     for module, name in ((identify_mod, "identify_paper"), (identify_mod, "fit"), (inverse_mod, "inverse_force"),
                          (discover_mod, "discover"), (discover_mod, "discovery_json"), (grasp_mod, "grasp_pressure"),

@@ -17,9 +17,9 @@ import pytest
 from scipy.integrate import solve_ivp
 from scipy.optimize import brentq, fsolve
 
+from usba_ctrl.experiments.baselines import BASELINES, BaselineResult, cbt, pcc
 from usba_ctrl.model.actuator import DEFAULT_ACTUATOR, Actuator
 from usba_ctrl.model.equilibrium import Condition
-from usba_ctrl.experiments.baselines import BASELINES, BaselineResult, cbt, pcc
 
 ACT = DEFAULT_ACTUATOR
 G = 9.81

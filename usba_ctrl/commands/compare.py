@@ -34,9 +34,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    from ..experiments.logs import read_log
     from ..experiments.compare import compare_models
     from ..experiments.compare_report import format_table, write_comparison_recording, write_report
+    from ..experiments.logs import read_log
 
     act = actuator_from_args(args)
     report_dir = Path(args.report) if args.report else None

@@ -59,14 +59,14 @@ def _rows(d: dict, key: str) -> str:
 
 def run(args: argparse.Namespace) -> int:
     from ..errors import UsageError
+    from ..experiments.compare import compare_models
+    from ..experiments.compare_report import effects_note, write_report
     from ..experiments.discover import discover, discovery_report
     from ..experiments.identify import fit, identify_paper
     from ..experiments.logs import read_log
     from ..model.actuator import load_actuator, save_actuator
     from ..output import plots
     from ..output.atomic import atomic_directory, relocate, write_text_atomic
-    from ..experiments.compare import compare_models
-    from ..experiments.compare_report import effects_note, write_report
     from ..tasks.inverse import inverse_force
 
     t0 = time.perf_counter()
@@ -147,7 +147,7 @@ def run(args: argparse.Namespace) -> int:
             if fig is not None:
                 plots.save_figure(fig, tmp / name)
                 figures.append(name)
-        from ..contact.grasp_output import grasp_figure
+        from .grasp_output import grasp_figure
 
         plots.save_figure(grasp_figure(held.grasp), tmp / "grasp.png")
         figures.append("grasp.png")

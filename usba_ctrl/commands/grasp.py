@@ -127,13 +127,13 @@ def run(args: argparse.Namespace) -> int:
                object=_describe(obj), layout=gripper.layout, base_radius_mm=gripper.base_radius * 1e3)
     path = log_path(args, "grasp")
     if path is not None:
-        from ..contact.grasp_output import log_grasps
+        from .grasp_output import log_grasps
 
         log_grasps(path, [g])
         out["recording"] = str(path)
     if args.plot:
-        from ..contact.grasp_output import grasp_figure
         from ..output.plots import save_figure
+        from .grasp_output import grasp_figure
 
         save_figure(grasp_figure(g), args.plot)
         out["plot"] = str(args.plot)
@@ -175,8 +175,8 @@ def _table(args: argparse.Namespace, gripper: Gripper, obj: GraspObject, p_max: 
     from dataclasses import replace
 
     from ..contact.grasp import check
-    from ..contact.grasp_output import grasp_table, table_csv
     from ..output.atomic import write_text_atomic
+    from .grasp_output import grasp_table, table_csv
 
     radii = [obj.r]
     if args.radii_mm is not None:
@@ -198,7 +198,7 @@ def _table(args: argparse.Namespace, gripper: Gripper, obj: GraspObject, p_max: 
     write_text_atomic(args.table, table_csv(rows))
     path = log_path(args, "grasp")
     if path is not None:
-        from ..contact.grasp_output import log_grasps
+        from .grasp_output import log_grasps
 
         log_grasps(path, grasps)
     out = {"table": str(args.table), "rows": len(rows), "columns": list(rows[0]) if rows else [],

@@ -52,6 +52,11 @@ import numpy as np
 from scipy.optimize import least_squares
 
 from ..errors import ConvergenceError, NoSolutionError, UsageError
+from ..model.actuator import Actuator
+from ..model.effects import to_public
+from ..model.equilibrium import Condition, Equilibrium
+from ..solvers.solve import solve_sweep
+from .baselines import BaselineResult, cbt, pcc
 from .logs import ExperimentLog, LogRow, Sweep, sweep_key
 from .predict import (
     ErrorFigure,
@@ -60,11 +65,6 @@ from .predict import (
     force_error_figure,
     tip_error_figure,
 )
-from ..model.actuator import Actuator
-from ..model.effects import to_public
-from ..model.equilibrium import Condition, Equilibrium
-from ..solvers.solve import solve_sweep
-from .baselines import BaselineResult, cbt, pcc
 
 if TYPE_CHECKING:
     from .discover import Discovery

@@ -12,11 +12,11 @@ from typing import TYPE_CHECKING, Any, Sequence
 import numpy as np
 
 from ..errors import UsageError
-from .predict import ErrorFigure
 from ..model.effects import to_public
 from ..output.atomic import atomic_directory, write_text_atomic
 from ..output.plots import finish_axes, new_figure, save_figure
 from .compare import ComparisonResult
+from .predict import ErrorFigure
 
 if TYPE_CHECKING:  # pragma: no cover
     from matplotlib.axes import Axes

@@ -1,4 +1,8 @@
-"""What ``usba-ctrl grasp`` writes: the table against pressure, the rerun recording and the figure."""
+"""What ``usba-ctrl grasp`` writes: the table against pressure, the rerun recording and the figure.
+
+The grasps are computed by :mod:`usba_ctrl.contact.grasp` (one loading path per object size);
+this module runs them over the table's sizes and pressures, and tabulates, records and draws them.
+"""
 
 from __future__ import annotations
 
@@ -9,8 +13,8 @@ from typing import TYPE_CHECKING, Callable, Sequence
 
 import numpy as np
 
+from ..contact.grasp import GRASP_NODES, Grasp, GraspObject, Gripper, centre_depth, grasp_from_point, grasp_path
 from ..output.tables import rows_csv
-from .grasp import GRASP_NODES, Grasp, GraspObject, Gripper, centre_depth, grasp_from_point, grasp_path
 
 if TYPE_CHECKING:  # pragma: no cover
     from matplotlib.figure import Figure
