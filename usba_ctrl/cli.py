@@ -1,8 +1,9 @@
 """``usba-ctrl``: argparse → the package's functions; JSON out; exit codes (docs/cli.md).
 
-Each subcommand lives in ``usba_ctrl/commands/<name>.py`` with ``HELP``, ``add_arguments``
-and ``run(args) -> int``; those modules import the numerical code (CasADi, scipy, ...) inside
-``run``, so that ``--help`` and argument errors stay fast.
+Each subcommand lives in ``usba_ctrl/commands/<name>.py`` with ``HELP``, ``add_arguments``,
+``run(args) -> int`` and ``summary(result) -> dict`` (the JSON object ``--json`` prints, which the
+demo also uses); those modules import the numerical code (CasADi, scipy, ...) inside ``run``, so
+that ``--help`` and argument errors stay fast.
 
 Errors become one line on stderr, never a traceback: exit 2 for bad input (a
 :class:`~usba_ctrl.errors.UsageError`), 3 when no solution exists or a solver did not converge,

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import argparse
 from pathlib import Path
+from typing import TYPE_CHECKING, Any
 
 from ..errors import UsageError
 from .common import (
@@ -14,6 +15,9 @@ from .common import (
     log_path,
     progress,
 )
+
+if TYPE_CHECKING:
+    from ..experiments.compare import ComparisonResult
 
 HELP = "compare the proposed model with classical beam theory (CBT) and constant curvature (PCC) on a log"
 
@@ -31,6 +35,11 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                 "Geometry comes from --actuator (default: the paper's actuator). The proposed model first gets "
                 "the effect `usba-ctrl discover` names on the log, if any (10-30 s).")
     add_log_option(p, "compare")
+
+
+def summary(result: ComparisonResult) -> dict[str, Any]:
+    """The JSON object of ``compare --json`` (:meth:`ComparisonResult.public`)."""
+    return result.public()
 
 
 def run(args: argparse.Namespace) -> int:
@@ -60,7 +69,7 @@ def run(args: argparse.Namespace) -> int:
             raise UsageError(f"cannot write the recording {path}: {exc.strerror or exc}") from None
         progress(f"wrote {written_rrd}", args.json)
     if args.json:
-        emit_json(result.public())
+        emit_json(summary(result))
         return 0
     print(format_table(result))
     return 0

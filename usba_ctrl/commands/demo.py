@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import argparse
 import time
+from dataclasses import dataclass
 from importlib import resources
 from pathlib import Path
 from typing import TYPE_CHECKING
@@ -11,7 +12,12 @@ from typing import TYPE_CHECKING
 from .common import emit_json, positive_float, progress
 
 if TYPE_CHECKING:
+    from ..contact.grasp import GraspPressure
+    from ..experiments.compare import ComparisonResult
+    from ..experiments.discover import Discovery
+    from ..experiments.identify import FitResult, PaperResult
     from ..experiments.logs import ExperimentLog
+    from ..tasks.inverse import InverseResult
 
 HELP = "run the paper's study end to end on the bundled sample log (identify, predict, inverse, grasp, discover, compare)"
 GRASP_HOLD_N, GRASP_SAFETY = 2.0, 1.5  # the demo's grasp: a 2 N hold with a 1.5 safety factor
@@ -35,19 +41,85 @@ def _sample() -> tuple[Path, Path]:
     return Path(str(data / "sample_log.csv")), Path(str(data / "sample_actuator.toml"))
 
 
-def _sweep_errors(log: ExperimentLog, preds) -> dict[str, dict[str, float]]:
-    """``{"predict": {sweep: error}, "predict_rows": {sweep: rows}, "predict_left_out": {sweep: rows}}``."""
-    from ..experiments.predict import force_error_figure, tip_error_figure
+@dataclass(frozen=True)
+class DemoResult:
+    """What one demo computed and wrote: the results of its six steps on ``log`` (read from
+    ``log_path``), the report folder, the recording (``None`` if none) and the run time [s].
+    ``bare`` is the comparison of the proposed model without an effect, when ``comparison`` gave
+    it one (else ``None``)."""
 
-    by_index = {p.row.index: p for p in preds}
+    log_path: Path
+    log: ExperimentLog
+    paper: PaperResult
+    full: FitResult
+    inverse: InverseResult
+    grasp: GraspPressure
+    discovery: Discovery
+    comparison: ComparisonResult
+    bare: ComparisonResult | None
+    report: Path
+    recording: str | None
+    elapsed: float
+
+
+# the keys of the command summaries that the demo's summary shows, in its order
+_PAPER_KEYS = ("ei_nm2", "ea_n", "ei_ci95", "ea_ci95", "endpoint_error_mm", "endpoint_error_rows",
+               "endpoint_error_left_out")
+_FULL_KEYS = ("ei_nm2", "ea_n", "ei_ci95", "ea_ci95", "reduced_chi2")
+_SOLVER_KEYS = ("method", "converged", "notes")  # how the inverse's state was solved: not shown
+_GRASP_KEYS = ("target_hold_n", "safety", "pressure_kpa", "holding_force_n", "max_contact_force_n", "object_weight_n",
+               "contact_force_holding_n", "notes")
+_CANDIDATE_KEYS = ("delta_bic", "error_mm", "error_rows", "error_left_out", "converged", "error")
+_ERROR_KEYS = ("tip_error_mm", "tip_error_rows", "tip_error_left_out", "force_error_n", "force_error_rows",
+               "force_error_left_out")
+
+
+def _pick(d: dict, keys: tuple[str, ...]) -> dict:
+    return {k: d[k] for k in keys}
+
+
+def _sweep_errors(sweeps: list[dict]) -> dict[str, dict[str, float]]:
+    """``{"predict": {sweep: error}, "predict_rows": {sweep: rows}, "predict_left_out": {sweep: rows}}``
+    from ``identify --json``'s ``sweeps``: the tip error [mm] of a free sweep, the force error [N]
+    of a contact sweep."""
     out: dict[str, dict[str, float]] = {"predict": {}, "predict_rows": {}, "predict_left_out": {}}
-    for sweep in log.sweeps():
-        ps = [by_index[r.index] for r in sweep.rows]
-        free = sweep.test == "free"
-        fig = tip_error_figure(ps) if free else force_error_figure(ps)
-        out["predict"][sweep.label] = fig.value * (1e3 if free else 1.0)
-        out["predict_rows"][sweep.label] = fig.rows
-        out["predict_left_out"][sweep.label] = fig.left_out
+    for sw in sweeps:
+        key = "tip_error_mm" if sw["test"] == "free" else "force_error_n"
+        name = key.rsplit("_", 1)[0]
+        out["predict"][sw["sweep"]] = sw[key]
+        out["predict_rows"][sw["sweep"]] = sw[name + "_rows"]
+        out["predict_left_out"][sw["sweep"]] = sw[name + "_left_out"]
+    return out
+
+
+def summary(result: DemoResult) -> dict[str, object]:
+    """The JSON object of ``demo --json``: each step's line, picked from the summary its own
+    command prints (``identify``, ``inverse``, ``grasp``, ``discover``, ``compare --json``)."""
+    from ..experiments.compare_report import effects_note
+    from . import compare, discover, grasp, identify, inverse
+
+    r = result
+    out: dict[str, object] = {"log": str(r.log_path), "rows": len(r.log), "sweeps": len(r.log.sweeps())}
+    paper = identify.summary(r.paper, r.log)
+    out["identify"] = {"paper": _pick(paper, _PAPER_KEYS), "full": _pick(identify.summary(r.full, r.log), _FULL_KEYS)}
+    out.update(_sweep_errors(paper["sweeps"]))
+    out["inverse"] = {k: v for k, v in inverse.summary(r.inverse).items() if k not in _SOLVER_KEYS}
+    out["grasp"] = {"fingers": 3, "base_radius_mm": 100.0, "object": "sphere:75",
+                    **_pick(grasp.summary(r.grasp, hold=GRASP_HOLD_N, safety=GRASP_SAFETY), _GRASP_KEYS)}
+    found = discover.summary(r.discovery)
+    out["discover"] = {k: v for k, v in found.items() if k not in ("candidates", "sweeps", "reason")}
+    # a candidate whose fit failed has only some of these keys
+    out["discover"]["candidates"] = {k: {kk: v[kk] for kk in _CANDIDATE_KEYS if kk in v}
+                                     for k, v in found["candidates"].items()}
+    models = compare.summary(r.comparison)["models"]
+    out["compare"] = {name: _pick(m, _ERROR_KEYS) for name, m in models.items()}
+    if r.bare is not None:
+        out["compare"]["proposed (no effect)"] = _pick(compare.summary(r.bare)["models"]["proposed"], _ERROR_KEYS)
+    out["compare_note"] = effects_note(r.comparison)
+    if r.recording:
+        out["recording"] = r.recording
+    out["report"] = str(r.report / "demo.md")
+    out["elapsed_s"] = r.elapsed
     return out
 
 
@@ -58,9 +130,10 @@ def _rows(d: dict, key: str) -> str:
 
 
 def run(args: argparse.Namespace) -> int:
+    from ..contact.grasp import Gripper, Sphere, grasp_pressure
     from ..errors import UsageError
     from ..experiments.compare import compare_models
-    from ..experiments.compare_report import effects_note, write_report
+    from ..experiments.compare_report import write_report
     from ..experiments.discover import discover, discovery_report
     from ..experiments.identify import fit, identify_paper
     from ..experiments.logs import read_log
@@ -68,6 +141,7 @@ def run(args: argparse.Namespace) -> int:
     from ..output import plots
     from ..output.atomic import atomic_directory, relocate, write_text_atomic
     from ..tasks.inverse import inverse_force
+    from .grasp_output import grasp_figure
 
     t0 = time.perf_counter()
     quiet = args.json
@@ -79,59 +153,29 @@ def run(args: argparse.Namespace) -> int:
     report = Path(args.report)
     if report.exists() and not report.is_dir():
         raise UsageError(f"--report {report}: exists and is not a directory")
-    summary: dict[str, object] = {"log": str(log_path), "rows": len(log), "sweeps": len(log.sweeps())}
 
     progress(f"[1/6] identify: the paper's linear fits on {len(log.identification_rows())} zero-load rows", quiet)
     paper = identify_paper(act, log)
     progress("[1/6] identify: full least squares over every row", quiet)
     full = fit(act, log)
-    summary["identify"] = {
-        "paper": {"ei_nm2": paper.ei, "ea_n": paper.ea, "ei_ci95": list(paper.ei_ci95), "ea_ci95": list(paper.ea_ci95),
-                  **paper.endpoint.public("endpoint_error_mm", 1e3)},
-        "full": {"ei_nm2": full.ei, "ea_n": full.ea, "ei_ci95": list(full.ci95["ei"]), "ea_ci95": list(full.ci95["ea"]),
-                 "reduced_chi2": full.reduced_chi2},
-    }
     identified = paper.actuator
 
     progress("[2/6] predict the 50 g / 100 g end-free sweeps and the contact sweeps (paper's stiffness)", quiet)
-    summary.update(_sweep_errors(log, paper.predictions))
+    # identify_paper has predicted every row; the errors per sweep are read from its summary
 
     progress(f"[3/6] inverse: pressure for {args.target_force_n:g} N on the plane y = {args.contact_dy_mm:g} mm", quiet)
     inv = inverse_force(identified, args.target_force_n, args.contact_dy_mm * 1e-3)
-    summary["inverse"] = inv.summary()
-
-    from ..contact.grasp import Gripper, Sphere, grasp_pressure
 
     progress(f"[4/6] grasp: the pressure for a {GRASP_HOLD_N:g} N hold (x{GRASP_SAFETY:g}) of a 150 mm sphere, "
              "3 fingers on a 100 mm radius", quiet)
     held = grasp_pressure(GRASP_HOLD_N, Gripper(3, 0.1, actuator=identified), Sphere(0.075), safety=GRASP_SAFETY)
-    summary["grasp"] = {"fingers": 3, "base_radius_mm": 100.0, "object": "sphere:75", "target_hold_n": GRASP_HOLD_N,
-                        "safety": GRASP_SAFETY, "pressure_kpa": held.grasp.pressure / 1e3,
-                        "holding_force_n": held.grasp.holding_force,
-                        "max_contact_force_n": held.grasp.max_contact_force, "object_weight_n": held.grasp.weight,
-                        "contact_force_holding_n": held.grasp.contact_force_at(held.grasp.weight + held.target),
-                        "notes": list(held.grasp.notes)}
 
     progress("[5/6] discover: which effect is missing", quiet)
     d = discover(act, log, progress=lambda m: progress("      " + m, quiet))
-    from ..experiments.discover import discovery_json
-
-    found = discovery_json(d)
-    summary["discover"] = {k: v for k, v in found.items() if k not in ("candidates", "sweeps", "reason")}
-    summary["discover"]["candidates"] = {k: {kk: v[kk] for kk in ("delta_bic", "error_mm", "error_rows",
-                                                                 "error_left_out", "converged", "error") if kk in v}
-                                         for k, v in found["candidates"].items()}
 
     progress("[6/6] compare against classical beam theory and constant curvature", quiet)
     cmp = compare_models(act, log, discovery=d, progress=lambda m: progress("      " + m, quiet))
-    summary["compare"] = {name: {**m.overall.tip.public("tip_error_mm", 1e3), **m.overall.force.public("force_error_n")}
-                          for name, m in cmp.models.items()}
-    if cmp.proposed_effects:
-        bare = compare_models(act, log, models=("proposed",), discover_effects=False)
-        o = bare.models["proposed"].overall
-        summary["compare"]["proposed (no effect)"] = {**o.tip.public("tip_error_mm", 1e3),
-                                                      **o.force.public("force_error_n")}
-    summary["compare_note"] = effects_note(cmp)
+    bare = compare_models(act, log, models=("proposed",), discover_effects=False) if cmp.proposed_effects else None
 
     # the report folder is built aside and replaces the old one whole only once complete
     with atomic_directory(report) as tmp:
@@ -147,8 +191,6 @@ def run(args: argparse.Namespace) -> int:
             if fig is not None:
                 plots.save_figure(fig, tmp / name)
                 figures.append(name)
-        from .grasp_output import grasp_figure
-
         plots.save_figure(grasp_figure(held.grasp), tmp / "grasp.png")
         figures.append("grasp.png")
         figures += [p.name for p in write_report(cmp, tmp) if p.suffix == ".png"]
@@ -159,14 +201,14 @@ def run(args: argparse.Namespace) -> int:
 
             log_predictions(relocate(args.record, report, tmp), "demo", log,
                             {"base": d.predictions_before, "augmented": d.predictions_after}, d.augmented)
-            summary["recording"] = args.record
-        summary["report"] = str(report / "demo.md")
-        summary["elapsed_s"] = time.perf_counter() - t0
-        write_text_atomic(tmp / "demo.md", _markdown(summary, figures))
+        out = summary(DemoResult(log_path=log_path, log=log, paper=paper, full=full, inverse=inv, grasp=held,
+                                 discovery=d, comparison=cmp, bare=bare, report=report,
+                                 recording=args.record or None, elapsed=time.perf_counter() - t0))
+        write_text_atomic(tmp / "demo.md", _markdown(out, figures))
     if args.json:
-        emit_json(summary)
+        emit_json(out)
     else:
-        print(_table(summary, d.effect))
+        print(_table(out, d.effect))
     return 0
 
 

@@ -6,6 +6,7 @@ import argparse
 import math
 import os
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 from ..errors import UsageError
 from .common import (
@@ -20,6 +21,9 @@ from .common import (
     positive_int,
     progress,
 )
+
+if TYPE_CHECKING:
+    from ..experiments.discover import Discovery
 
 HELP = ("find where model and log disagree, name the missing effects (or say the log is unexplained), "
         "add them and show the gap shrink")
@@ -56,8 +60,15 @@ def _candidates(text: str | None) -> tuple[str, ...]:
     return names
 
 
+def summary(d: Discovery) -> dict[str, object]:
+    """The JSON object of ``discover --json`` (without the report's path, which ``run`` adds)."""
+    from ..experiments.discover import discovery_json
+
+    return discovery_json(d)
+
+
 def run(args: argparse.Namespace) -> int:
-    from ..experiments.discover import discover, discovery_json, discovery_report
+    from ..experiments.discover import discover, discovery_report
     from ..experiments.identify import Sigmas
     from ..experiments.logs import read_log
     from ..model.actuator import save_actuator
@@ -106,7 +117,7 @@ def run(args: argparse.Namespace) -> int:
 
         log_predictions(path, "discover", log, {"base": d.predictions_before, "augmented": d.predictions_after}, d.augmented)
     if args.json:
-        out = discovery_json(d)
+        out = summary(d)
         if report_dir is not None:
             out["report"] = str(report_dir / "discover.md")
         emit_json(out)

@@ -26,7 +26,7 @@ from .common import (
 )
 
 if TYPE_CHECKING:
-    from ..contact.grasp import Grasp, GraspObject, Gripper
+    from ..contact.grasp import Grasp, GraspObject, GraspPressure, Gripper
 
 HELP = "a multi-finger grasp of a sphere or cylinder: holding force at a pressure, or the pressure for a safe hold"
 DEFAULT_OBJECT = "sphere:75"
@@ -99,8 +99,30 @@ def _setup(args: argparse.Namespace) -> tuple[Gripper, GraspObject]:
     return gripper, obj
 
 
+def summary(result: Grasp | GraspPressure, *, hold: float | None = None, safety: float | None = None
+            ) -> dict[str, object]:
+    """The JSON object of ``grasp --json`` for a grasp at a pressure, or for the inverse's answer
+    (asked for ``hold`` [N] beyond the weight times ``safety``); ``run`` adds the paths it wrote.
+    With friction, the holding force without it is solved here."""
+    from ..contact.grasp import GraspPressure, with_friction_and_without
+
+    if isinstance(result, GraspPressure):
+        g = result.grasp
+        out = g.summary()
+        out.update(target_hold_n=hold, safety=safety, required_hold_n=result.target,
+                   contact_force_holding_n=g.contact_force_at(g.weight + result.target),
+                   evaluations=len(result.evaluated))
+    else:
+        g = result
+        out = g.summary()
+    with_mu, without = with_friction_and_without(g)
+    out.update(holding_force_with_friction_n=with_mu, holding_force_without_friction_n=without,
+               object=_describe(g.obj), layout=g.gripper.layout, base_radius_mm=g.gripper.base_radius * 1e3)
+    return out
+
+
 def run(args: argparse.Namespace) -> int:
-    from ..contact.grasp import grasp, grasp_pressure, with_friction_and_without
+    from ..contact.grasp import grasp, grasp_pressure
 
     gripper, obj = _setup(args)
     p_max = None if args.p_max_kpa is None else args.p_max_kpa * 1e3
@@ -112,19 +134,13 @@ def run(args: argparse.Namespace) -> int:
             raise UsageError(f"--pressure-kpa {args.pressure_kpa:g} is above --p-max-kpa {args.p_max_kpa:g}")
         progress(f"grasp at {args.pressure_kpa:g} kPa: closing the fingers, then the pull test", quiet)
         g = grasp(args.pressure_kpa * 1e3, gripper, obj, mu=args.mu, weight=args.object_weight_n, n_nodes=args.nodes)
-        out = g.summary()
+        out = summary(g)
     else:
         res = grasp_pressure(args.target_hold_n, gripper, obj, safety=args.safety, max_contact=args.max_contact_n,
                              mu=args.mu, weight=args.object_weight_n, p_max=p_max, n_nodes=args.nodes,
                              progress=lambda m: progress(m, quiet))
         g = res.grasp
-        out = g.summary()
-        out.update(target_hold_n=args.target_hold_n, safety=args.safety, required_hold_n=res.target,
-                   contact_force_holding_n=g.contact_force_at(g.weight + res.target),
-                   evaluations=len(res.evaluated))
-    with_mu, without = with_friction_and_without(g)
-    out.update(holding_force_with_friction_n=with_mu, holding_force_without_friction_n=without,
-               object=_describe(obj), layout=gripper.layout, base_radius_mm=gripper.base_radius * 1e3)
+        out = summary(res, hold=args.target_hold_n, safety=args.safety)
     path = log_path(args, "grasp")
     if path is not None:
         from .grasp_output import log_grasps

@@ -123,6 +123,18 @@ def _full_json(r: FitResult, log: ExperimentLog, start: dict[str, float] | None)
     return out
 
 
+def summary(result: PaperResult | FitResult, log: ExperimentLog, *,
+            paper_start: dict[str, float] | None = None) -> dict[str, object]:
+    """The JSON object of ``identify --json`` for the paper's fit or the full fit on ``log`` (its
+    errors per sweep need the log); ``paper_start`` is the full fit's start from the paper's
+    method. ``run`` adds the paths of the plots and the recording it wrote."""
+    from ..experiments.identify import PaperResult
+
+    if isinstance(result, PaperResult):
+        return _paper_json(result, log)
+    return _full_json(result, log, paper_start)
+
+
 def _plots(directory: str, log: ExperimentLog, act, paper: PaperResult | None, full: FitResult | None,
            quiet: bool) -> list[str]:
     from ..experiments.identify import paper_estimate, paper_rows
@@ -183,7 +195,7 @@ def run(args: argparse.Namespace) -> int:
     if args.method == "paper":
         paper = identify_paper(act, log)
         fitted = paper.actuator
-        result = _paper_json(paper, log)
+        result = summary(paper, log)
         report = paper_report(paper, log)
         comment = (f"identified by usba-ctrl identify --method paper from {args.log}: "
                    f"EI 95% [{paper.ei_ci95[0]:.6g}, {paper.ei_ci95[1]:.6g}], EA 95% [{paper.ea_ci95[0]:.6g}, {paper.ea_ci95[1]:.6g}]")
@@ -198,7 +210,7 @@ def run(args: argparse.Namespace) -> int:
         if why is not None:  # an unconverged fit is not an answer: nothing is written
             raise ConvergenceError(f"{why}; {args.out} not written")
         fitted = full.actuator
-        result = _full_json(full, log, start)
+        result = summary(full, log, paper_start=start)
         report = fit_report(full, log)
         comment = (f"identified by usba-ctrl identify --method full from {args.log}: "
                    f"EI 95% [{full.ci95['ei'][0]:.6g}, {full.ci95['ei'][1]:.6g}], "

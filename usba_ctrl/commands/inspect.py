@@ -24,6 +24,11 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--json", action="store_true", help="print exactly one JSON object on stdout")
 
 
+def summary(contents: RecordingContents) -> dict[str, object]:
+    """The JSON object of ``inspect --json`` (without ``export_csv``, which ``run`` adds)."""
+    return contents.public()
+
+
 def run(args: argparse.Namespace) -> int:
     """Read the recording, print the report, optionally export CSV."""
     from ..output.recording import export_csv, read_recording
@@ -43,7 +48,7 @@ def run(args: argparse.Namespace) -> int:
             raise UsageError(f"cannot write {args.export}: {exc.strerror or exc}") from None
 
     if args.json:
-        out = contents.public()
+        out = summary(contents)
         out["export_csv"] = None if exported is None else str(exported)
         emit_json(out)
     else:

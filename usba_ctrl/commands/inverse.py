@@ -80,6 +80,16 @@ def target_kind(args: argparse.Namespace) -> str | None:
     return kind
 
 
+def summary(res: InverseResult) -> dict[str, object]:
+    """The JSON object of ``inverse --json`` for one target: the answer (``InverseResult.summary``),
+    then the formulation, whether the state converged and its notes."""
+    out = res.summary()
+    out.update(method="rod", converged=res.achieved.converged)
+    if res.achieved.notes:
+        out["notes"] = list(res.achieved.notes)
+    return out
+
+
 def run(args: argparse.Namespace) -> int:
     from ..tasks.inverse import inverse_force, inverse_tip_angle, inverse_tip_xy, inverse_tip_y
 
@@ -106,11 +116,7 @@ def run(args: argparse.Namespace) -> int:
 
         log_equilibria(path, "inverse", {"model": [res.achieved]})
     if args.json:
-        out = res.summary()
-        out.update(method="rod", converged=res.achieved.converged)
-        if res.achieved.notes:
-            out["notes"] = list(res.achieved.notes)
-        emit_json(out)
+        emit_json(summary(res))
     else:
         _print(res, args)
     return 0

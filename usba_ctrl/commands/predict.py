@@ -4,6 +4,8 @@ from __future__ import annotations
 
 import argparse
 import math
+from collections.abc import Sequence
+from typing import TYPE_CHECKING
 
 from .common import (
     METHODS,
@@ -15,6 +17,9 @@ from .common import (
     progress,
 )
 
+if TYPE_CHECKING:
+    from ..experiments.predict import RowPrediction
+
 HELP = "predict every row of an experiment log (sweeps followed row by row)"
 
 
@@ -24,6 +29,14 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--method", choices=METHODS, default="rod", help="formulation (default rod)")
     add_actuator_options(p)
     add_log_option(p, "predict")
+
+
+def summary(preds: Sequence[RowPrediction]) -> dict[str, object]:
+    """The JSON object of ``predict --json``: every row's prediction and the mean tip and force errors."""
+    from ..experiments.predict import force_error_figure, tip_error_figure
+
+    return {"rows": [p.summary() for p in preds], **tip_error_figure(preds).public("tip_error_mm", 1e3),
+            **force_error_figure(preds).public("force_error_n")}
 
 
 def run(args: argparse.Namespace) -> int:
@@ -42,8 +55,7 @@ def run(args: argparse.Namespace) -> int:
 
         log_predictions(path, "predict", log, {"model": preds}, act)
     if args.json:
-        emit_json({"rows": [p.summary() for p in preds], **tip_error_figure(preds).public("tip_error_mm", 1e3),
-                   **force_error_figure(preds).public("force_error_n")})
+        emit_json(summary(preds))
         return 0
     print(f"{'row':>4} {'test':7} {'P kPa':>7} {'tip x mm':>9} {'tip y mm':>9} {'angle deg':>9} {'force N':>8}  shape")
     for p in preds:

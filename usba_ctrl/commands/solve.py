@@ -19,6 +19,7 @@ from .common import (
 )
 
 if TYPE_CHECKING:
+    from ..contact.body import ContactEquilibrium
     from ..contact.objects import Object
     from ..model.actuator import Actuator
     from ..model.equilibrium import Condition, Equilibrium
@@ -71,10 +72,17 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     add_log_option(p, "solve")
 
 
-def result_dict(eq: Equilibrium, shape: bool) -> dict[str, object]:
-    """The JSON object of one solve."""
+def summary(eq: Equilibrium | ContactEquilibrium, *, shape: bool = False) -> dict[str, object]:
+    """The JSON object of ``solve --json``: the state's keys and how it was solved, with ``shape``
+    the neutral axis; a state among ``--object`` objects adds ``contacts``, ``objects`` and ``mu``."""
+    from ..model.equilibrium import Equilibrium
+
     out: dict[str, object] = dict(eq.summary())
-    out.update(method=eq.method, iterations=eq.iterations, residual=eq.residual, converged=eq.converged)
+    if isinstance(eq, Equilibrium):
+        out.update(method=eq.method, iterations=eq.iterations, residual=eq.residual, converged=eq.converged)
+    else:
+        out.update(method=eq.method, iterations=eq.iterations, residual=eq.residual, converged=True,
+                   objects=[o.describe() for o in eq.objects], mu=eq.mu)
     if eq.notes:
         out["notes"] = list(eq.notes)
     if shape:
@@ -117,7 +125,7 @@ def run(args: argparse.Namespace) -> int:
 
         log_equilibria(path, "solve", {"model": [eq]})
     if args.json:
-        emit_json(result_dict(eq, args.shape))
+        emit_json(summary(eq, shape=args.shape))
     else:
         print_result(eq, act)
     return 0
@@ -146,13 +154,7 @@ def run_objects(args: argparse.Namespace, act: Actuator) -> int:
         raise UsageError("--log is not available with --object yet")
     eq = solve_contact(args.pressure_kpa * 1e3, objects, args.load_n, math.radians(args.load_dir_deg),
                        math.radians(args.gravity_dir_deg), actuator=act, mu=args.mu)
-    out: dict[str, object] = dict(eq.summary())
-    out.update(method=eq.method, iterations=eq.iterations, residual=eq.residual, converged=True,
-               objects=[o.describe() for o in objects], mu=args.mu)
-    if eq.notes:
-        out["notes"] = list(eq.notes)
-    if args.shape:
-        out["shape"] = {"x_mm": (eq.x * 1e3).tolist(), "y_mm": (eq.y * 1e3).tolist()}
+    out = summary(eq, shape=args.shape)
     if args.json:
         emit_json(out)
         return 0
