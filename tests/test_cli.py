@@ -379,6 +379,14 @@ def test_parser_choices_match_the_library():
     assert METHODS == solve.METHODS and EFFECT_NAMES == effects.EFFECT_NAMES
 
 
+def test_every_command_module_turns_its_result_into_a_summary():
+    import importlib
+
+    for name in COMMANDS:
+        module = importlib.import_module(f"usba_ctrl.commands.{name}")
+        assert callable(getattr(module, "summary", None)), name
+
+
 @pytest.mark.parametrize("argv", [
     ["inverse", "--target-force-n=-1", "--contact-dy-mm", "40"],
     ["inverse", "--target-force-n", "nan", "--contact-dy-mm", "40"],
