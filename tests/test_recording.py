@@ -20,6 +20,7 @@ import pytest
 from usba_ctrl.cli import main
 from usba_ctrl.model.equilibrium import Condition, Equilibrium
 from usba_ctrl.output import recording as rec
+from usba_ctrl.output.recording import write as rec_write
 
 LOG_HEADER_5 = (
     "test,pressure_kpa,load_n,load_dir_deg,gravity_dir_deg,tip_x_mm,tip_y_mm,length_mm,"
@@ -172,7 +173,7 @@ def test_failed_write_leaves_existing_file(tmp_path: Path, monkeypatch: pytest.M
     def boom(*args, **kwargs):
         raise RuntimeError("simulated failure while logging")
 
-    monkeypatch.setattr(rec, "_log_set", boom)
+    monkeypatch.setattr(rec_write, "_log_set", boom)
     with pytest.raises(RuntimeError, match="simulated"):
         rec.write_recording(path, "other", sweep_sets()[:1])
     assert path.read_bytes() == before
