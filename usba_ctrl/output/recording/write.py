@@ -203,9 +203,14 @@ def log_predictions(
     act : the actuator, recorded as run properties
 
     Per row the models also get ``tip_error_mm`` (distance to the measured tip, free rows)
-    and ``force_error_n`` (|model − measured| force, contact rows; a tip off the plane counts
-    as 0 N). Contact sweeps log their plane. Returns the path written.
+    and ``force_error_n`` (|model − measured| force, contact rows), the errors of
+    ``experiments.predict`` (``tip_error``, ``force_error``) of that row alone; a row without a
+    result counts as a tip off the plane (0 N). Contact sweeps log their plane. Returns the
+    path written.
     """
+    # predict brings in the solvers (CasADi), which reading a recording does not need
+    from ...experiments.predict import RowPrediction, force_error, tip_error
+
     curves: list[CurveSet] = []
     measured: list[MeasuredSet] = []
     planes: dict[str, float] = {}
@@ -222,13 +227,10 @@ def log_predictions(
             measured.append(m)
         for model, preds in by_model.items():
             results = [getattr(preds.get(r.index), "result", None) for r in rows]
-            tip_err, force_err = [], []
-            for r, e in zip(rows, results):
-                ok = e is not None
-                tip_err.append(math.hypot(e.tip_x - r.tip_x, e.tip_y - r.tip_y) * 1e3
-                               if ok and r.test == "free" and r.tip_x is not None and r.tip_y is not None else math.nan)
-                force_err.append(abs((e.force if ok and e.force is not None else 0.0) - r.force)
-                                 if r.test == "contact" and r.force is not None else math.nan)
+            # the mean over one row is that row's error (NaN where the row has none)
+            one = [RowPrediction(r, e, no_solution=e is None) for r, e in zip(rows, results)]
+            tip_err = [tip_error([p]) * 1e3 for p in one]
+            force_err = [force_error([p]) for p in one]
             extra = {n: np.array(v) for n, v in (("tip_error_mm", tip_err), ("force_error_n", force_err))
                      if np.any(np.isfinite(v))}
             curves.append(curves_from_equilibria(model, name, results, rows=[r.index for r in rows],
