@@ -2,9 +2,6 @@
 
 from __future__ import annotations
 
-import os
-from pathlib import Path
-
 
 class UsageError(ValueError):
     """Bad input: a one-line message, exit 2."""
@@ -24,15 +21,3 @@ class BranchEndError(ConvergenceError):
     A :class:`ConvergenceError` for the code that follows sweeps (the row has no state on this
     branch), reported to the user as what it is rather than as a solver failure.
     """
-
-
-def read_user_text(path: str | os.PathLike[str], what: str) -> str:
-    """A user's UTF-8 text file, its absence or unreadability a :class:`UsageError` naming the file
-    and ``what`` it is (``"actuator file"``, ``"step log"``)."""
-    path = Path(path)
-    try:
-        return path.read_text(encoding="utf-8")
-    except FileNotFoundError:
-        raise UsageError(f"{path}: no such {what}") from None
-    except (OSError, UnicodeDecodeError) as exc:
-        raise UsageError(f"{path}: cannot read the {what} ({exc.__class__.__name__})") from None

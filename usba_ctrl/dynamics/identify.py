@@ -25,7 +25,8 @@ from pathlib import Path
 import casadi as ca
 import numpy as np
 
-from ..errors import UsageError, read_user_text
+from ..errors import UsageError
+from ..io_text import read_user_text
 from ..model.actuator import Actuator
 from ..model.equilibrium import Condition
 from ..output.atomic import write_text_atomic

@@ -14,7 +14,8 @@ from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any
 
-from ..errors import UsageError, read_user_text
+from ..errors import UsageError
+from ..io_text import read_user_text
 from ..output.atomic import write_text_atomic
 from .effects import EFFECT_NAMES, from_public, get_effect, to_public
 
