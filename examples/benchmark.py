@@ -11,7 +11,7 @@ ratios of times measured in this same run, so a noisy machine affects both sides
   ``elliptic.warm_call`` on the start's shape family as ``elliptic.warm_solve`` tries first,
   started from the state 0.1 kPa below).
 * ``forward_cold_ms``: a cold solve of the tip state, the PSO start (space-filling swarm, loose
-  tolerance, coarse quadrature) refined by one compiled Newton solve (``paper_solver.cold_solve``);
+  tolerance, coarse quadrature) refined by one compiled Newton solve (``paper_solver.cold_root``);
   ``forward_cold_ipopt_ms``: the same start refined by IPOPT (the paper's path, ``refine="ipopt"``);
   ``cold_wrong_root``: problems where the cold path lands off the loading path's state.
 * ``forward_error_mm``: worst tip error of those answers against a high-accuracy solution
@@ -73,7 +73,7 @@ from scipy.optimize import fsolve
 from usba_ctrl.model.actuator import DEFAULT_ACTUATOR as ACT
 from usba_ctrl.model.elliptic import elliptic_params, family_of, warm_call, warm_solve
 from usba_ctrl.model.equilibrium import Condition
-from usba_ctrl.solvers.paper_solver import START_NODES, cold_solve, pso_start
+from usba_ctrl.solvers.paper_solver import START_NODES, cold_root, pso_start
 from usba_ctrl.solvers.solve import solve_condition
 
 WRONG_ROOT_MM = 1.0  # the paper's camera accuracy: an answer farther away is another state
@@ -156,13 +156,13 @@ def bench_forward(repeats: int) -> dict[str, float]:
             raise RuntimeError(f"warm solve failed on {cond}")
         err = max(err, _tip_error_mm(sol.out[2], sol.out[3], ref))
 
-        t, (sol, _, _) = _timed(lambda: cold_solve(ACT, cond), repeats)
+        t, (sol, _, _, _) = _timed(lambda: cold_root(ACT, cond), repeats)
         cold_t.append(t)
         err = max(err, _tip_error_mm(sol.out[2], sol.out[3], ref))
         path = solve_condition(ACT, cond)  # the loading path's state: the cold path must find it
         cold_wrong += math.hypot(sol.out[2] - path.tip_x, sol.out[3] - path.tip_y) * 1e3 > WRONG_ROOT_MM
 
-        t, (sol_ip, _, _) = _timed(lambda: cold_solve(ACT, cond, refine="ipopt"), repeats)
+        t, (sol_ip, _, _, _) = _timed(lambda: cold_root(ACT, cond, refine="ipopt"), repeats)
         cold_ipopt_t.append(t)
         err = max(err, _tip_error_mm(sol_ip.out[2], sol_ip.out[3], ref))
 
@@ -342,10 +342,10 @@ _COMPILE_ALL = ("import time; t = time.perf_counter(); from usba_ctrl.compiled i
 
 _SOLVE_PROBLEMS = ("import json, sys; sys.path.insert(0, {examples!r}); from benchmark import PROBLEMS, ACT; "
                    "from usba_ctrl.solvers.solve import solve_condition; "
-                   "from usba_ctrl.solvers.paper_solver import cold_solve; out = []\n"
+                   "from usba_ctrl.solvers.paper_solver import cold_root; out = []\n"
                    "for c in PROBLEMS:\n"
                    "    e = solve_condition(ACT, c); r = solve_condition(ACT, c, method='elliptic')\n"
-                   "    s = cold_solve(ACT, c)[0]\n"
+                   "    s = cold_root(ACT, c)[0]\n"
                    "    out.append([e.tip_x, e.tip_y, e.tip_angle, r.tip_x, r.tip_y, r.tip_angle, *s.out[2:5]])\n"
                    "print(json.dumps(out))")
 

@@ -158,7 +158,7 @@ START_TOL, START_MAX_ITER, START_PARTICLES, START_NODES = 1e-2, 300, 32, 6
 
 
 def cold_start(act: Actuator, cond: Condition, *, seed: int = 0) -> tuple[PSOResult, int]:
-    """The global start of :func:`cold_solve`: a space-filling swarm, loose tolerance, coarse quadrature."""
+    """The global start of :func:`cold_root`: a space-filling swarm, loose tolerance, coarse quadrature."""
     return pso_start(act, cond, seed=seed, tol=START_TOL, max_iter=START_MAX_ITER,
                      n_particles=START_PARTICLES, spread=True, nodes=START_NODES)
 
@@ -166,21 +166,17 @@ def cold_start(act: Actuator, cond: Condition, *, seed: int = 0) -> tuple[PSORes
 REFINERS = ("newton", "ipopt")
 
 
-def cold_solve(act: Actuator, cond: Condition, *, seed: int = 0, refine: str = "newton"
-               ) -> tuple[EllipticSolution, int, PSOResult]:
+def cold_root(act: Actuator, cond: Condition, *, seed: int = 0, refine: str = "newton"
+              ) -> tuple[EllipticSolution, int, PSOResult, str]:
     """The tip state from nothing: :func:`cold_start`, then the refinement. Returns the root, its
-    branch (±1) and the swarm's result.
+    branch (±1), the swarm's result and the refinement that found the root (``"Newton"``,
+    ``"IPOPT"``).
 
     ``refine="newton"`` (the default): the system is square, so one compiled Newton solve from the
     swarm's best (:func:`usba_ctrl.model.elliptic.warm_solve`); IPOPT takes over where Newton fails
     or leaves the admissible region (a contact reaction below zero). ``refine="ipopt"``: the
     paper's path, IPOPT from the swarm's best, with the reaction bounded ``R ≥ 0``.
     """
-    sol, branch, res, _ = _cold(act, cond, seed, refine)
-    return sol, branch, res
-
-
-def _cold(act: Actuator, cond: Condition, seed: int, refine: str) -> tuple[EllipticSolution, int, PSOResult, str]:
     if refine not in REFINERS:
         raise UsageError(f"unknown refinement {refine!r} (choose from {', '.join(REFINERS)})")
     res, branch = cold_start(act, cond, seed=seed)
@@ -202,8 +198,8 @@ def _cold(act: Actuator, cond: Condition, seed: int, refine: str) -> tuple[Ellip
 
 
 def solve_cold(act: Actuator, cond: Condition, *, seed: int = 0, refine: str = "newton") -> Equilibrium:
-    """Cold solve of the elliptic form (:func:`cold_solve`) and the equilibrium's shape."""
-    sol, branch, res, how = _cold(act, cond, seed, refine)
+    """Cold solve of the elliptic form (:func:`cold_root`) and the equilibrium's shape."""
+    sol, branch, res, how = cold_root(act, cond, seed=seed, refine=refine)
     eq = equilibrium_from_elliptic(act, cond, sol, branch, "type1")
     kappa = np.gradient(eq.theta, eq.s_ref)
     loaded = cond.load != 0 or eq.in_contact
