@@ -156,6 +156,11 @@ class Anything:
 
     __add__ = __radd__ = __sub__ = __rsub__ = __mul__ = __rmul__ = __truediv__ = __rtruediv__ = _any
 
+    def _never(self, other) -> bool:
+        return False
+
+    __lt__ = __le__ = __gt__ = __ge__ = _never
+
 
 def test_demo_report_failing_halfway_leaves_the_old_report(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
     """The demo's heavy steps are stood in for: only the report writing runs for real."""

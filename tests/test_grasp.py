@@ -300,6 +300,7 @@ def test_gripper_bad_input_is_a_usage_error():
     ["--object", "sphere:120"],                      # wider than the gap between the fingers
     ["--object", "cube:3"],
     ["--pressure-kpa", "1e6"],                       # above the actuator's working ceiling (30 kPa)
+    ["--fingers", "9"],                              # 70 mm wide fingers do not fit 9 to a 100 mm radius
 ])
 def test_cli_grasp_bad_input_exit_2_one_line(capsys, argv):
     rc, out, err = _run(capsys, "grasp", "--pressure-kpa", "10", *argv)
@@ -464,7 +465,7 @@ def test_newton_step_matches_a_finite_difference_jacobian(mu):
     cond = Condition(20e3, 0.0)
     point = body.advance(ACT, cond, disc, body.start_point(ACT, cond, disc, mu=mu, n_nodes=40), 20e3,
                          mu=mu, n_nodes=40)
-    st = body._Setting(("disc",), mu, 40)
+    st = body._Setting(("disc",), (mu,), 40)
     active = body._active(st, point.u)
     assert 0 < len(active) < 40  # some nodes in contact, most free
     c = param_vector(ACT, cond, 20e3)
@@ -483,3 +484,89 @@ def test_newton_step_matches_a_finite_difference_jacobian(mu):
     reference = np.linalg.solve(J, -r.ravel())
     # central differences are good to about 1e-5 here (h = 1e-7 relative, the friction rows' kinks near)
     np.testing.assert_allclose(step, reference, rtol=1e-3, atol=1e-5 * np.max(np.abs(reference)))
+
+
+def _node_forces(eq, objs):
+    """Each node's force from each object, with normals from the geometry (not the solver's): the
+    disc's radial direction, the wall's and the palm's plane normals."""
+    xs, ys = eq.x[1:], eq.y[1:]
+    disc = objs[0]
+    d = np.hypot(xs - disc.xc, ys - disc.yc)
+    normals = [np.stack([(xs - disc.xc) / d, (ys - disc.yc) / d], axis=1),
+               np.tile([0.0, -1.0], (xs.size, 1)),  # the wall between fingers: solid beyond y = wall
+               np.tile([1.0, 0.0], (xs.size, 1))]   # the palm: solid behind x = 0
+    return sum(eq.lam[:, k, None] * normals[k] for k in range(3)), xs, ys
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("fingers,radius,ball,pressure,pulled,touching", [
+    (3, 0.1, (0.075, None), 14e3, True, {0, 1}),      # the object pulled onto the fingers, tips on the wall
+    (3, 0.3, (0.02, 0.35), 20e3, False, {2}),          # out of reach: the finger curls onto the palm
+    (2, 0.1, (0.05, None), 12e3, False, {1}),          # an opposed pair meets face to face
+])
+def test_fingers_meet_at_their_wall_and_rest_on_the_palm_in_balance_and_never_pass_them(
+        fingers, radius, ball, pressure, pulled, touching):
+    """One finger among the object, the wall where it meets its neighbours and the palm: the clamp
+    balances every node force and its moment (the base unknowns against forces rebuilt from the
+    geometry), and at 2,000 points along the finger none passes the wall or the palm."""
+    from usba_ctrl.contact.body import advance, dense_points, equilibrium
+    from usba_ctrl.contact.grasp import _condition, finger_mu, finger_objects, grasp_path
+    from usba_ctrl.grasp import Gripper, Sphere, grasp
+
+    gripper = Gripper(fingers, radius, "opposed" if fingers == 2 else "radial")
+    obj = Sphere(*ball)
+    objs = finger_objects(gripper, obj)
+    ((_, point),) = grasp_path(gripper, obj, [pressure])
+    if pulled:
+        caught = next(q for q in grasp(pressure, gripper, obj).pull if q.contacts)  # the object's first contact
+        op = point.op.copy()
+        op[0] += caught.delta
+        point = advance(ACT, _condition(pressure), objs, point, pressure, op, mu=finger_mu(0.0), n_nodes=60,
+                        max_move=2e-3)
+    eq = equilibrium(ACT, _condition(pressure), objs, point, mu=finger_mu(0.0))
+    assert {ct.obj for ct in eq.contacts} == touching
+    f, xs, ys = _node_forces(eq, eq.objects)  # the object where the pull has moved it
+    assert np.asarray(eq.unknowns[1:3]) == pytest.approx(f.sum(axis=0), abs=1e-9)  # n0, the solver's unknown
+    assert eq.base_moment + np.sum(xs * f[:, 1] - ys * f[:, 0]) == pytest.approx(0.0, abs=1e-9)
+    pts = np.asarray(dense_points(eq, ACT, sub=34))
+    assert len(pts) >= 2000
+    # 10 nm: the dense points' finer RK4 steps differ from the nodes' by a few nm
+    assert np.max(pts[:, 2]) <= gripper.wall + 1e-8
+    assert np.min(pts[:, 1]) >= -1e-8
+    assert np.all(eq.y <= gripper.base_radius)  # no finger past the axis
+
+
+def test_fingers_that_do_not_fit_side_by_side_are_refused():
+    """Fingers 70 mm wide (the default section) fit 8 to a 100 mm radius, not 9; with finger contact
+    off (interleaved fingers) any number is accepted; the CLI says so in one line, exit 2."""
+    from usba_ctrl.grasp import Gripper
+
+    assert Gripper(8, 0.1).wall is not None
+    with pytest.raises(UsageError, match="do not fit"):
+        Gripper(9, 0.1)
+    assert Gripper(100, 0.1, finger_contact=False).wall is None
+
+
+def test_the_wall_is_where_neighbouring_fingers_meet():
+    """Radial: the side faces meet on the bisecting plane, B − a/sin(π/N) from the base in a finger's
+    frame; two fingers meet with their gripping faces, B − c."""
+    from dataclasses import replace
+
+    from usba_ctrl.grasp import Gripper
+
+    act = replace(ACT, grip_face=0.01, half_thickness=0.03)
+    assert Gripper(3, 0.1, actuator=act).wall == pytest.approx(0.1 - 0.03 / math.sin(math.pi / 3), abs=1e-15)
+    assert Gripper(4, 0.2, actuator=act).wall == pytest.approx(0.2 - 0.03 * math.sqrt(2), abs=1e-15)
+    assert Gripper(2, 0.1, "opposed", actuator=act).wall == pytest.approx(0.09, abs=1e-15)
+
+
+@pytest.mark.slow
+def test_no_finger_crosses_the_axis_with_finger_contact_on():
+    """The default gripper from 2 to 22 kPa: the fingers meet near the axis instead of passing it.
+    (At 24.4 kPa their tips, sliding up the frictionless wall, reach a fold that the path does not
+    follow: docs/grasping.md.)"""
+    from usba_ctrl.grasp import grasp
+
+    for p in (2e3, 6e3, 10e3, 16e3, 22e3):
+        g = grasp(p)
+        assert not g.crosses_axis and np.all(g.finger.y <= g.gripper.wall + 1e-12)

@@ -68,7 +68,7 @@ _PAPER_KEYS = ("ei_nm2", "ea_n", "ei_ci95", "ea_ci95", "endpoint_error_mm", "end
 _FULL_KEYS = ("ei_nm2", "ea_n", "ei_ci95", "ea_ci95", "reduced_chi2")
 _SOLVER_KEYS = ("method", "converged", "notes")  # how the inverse's state was solved: not shown
 _GRASP_KEYS = ("target_hold_n", "safety", "pressure_kpa", "holding_force_n", "max_contact_force_n", "object_weight_n",
-               "contact_force_holding_n", "notes")
+               "contact_force_holding_n", "held_by", "fingers_pressed", "notes")
 _CANDIDATE_KEYS = ("delta_bic", "error_mm", "error_rows", "error_left_out", "converged", "error")
 _ERROR_KEYS = ("tip_error_mm", "tip_error_rows", "tip_error_left_out", "force_error_n", "force_error_rows",
                "force_error_left_out")
@@ -228,7 +228,9 @@ def _table(s: dict, effect: str) -> str:
     lines += [f"  grasp: {g['target_hold_n']:g} N x {g['safety']:g} held at {g['pressure_kpa']:.3f} kPa "
               f"({g['fingers']} fingers on {g['base_radius_mm']:g} mm, {g['object']} mm; holding "
               f"{g['holding_force_n']:.3g} N; largest contact {g['max_contact_force_n']:.3g} N carrying its "
-              f"weight in water ({g['object_weight_n']:g} N), {g['contact_force_holding_n']:.3g} N holding the target)"]
+              f"weight in water ({g['object_weight_n']:g} N), {g['contact_force_holding_n']:.3g} N holding the target; "
+              f"held by the fingers' {g['held_by']}"
+              f"{', the fingers pressed together at the axis' if g['fingers_pressed'] else ''})"]
     dd = s["discover"]
     params = ", ".join(f"{k} = {v:.4g}" for k, v in dd["params"].items())
     lines += ["", f"  discover: effect {effect} {params}",

@@ -57,6 +57,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--radii-mm", metavar="R1,R2,...", help="object radii for --table [mm] (default: the object's)")
     p.add_argument("--table-step-kpa", type=positive_float, default=2.0, metavar="DP",
                    help="--table pressure step [kPa] (default 2)")
+    p.add_argument("--finger-contact", choices=("on", "off"), default="on",
+                   help="on: neighbouring fingers meet near the axis and press on each other (default); "
+                        "off: they pass each other (interleaved fingers)")
     p.add_argument("--nodes", type=int, default=60, metavar="N",
                    help="contact nodes per finger (default 60; the holding force converges at first order, "
                         "docs/grasping.md)")
@@ -93,7 +96,8 @@ def _setup(args: argparse.Namespace) -> tuple[Gripper, GraspObject]:
         raise UsageError("--plot draws one grasp: it goes with --pressure-kpa or --target-hold-n, not --table")
     if not 10 <= args.nodes <= 400:
         raise UsageError(f"--nodes {args.nodes}: choose 10 to 400")
-    gripper = Gripper(args.fingers, args.base_radius_mm * 1e-3, args.layout, actuator_from_args(args))
+    gripper = Gripper(args.fingers, args.base_radius_mm * 1e-3, args.layout, actuator_from_args(args),
+                      finger_contact=args.finger_contact == "on")
     obj = parse_grasp_object(args.grasp_object or DEFAULT_OBJECT)
     check(gripper, obj, args.mu, args.object_weight_n)
     return gripper, obj
@@ -179,7 +183,8 @@ def _print(out: dict, g: Grasp) -> None:
     if not finger["contacts"]:
         print("  each finger: no contact at rest (the object is caught when pulled)")
     for ct in finger["contacts"]:
-        print(f"  each finger: {ct['kind']} contact at s {ct['s_mm']:.4g} mm, normal {ct['normal_force_n']:.4g} N, "
+        print(f"  each finger: {ct['kind']} contact with the {ct['with']} at s {ct['s_mm']:.4g} mm, "
+              f"normal {ct['normal_force_n']:.4g} N, "
               f"tangential {ct['tangential_force_n']:.3g} N")
     for n in out["notes"]:
         print(f"  note: {n}")

@@ -123,12 +123,12 @@ class _Setting:
     """What stays fixed along one contact path: object kinds, friction, discretisation."""
 
     kinds: tuple[str, ...]
-    mu: float = 0.0
+    mu: tuple[float, ...]  # each object's friction coefficient
     n_nodes: int = N_NODES
 
     @property
     def friction(self) -> bool:
-        return self.mu > 0
+        return max(self.mu) > 0
 
     @property
     def m(self) -> int:
@@ -173,7 +173,7 @@ def _evaluate(st: _Setting, u, c, op, xprev, op_prev, jac: bool = True, core: bo
     """``(r, D, nodes, gaps)`` at ``u``: ``D`` the derivatives :func:`_newton_step` takes (``None``
     without ``jac``; with ``core``, the 3 × 3 Jacobian of the free end in the base unknowns)."""
     fn = numeric(cf.contact_function, st.kinds, st.friction, st.n_nodes)
-    fr = np.array([st.mu, _kc(c)])
+    fr = np.array([*st.mu, _kc(c)])
     dop = _anchor(st.kinds, op) - _anchor(st.kinds, op_prev)
     r, nodes, gaps, *derivatives = fn(u, c, op, xprev, dop, fr)
     D: Any
@@ -234,10 +234,10 @@ def _tolerances(st: _Setting, c: np.ndarray, op: np.ndarray) -> np.ndarray:
     disc of 1e6 m standing in for a plane), whichever is larger; ``TOL_F`` for friction rows."""
     kc = _kc(c)
     per_obj = []
-    for where in param_slices(st.kinds):
+    for where, mu in zip(param_slices(st.kinds), st.mu):
         per_obj.append(max(TOL_F, kc * (1e-13 + 8 * np.finfo(float).eps * float(np.max(np.abs(op[where]))))))
         if st.friction:
-            per_obj.append(max(TOL_F, per_obj[-1] * st.mu))
+            per_obj.append(max(TOL_F, per_obj[-1] * mu))
     return np.concatenate([[TOL_MU, TOL_F, TOL_F], np.tile(per_obj, st.n_nodes)])
 
 
@@ -277,13 +277,22 @@ def check_mu(mu: float) -> None:
         raise UsageError(f"the friction coefficient must be a finite number ≥ 0, got {mu!r}")
 
 
-def start_point(act: Actuator, cond: Condition, objects: tuple[Object, ...], *, mu: float = 0.0,
+def _setting(objects: Sequence[Object], mu: float | Sequence[float], n_nodes: int) -> _Setting:
+    """The path's setting; ``mu`` one coefficient for every object or one per object."""
+    mus = tuple(float(m) for m in mu) if isinstance(mu, (tuple, list)) else (float(mu),) * len(objects)
+    if len(mus) != len(objects):
+        raise UsageError(f"{len(mus)} friction coefficients for {len(objects)} objects")
+    return _Setting(tuple(o.kind for o in objects), mus, n_nodes)
+
+
+def start_point(act: Actuator, cond: Condition, objects: tuple[Object, ...], *, mu: float | Sequence[float] = 0.0,
                 n_nodes: int = N_NODES) -> PathPoint:
     """The path's first state: the dead loads at zero pressure, touching no object (else
     :class:`UsageError`)."""
     _check_objects(objects)
-    check_mu(mu)
-    st = _Setting(tuple(o.kind for o in objects), float(mu), n_nodes)
+    for m in (mu if isinstance(mu, (tuple, list)) else (mu,)):
+        check_mu(m)
+    st = _setting(objects, mu, n_nodes)
     op = _op(objects)
     u = _zero_pressure_start(act, cond, st)
     c0 = param_vector(act, cond, 0.0)
@@ -301,7 +310,7 @@ def start_point(act: Actuator, cond: Condition, objects: tuple[Object, ...], *, 
 
 
 def advance(act: Actuator, cond: Condition, objects: tuple[Object, ...], point: PathPoint, pressure: float,
-            op_target: np.ndarray | None = None, *, mu: float = 0.0, n_nodes: int = N_NODES,
+            op_target: np.ndarray | None = None, *, mu: float | Sequence[float] = 0.0, n_nodes: int = N_NODES,
             max_step: float = LIMITS["contact"].max_step, max_move: float = MAX_MOVE,
             on_step: Callable[[PathPoint], bool] | None = None, snap: bool = True) -> PathPoint:
     """Follow the path from ``point`` to ``pressure`` [Pa] with the objects moved (linearly, along
@@ -315,7 +324,7 @@ def advance(act: Actuator, cond: Condition, objects: tuple[Object, ...], point: 
     pressure in ``snaps``. ``on_step`` sees every accepted state and may stop the path there by
     returning ``True``. Raises :class:`ConvergenceError` when there is nothing to snap to.
     """
-    st = _Setting(tuple(o.kind for o in objects), float(mu), n_nodes)
+    st = _setting(objects, mu, n_nodes)
     op0 = np.array(point.op, float)
     op1 = op0 if op_target is None else np.asarray(op_target, float)
     travel = float(np.max(np.abs(_anchor(st.kinds, op1) - _anchor(st.kinds, op0)))) if op_target is not None else 0.0
@@ -435,7 +444,7 @@ def solve_contact(
     gravity_dir: float | None = None,
     *,
     actuator: Actuator = DEFAULT_ACTUATOR,
-    mu: float = 0.0,
+    mu: float | Sequence[float] = 0.0,
     n_nodes: int = N_NODES,
 ) -> ContactEquilibrium:
     """The state the loading path reaches at ``pressure`` [Pa] among rigid ``objects`` (SI),
@@ -451,7 +460,7 @@ def solve_contact(
 
 
 def contact_path(act: Actuator, cond: Condition, objects: tuple[Object, ...], *, n_nodes: int = N_NODES,
-                 pressures: Sequence[float] | None = None, mu: float = 0.0) -> list[ContactEquilibrium]:
+                 pressures: Sequence[float] | None = None, mu: float | Sequence[float] = 0.0) -> list[ContactEquilibrium]:
     """States along the loading path to ``cond.pressure`` (the last), or at each of ``pressures``
     (increasing, ending anywhere), each continued from the one before."""
     objects = tuple(objects)
@@ -472,18 +481,18 @@ def objects_at(objects: tuple[Object, ...], op: np.ndarray) -> tuple[Object, ...
     out = []
     for o, where in zip(objects, param_slices(tuple(o.kind for o in objects))):
         prm = op[where]
-        out.append(HalfPlane(float(prm[0]), float(prm[1]), o.angle) if isinstance(o, HalfPlane) else
+        out.append(replace(o, x=float(prm[0]), y=float(prm[1])) if isinstance(o, HalfPlane) else
                    Disc(*map(float, prm)))
     return tuple(out)
 
 
 def equilibrium(act: Actuator, cond: Condition, objects: tuple[Object, ...], point: PathPoint, *,
-                mu: float = 0.0) -> ContactEquilibrium:
+                mu: float | Sequence[float] = 0.0) -> ContactEquilibrium:
     """The :class:`ContactEquilibrium` of a path point (objects where the point has them)."""
     from ..solvers.solve import shape_type
 
     objects = objects_at(objects, point.op)
-    st = _Setting(tuple(o.kind for o in objects), float(mu), point.xy.shape[1])
+    st = _setting(objects, mu, point.xy.shape[1])
     K, m, n_nodes = len(objects), st.m, st.n_nodes
     c = param_vector(act, cond)
     _, _, nodes, gaps = _evaluate(st, point.u, c, point.op, point.xy, point.op, jac=False)
@@ -507,7 +516,7 @@ def equilibrium(act: Actuator, cond: Condition, objects: tuple[Object, ...], poi
         s=s, x=x, y=y, theta=theta, lam=lam, gaps=gaps, contacts=tuple(contacts), base_moment=-float(point.u[0]),
         base_force=(-float(ext[0]), -float(ext[1])), unknowns=np.array(point.u), iterations=point.iterations,
         residual=point.residual, force=tip[0].normal_force if tip else None,
-        contact_angle=float(theta[-1]) if tip else None, lam_t=lam_t, mu=float(mu),
+        contact_angle=float(theta[-1]) if tip else None, lam_t=lam_t, mu=max(st.mu),
         notes=tuple(f"snapped to another state past a fold at {p / 1e3:.6g} kPa (its stability is not checked)"
                     for p in point.snaps))
 
@@ -552,7 +561,7 @@ def dense_points(eq: ContactEquilibrium, act: Actuator = DEFAULT_ACTUATOR, sub: 
     fn = numeric(cf.dense_function, kinds, friction, n_nodes, sub)
     op = _op(eq.objects)
     return fn(eq.unknowns, param_vector(act, eq.condition), op, np.zeros((2, n_nodes)),
-              np.zeros(2 * len(kinds)), np.zeros(2))
+              np.zeros(2 * len(kinds)), np.zeros(len(kinds) + 1))
 
 
 def _free_newton(st: _Setting, u: np.ndarray, c: np.ndarray, op: np.ndarray, xy: np.ndarray) -> np.ndarray | None:
@@ -584,7 +593,7 @@ def contact_onset(act: Actuator, cond: Condition, p_max: float | None = None, ob
             raise UsageError("a contact onset needs a contact plane or objects")
         return branch(act, replace_pressure(cond, 0.0), p_top).onset
     objects = tuple(objects)
-    st = _Setting(tuple(o.kind for o in objects), 0.0, n_nodes)
+    st = _setting(objects, 0.0, n_nodes)
     op = _op(objects)
     xy = np.zeros((2, n_nodes))
     u = _zero_pressure_start(act, cond, st)

@@ -54,7 +54,7 @@ def _node_step(kinds: tuple[str, ...], friction: bool, sub: int, derivatives: bo
     K, m = len(kinds), per_node(friction)
     acc, S, h, k = ca.SX.sym("acc", 7), ca.SX.sym("S"), ca.SX.sym("h"), ca.SX.sym("k", K_SIZE)
     lam, op = ca.SX.sym("lam", m * K), ca.SX.sym("op", n_params(kinds))
-    xprev, dop, fr, kc = ca.SX.sym("xprev", 2), ca.SX.sym("dop", 2 * K), ca.SX.sym("fr", 2), ca.SX.sym("kc")
+    xprev, dop, fr, kc = ca.SX.sym("xprev", 2), ca.SX.sym("dop", 2 * K), ca.SX.sym("fr", K + 1), ca.SX.sym("kc")
     st, n = acc[:5], acc[5:]
     l0, qx, qy = k[4], k[5], k[6]
     # the rod's step with the tip force that makes its n(S) = n − q·(S − S_j) on this segment
@@ -75,8 +75,8 @@ def _node_step(kinds: tuple[str, ...], friction: bool, sub: int, derivatives: bo
         if friction:
             lt = lam[m * kk + 1]
             slip = (st[1] - xprev[0] - dop[2 * kk]) * -ny + (st[2] - xprev[1] - dop[2 * kk + 1]) * nx
-            bound = fr[0] * ca.fmax(ln - kc * g, 0)  # Alart–Curnier: the augmented normal force
-            phis.append(lt - ca.fmin(ca.fmax(lt - fr[1] * slip, -bound), bound))
+            bound = fr[kk] * ca.fmax(ln - kc * g, 0)  # Alart–Curnier: the augmented normal force
+            phis.append(lt - ca.fmin(ca.fmax(lt - fr[K] * slip, -bound), bound))
             force = force + lt * ca.vertcat(-ny, nx)
         n = n - force
     node = ca.vertcat(st, (k[1] + st[3]) / (k[2] * (1 - k[9] * (S + h) / l0)))
@@ -100,7 +100,7 @@ def _fold(kinds: tuple[str, ...], friction: bool, n_nodes: int, sub: int = 1, de
     K, m = len(kinds), per_node(friction)
     u, c = ca.MX.sym("u", 3 + m * K * n_nodes), ca.MX.sym("c", N_PARAMS)
     op = ca.MX.sym("op", n_params(kinds))
-    xprev, dop, fr = ca.MX.sym("xprev", 2, n_nodes), ca.MX.sym("dop", 2 * K), ca.MX.sym("fr", 2)
+    xprev, dop, fr = ca.MX.sym("xprev", 2, n_nodes), ca.MX.sym("dop", 2 * K), ca.MX.sym("fr", K + 1)
     z_s, c_s = ca.SX.sym("z", 3), ca.SX.sym("c", N_PARAMS)
     k_s, st0_s, h_s = _step_terms(c_s, ca.vertcat(z_s[0], 0), n_nodes)
     kc_s = 3 * c_s[3] / c_s[0] ** 3  # 3·EI/l0³ of the parameter vector (EI before effects)
@@ -133,7 +133,8 @@ def contact_function(kinds: tuple[str, ...], friction: bool = False, n_nodes: in
 
     ``nodes`` is ``(N+1) × [θ, x, y, μ, s, κ]`` from the clamp, ``gaps`` is ``N × K``; ``xprev``
     (``2 × N``) are the nodes' positions and ``dop`` (``2K``) the objects' displacement since the
-    previous state, ``fr = [μ, k_t]`` (unused without friction).
+    previous state, ``fr = [μ_1..μ_K, k_t]``: each object's friction coefficient and the tangential
+    penalty (unused without friction).
     """
     ins, (r, nodes, gaps, _, P, U, B, H, C0) = _fold(kinds, friction, n_nodes, derivatives=True)
     return ca.Function("contact", list(ins), [r, nodes, gaps, P, U, B, H, C0],

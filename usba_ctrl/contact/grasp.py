@@ -13,6 +13,14 @@ Symmetry. The fingers are identical and placed symmetrically, so they share one 
 object only moves along the axis: its equilibrium across the axis holds by symmetry. One finger
 is solved (:mod:`usba_ctrl.contact.body`) and its axial force counted ``N`` times.
 
+The finger has a section. An object touches its gripping face, ``c`` (the actuator's
+``grip_face``) from the neutral axis: for the neutral axis the object is the disc of radius
+``R + c``. Neighbouring fingers meet near the axis: by symmetry each presses on the plane
+half-way to its neighbour, which in its own frame is the wall ``y = B − max(c, a/sin(π/N))``
+(``a`` the actuator's ``half_thickness``; an opposed pair meets face to face, ``y = B − c``),
+frictionless whatever ``μ`` (mirror-image points do not slide on each other). The base plane
+(the palm, ``x = 0`` beside the clamp) is a contact object too, with the object's ``μ``.
+
 Holding force. From the grasp at a pressure (the object held at its depth while the fingers
 close on it, friction acting along that path), the object is pulled down the axis in steps; the
 fingers follow, sticking or slipping. The axial force the fingers exert on the object,
@@ -33,7 +41,7 @@ from ..errors import ConvergenceError, NoSolutionError, UsageError
 from ..model.actuator import DEFAULT_ACTUATOR, Actuator
 from ..model.equilibrium import Condition
 from .body import ContactEquilibrium, PathPoint, _runs, advance, check_mu, equilibrium, start_point
-from .objects import Disc
+from .objects import Disc, HalfPlane, Object
 
 LAYOUTS = ("radial", "opposed")
 PULL_STEP = 2e-3  # m: the largest step of the object in the pull test
@@ -92,12 +100,15 @@ def centre_depth(obj: GraspObject) -> float:
 @dataclass(frozen=True)
 class Gripper:
     """``fingers`` copies of ``actuator`` at ``base_radius`` [m] around the axis, ``layout``
-    ``"radial"`` or ``"opposed"`` (two fingers in one plane)."""
+    ``"radial"`` or ``"opposed"`` (two fingers in one plane). With ``finger_contact`` (default)
+    neighbouring fingers meet near the axis (:attr:`wall`); without it they pass each other
+    (interleaved fingers)."""
 
     fingers: int = 3
     base_radius: float = 0.1
     layout: str = "radial"
     actuator: Actuator = DEFAULT_ACTUATOR
+    finger_contact: bool = True
 
     def __post_init__(self) -> None:
         if not isinstance(self.fingers, int) or isinstance(self.fingers, bool) or self.fingers < 2:
@@ -108,18 +119,35 @@ class Gripper:
             raise UsageError(f"unknown layout {self.layout!r} (choose from {', '.join(LAYOUTS)})")
         if self.layout == "opposed" and self.fingers != 2:
             raise UsageError("an opposed pair has 2 fingers")
+        a = self.actuator.half_thickness
+        if self.finger_contact and self.fingers > 2 and self.base_radius * math.sin(math.pi / self.fingers) <= a:
+            fit = max(2, int(math.pi / math.asin(min(1.0, a / self.base_radius)))) if a < self.base_radius else 2
+            raise UsageError(f"{self.fingers} fingers {2 * a * 1e3:g} mm wide do not fit side by side on a "
+                             f"{self.base_radius * 1e3:g} mm radius (at most {fit})")
+
+    @property
+    def wall(self) -> float | None:
+        """Where a finger meets its neighbours, as the wall ``y`` [m] of its own frame (``None``
+        without finger contact): ``B − max(c, a/sin(π/N))``, ``B − c`` for two fingers."""
+        if not self.finger_contact:
+            return None
+        c, a = self.actuator.grip_face, self.actuator.half_thickness
+        reach = c if self.fingers == 2 else max(c, a / math.sin(math.pi / self.fingers))
+        return self.base_radius - reach
 
 
 @dataclass(frozen=True)
 class PullPoint:
     """One step of the pull test: the object's travel ``delta`` [m], the axial force ``resistance``
     [N] all fingers exert on it (positive up the axis, against the pull), the touching nodes of a
-    finger and its largest contact force [N] (a run of touching nodes, normal and tangential)."""
+    finger and its largest contact force [N] (a run of touching nodes, normal and tangential), and
+    whether the finger's tip is among them."""
 
     delta: float
     resistance: float
     contacts: int
     max_force: float = 0.0
+    at_tip: bool = False
 
 
 @dataclass(frozen=True)
@@ -131,8 +159,9 @@ class Grasp:
     ``max_resistance`` the largest axial force of the fingers on the object during the pull;
     ``max_contact_force`` the largest contact force (normal and tangential together) while the
     grasp carries the object's weight (:meth:`contact_force_at`);
-    ``crosses_axis`` whether a finger reaches past the gripper's axis, where it would meet the
-    other fingers (finger–finger contact is not modelled).
+    ``crosses_axis`` whether a finger reaches past the gripper's axis (possible only without
+    finger contact, where the fingers pass each other). The finger's contacts are with the
+    objects of :func:`finger_objects`: the object, the wall between fingers, the palm.
     """
 
     gripper: Gripper
@@ -152,6 +181,17 @@ class Grasp:
     @property
     def holds_weight(self) -> bool:
         return self.max_resistance >= self.weight
+
+    @property
+    def held_by(self) -> str:
+        """What holds the object at the pull's peak: ``"tip"``, ``"body"`` or ``"nothing"``."""
+        peak = max(self.pull, key=lambda p: p.resistance)
+        return "nothing" if peak.contacts == 0 else ("tip" if peak.at_tip else "body")
+
+    @property
+    def fingers_pressed(self) -> bool:
+        """Whether neighbouring fingers press on each other at rest (the wall of :func:`finger_objects`)."""
+        return any(ct.obj == 1 for ct in self.finger.contacts)
 
     def contact_force_at(self, load: float) -> float:
         """The largest contact force [N] on the way to carrying ``load`` [N] down the axis: over the
@@ -174,17 +214,37 @@ class Grasp:
             "mu": self.mu,
             "object_weight_n": self.weight,
             "crosses_axis": self.crosses_axis,
+            "held_by": self.held_by,
+            "fingers_pressed": self.fingers_pressed,
             "fingers": [{"finger": i, "angle_deg": 360.0 * i / self.gripper.fingers,
                          "tip_x_mm": self.finger.tip_x * 1e3, "tip_y_mm": self.finger.tip_y * 1e3,
-                         "contacts": [ct.as_dict() for ct in self.finger.contacts]}
+                         "contacts": [{**ct.as_dict(), "with": WITH[ct.obj]} for ct in self.finger.contacts]}
                         for i in range(self.gripper.fingers)],
             "notes": list(self.notes),
         }
 
 
 def finger_disc(gripper: Gripper, obj: GraspObject, delta: float = 0.0) -> Disc:
-    """The object's section in a finger's frame, moved ``delta`` [m] down the axis."""
-    return Disc(centre_depth(obj) + delta, gripper.base_radius, obj.r)
+    """The object's section in a finger's frame, moved ``delta`` [m] down the axis, grown by the
+    gripping face's offset (what the neutral axis cannot enter)."""
+    return Disc(centre_depth(obj) + delta, gripper.base_radius, obj.r + gripper.actuator.grip_face)
+
+
+WITH = ("object", "finger", "palm")  # what each of finger_objects' objects is
+
+
+def finger_objects(gripper: Gripper, obj: GraspObject) -> tuple[Object, ...]:
+    """A finger's contact objects: the object's disc (:func:`finger_disc`), the wall where it
+    meets its neighbours (a plane far beyond the axis without finger contact, so that the
+    unknowns keep their layout) and the palm."""
+    wall = gripper.wall if gripper.wall is not None else gripper.base_radius + 10 * gripper.actuator.l0
+    return (finger_disc(gripper, obj), HalfPlane(0.0, wall, 0.0), HalfPlane(0.0, 0.0, math.pi / 2, facing=(1.0, 0.0)))
+
+
+def finger_mu(mu: float) -> tuple[float, float, float]:
+    """Friction at the object, the wall between fingers (none: mirror-image points do not slide on
+    each other) and the palm."""
+    return (mu, 0.0, mu)
 
 
 def check(gripper: Gripper, obj: GraspObject, mu: float, weight: float) -> None:
@@ -194,9 +254,10 @@ def check(gripper: Gripper, obj: GraspObject, mu: float, weight: float) -> None:
     if isinstance(obj, Cylinder) and gripper.layout != "opposed" and gripper.fingers != 2:
         raise UsageError("a cylinder is grasped by an opposed pair (2 fingers): its section in a radial "
                          "gripper's other planes is not a disc")
-    if obj.r >= gripper.base_radius:
+    gap = gripper.base_radius - gripper.actuator.grip_face
+    if obj.r >= gap:
         raise UsageError(f"the {obj.kind} ({2 * obj.r * 1e3:g} mm across) is wider than the gap between the fingers "
-                         f"({2 * gripper.base_radius * 1e3:g} mm)")
+                         f"({2 * gap * 1e3:g} mm between their gripping faces)")
     check_mu(mu)
     if not (isinstance(weight, (int, float)) and math.isfinite(weight)):
         raise UsageError(f"the object's weight must be a finite number, got {weight!r}")
@@ -217,18 +278,18 @@ def _condition(pressure: float) -> Condition:
     return Condition(pressure, 0.0, -math.pi / 2, None, 0.0)  # gravity down the axis: the finger's +x
 
 
-def _axial_force(gripper: Gripper, p: PathPoint) -> tuple[float, int, float]:
+def _axial_force(gripper: Gripper, p: PathPoint) -> tuple[float, int, float, bool]:
     """The axial force all fingers exert on the object (up the axis, the finger frame's −x: the
     object feels −f of each node force f), the touching nodes of a finger and its largest contact
     force (a run of neighbouring touching nodes, as the reported contacts)."""
-    m = (p.u.size - 3) // p.xy.shape[1]
-    lam = p.u[3:].reshape(-1, m)
+    m = (p.u.size - 3) // (p.xy.shape[1] * len(WITH))
+    lam = p.u[3:].reshape(p.xy.shape[1], len(WITH), m)[:, 0, :]  # the object's forces alone
     ln = np.where(lam[:, 0] > 0, lam[:, 0], 0.0)
     lt = np.where(ln > 0, lam[:, 1], 0.0) if m == 2 else np.zeros_like(ln)
     d = p.xy - p.op[:2, None]
     nx, ny = d / np.hypot(d[0], d[1])
     worst = max((math.hypot(float(ln[r].sum()), float(lt[r].sum())) for r in _runs(np.nonzero(ln)[0])), default=0.0)
-    return float(gripper.fingers * np.sum(ln * nx - lt * ny)), int(np.count_nonzero(ln)), worst
+    return float(gripper.fingers * np.sum(ln * nx - lt * ny)), int(np.count_nonzero(ln)), worst, bool(ln[-1] > 0)
 
 
 def grasp_path(gripper: Gripper, obj: GraspObject, pressures: Sequence[float], *, mu: float = 0.0,
@@ -236,11 +297,11 @@ def grasp_path(gripper: Gripper, obj: GraspObject, pressures: Sequence[float], *
     """The fingers' loading path closing on the object held at its depth: ``(pressure, point)``
     at each of ``pressures`` (increasing)."""
     act = gripper.actuator
-    disc = (finger_disc(gripper, obj),)
-    point = start_point(act, _condition(0.0), disc, mu=mu, n_nodes=n_nodes)
+    objs = finger_objects(gripper, obj)
+    point = start_point(act, _condition(0.0), objs, mu=finger_mu(mu), n_nodes=n_nodes)
     out = []
     for p in pressures:
-        point = advance(act, _condition(p), disc, point, float(p), mu=mu, n_nodes=n_nodes)
+        point = advance(act, _condition(p), objs, point, float(p), mu=finger_mu(mu), n_nodes=n_nodes)
         out.append((float(p), point))
     return out
 
@@ -258,14 +319,14 @@ def pull_test(gripper: Gripper, obj: GraspObject, pressure: float, point: PathPo
     """
     act = gripper.actuator
     cond = _condition(pressure)
-    disc = (finger_disc(gripper, obj),)
+    objs = finger_objects(gripper, obj)
     n_nodes = point.xy.shape[1]
     d0 = centre_depth(obj)
     limit = max_travel if max_travel is not None else act.l0 + 2 * obj.r
-    eq = equilibrium(act, cond, disc, point, mu=mu)
+    eq = equilibrium(act, cond, objs, point, mu=finger_mu(mu))
     pts = [PullPoint(0.0, *_axial_force(gripper, point))]
-    if not eq.contacts:
-        ahead = _travel_to_touch(eq, d0, gripper.base_radius, obj.r)
+    if not any(ct.obj == 0 for ct in eq.contacts):  # the fingers may touch each other or the palm
+        ahead = _travel_to_touch(eq, d0, gripper.base_radius, objs[0].r)
         if ahead is None or ahead >= limit:
             return pts, True, None  # nothing of the finger lies below the object
         jump = max(0.0, ahead - 0.5 * step)
@@ -276,15 +337,15 @@ def pull_test(gripper: Gripper, obj: GraspObject, pressure: float, point: PathPo
             pts.append(PullPoint(jump, 0.0, 0))
 
     def record(p: PathPoint) -> bool:
-        force, touching, worst = _axial_force(gripper, p)
-        pts.append(PullPoint(float(p.op[0] - d0), force, touching, worst))
+        force, touching, worst, at_tip = _axial_force(gripper, p)
+        pts.append(PullPoint(float(p.op[0] - d0), force, touching, worst, at_tip))
         # free once the object's top is past every node of the finger
-        return not touching and p.op[0] - obj.r > float(np.max(p.xy[0]))
+        return not touching and p.op[0] - objs[0].r > float(np.max(p.xy[0]))
 
     target = point.op.copy()
     target[0] = d0 + limit
     try:
-        end = advance(act, cond, disc, point, pressure, target, mu=mu, n_nodes=n_nodes, max_move=step,
+        end = advance(act, cond, objs, point, pressure, target, mu=finger_mu(mu), n_nodes=n_nodes, max_move=step,
                       on_step=record)
     except ConvergenceError:
         if pts[-1].resistance < weight and pts[-1].resistance < max(q.resistance for q in pts):
@@ -313,14 +374,18 @@ def grasp_from_point(gripper: Gripper, obj: GraspObject, pressure: float, point:
                      weight: float) -> Grasp:
     """The :class:`Grasp` of a state on the fingers' loading path (:func:`grasp_path`): its pull test and figures."""
     act = gripper.actuator
-    disc = (finger_disc(gripper, obj),)
-    eq = equilibrium(act, _condition(pressure), disc, point, mu=mu)
+    objs = finger_objects(gripper, obj)
+    eq = equilibrium(act, _condition(pressure), objs, point, mu=finger_mu(mu))
     pull, escaped, note = pull_test(gripper, obj, pressure, point, mu=mu, weight=weight)
     max_r = max(p.resistance for p in pull)
-    notes = [note] if note else []
+    notes = [*eq.notes, *([note] if note else [])]
     crosses = bool(np.any(eq.y > gripper.base_radius))
     if crosses:
-        notes.append("a finger reaches past the gripper's axis: the fingers would meet there (not modelled)")
+        notes.append("a finger reaches past the gripper's axis: the fingers would meet there (finger contact off)")
+    for k, what in ((1, "the fingers press on each other near the axis"), (2, "a finger rests on the palm")):
+        force = sum(ct.normal_force for ct in eq.contacts if ct.obj == k)
+        if force > 0:
+            notes.append(f"{what} ({force:.3g} N a finger)")
     if max_r < weight:
         notes.append(f"the grasp does not hold the object's weight ({max_r:.3g} N of {weight:.3g} N at most)")
     g = Grasp(gripper, obj, pressure, mu, weight, eq, max(0.0, max_r - weight), max_r, 0.0,
@@ -382,12 +447,12 @@ def grasp_pressure(target_hold: float, gripper: Gripper = Gripper(), obj: GraspO
     p_top = p_max if p_max is not None else act.p_max_or_default
     target = target_hold * safety
     say = progress or (lambda _m: None)
-    disc = (finger_disc(gripper, obj),)
-    point = start_point(act, _condition(0.0), disc, mu=mu, n_nodes=n_nodes)
+    objs = finger_objects(gripper, obj)
+    point = start_point(act, _condition(0.0), objs, mu=finger_mu(mu), n_nodes=n_nodes)
     evaluated: list[Grasp] = []
 
     def at(p: float, start: PathPoint) -> tuple[Grasp, PathPoint]:
-        nxt = advance(act, _condition(p), disc, start, p, mu=mu, n_nodes=n_nodes)
+        nxt = advance(act, _condition(p), objs, start, p, mu=finger_mu(mu), n_nodes=n_nodes)
         g = grasp_from_point(gripper, obj, p, nxt, mu, weight)
         evaluated.append(g)
         say(f"{p / 1e3:.5g} kPa: holding {g.holding_force:.4g} N (target {target:.4g} N), "

@@ -68,12 +68,15 @@ class Disc:
 class HalfPlane:
     """A half-plane whose boundary passes through ``(x, y)`` [m] with direction ``angle`` [rad].
 
-    The solid lies on the side of the boundary away from the actuator's base (the origin).
+    The solid lies on the side of the boundary away from the actuator's base (the origin), or,
+    for a boundary through the base (the gripper's palm, beside the clamp), on the side opposite
+    ``facing``, the unit normal out of the solid.
     """
 
     x: float
     y: float
     angle: float
+    facing: tuple[float, float] | None = None
 
     kind = "plane"
 
@@ -83,12 +86,14 @@ class HalfPlane:
             if not isinstance(v, (int, float)) or not math.isfinite(v):
                 raise UsageError(f"plane {name} must be a finite number, got {v!r}")
         nx, ny = -math.sin(self.angle), math.cos(self.angle)
-        if abs(nx * self.x + ny * self.y) <= 1e-12:
+        if self.facing is None and abs(nx * self.x + ny * self.y) <= 1e-12:
             raise UsageError("the plane's boundary passes through the actuator's base")
 
     @property
     def normal(self) -> tuple[float, float]:
-        """The unit normal pointing out of the solid, towards the base."""
+        """The unit normal pointing out of the solid, towards the base (or ``facing``)."""
+        if self.facing is not None:
+            return self.facing
         nx, ny = -math.sin(self.angle), math.cos(self.angle)
         s = 1.0 if nx * (0 - self.x) + ny * (0 - self.y) > 0 else -1.0
         return (s * nx, s * ny)

@@ -1,8 +1,8 @@
 """Actuator parameters: a frozen dataclass in SI, TOML read/write, the embedded default.
 
 The TOML file uses the units in its key names (docs/log-format.md): ``l0_mm``, ``e0_mm``, ``a_in_mm2``,
-``density_kg_m3``, optional ``ei_nm2``, ``ea_n``, ``p_max_kpa``, ``pressure_tau_s`` and an
-``[effects]`` table (docs/effects.md). Conversion to SI happens here and nowhere else.
+``density_kg_m3``, optional ``ei_nm2``, ``ea_n``, ``p_max_kpa``, ``pressure_tau_s``, the section's
+``grip_face_mm`` and ``half_thickness_mm`` (docs/grasping.md) and an ``[effects]`` table (docs/effects.md). Conversion to SI happens here and nowhere else.
 """
 
 from __future__ import annotations
@@ -21,6 +21,12 @@ from .effects import EFFECT_NAMES, from_public, get_effect, to_public
 
 DEFAULT_P_MAX = 30e3
 DEFAULT_PRESSURE_TAU = 0.5
+# The paper's section (Table 1): a 64 × 42 mm chamber whose pressure centre lies e0 = 14.3 mm from
+# the neutral axis, on the side that extends. The chamber's inner side is then 42/2 − 14.3 = 6.7 mm
+# past the neutral axis, the gripping face one wall further; the fingers' width across the bending
+# plane is the chamber's 64 mm and two walls. The paper gives no wall thickness: 3 mm is assumed.
+DEFAULT_GRIP_FACE = 0.0097
+DEFAULT_HALF_THICKNESS = 0.035
 
 
 @dataclass(frozen=True)
@@ -37,6 +43,9 @@ class Actuator:
     ea : equivalent tensile stiffness [N]
     p_max : highest pressure the actuator may take [Pa], or ``None``
     pressure_tau : time constant of the pump/valve → chamber pressure loop [s], or ``None``
+    grip_face : distance from the neutral axis to the gripping face [m] (what an object touches)
+    half_thickness : half the finger's width across its bending plane [m] (where neighbouring
+        fingers of a radial gripper meet)
     effects : active effects, name → {symbol: SI value} (docs/effects.md)
     dynamics : the optional ``[dynamics]`` table, {symbol: SI value} (docs/dynamics.md); missing → defaults
     """
@@ -49,6 +58,8 @@ class Actuator:
     ea: float = 308.6
     p_max: float | None = None
     pressure_tau: float | None = None
+    grip_face: float = DEFAULT_GRIP_FACE
+    half_thickness: float = DEFAULT_HALF_THICKNESS
     effects: dict[str, dict[str, float]] = field(default_factory=dict)
     dynamics: dict[str, float] = field(default_factory=dict)
 
@@ -58,6 +69,10 @@ class Actuator:
         for name in ("p_max", "pressure_tau"):
             if getattr(self, name) is not None:
                 _check_positive(name, getattr(self, name))
+        for name in ("grip_face", "half_thickness"):
+            v = getattr(self, name)
+            if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v) or v < 0:
+                raise UsageError(f"actuator {name} must be a finite number ≥ 0, got {v!r}")
         for name in self.effects:
             get_effect(name)
 
@@ -99,7 +114,10 @@ _KEYS: dict[str, tuple[str, float, bool]] = {
     "ea_n": ("ea", 1.0, False),
     "p_max_kpa": ("p_max", 1e3, False),
     "pressure_tau_s": ("pressure_tau", 1.0, False),
+    "grip_face_mm": ("grip_face", 1e-3, False),
+    "half_thickness_mm": ("half_thickness", 1e-3, False),
 }
+_MAY_BE_ZERO = ("grip_face_mm", "half_thickness_mm")  # 0: a line finger
 
 
 def actuator_from_dict(data: dict[str, Any], where: str = "actuator") -> Actuator:
@@ -128,8 +146,10 @@ def actuator_from_dict(data: dict[str, Any], where: str = "actuator") -> Actuato
         if key not in _KEYS:
             raise UsageError(f"{where}: unknown key {key!r} (known: {', '.join(list(_KEYS) + ['effects', 'dynamics'])})")
         attr, factor, _ = _KEYS[key]
-        if isinstance(raw, bool) or not isinstance(raw, (int, float)) or not math.isfinite(raw) or raw <= 0:
-            raise UsageError(f"{where}: {key} must be a positive finite number, got {raw!r}")
+        if isinstance(raw, bool) or not isinstance(raw, (int, float)) or not math.isfinite(raw) or raw < 0 or (
+                raw == 0 and key not in _MAY_BE_ZERO):
+            kind = "a finite number ≥ 0" if key in _MAY_BE_ZERO else "a positive finite number"
+            raise UsageError(f"{where}: {key} must be {kind}, got {raw!r}")
         values[attr] = float(raw) * factor
     missing = [k for k, (_, _, req) in _KEYS.items() if req and _KEYS[k][0] not in values]
     if missing:
