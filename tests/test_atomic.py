@@ -162,6 +162,7 @@ def test_demo_report_failing_halfway_leaves_the_old_report(tmp_path: Path, monke
     import usba_ctrl.commands.demo as demo
     from usba_ctrl.experiments import discover as discover_mod
     from usba_ctrl.experiments import identify as identify_mod
+    from usba_ctrl.experiments import paper_method
     from usba_ctrl.tasks import compare as compare_mod
     from usba_ctrl.tasks import compare_report
     from usba_ctrl.tasks import inverse as inverse_mod
@@ -169,7 +170,7 @@ def test_demo_report_failing_halfway_leaves_the_old_report(tmp_path: Path, monke
     from usba_ctrl.contact import grasp as grasp_mod
     from usba_ctrl.contact import grasp_output
 
-    for module, name in ((identify_mod, "identify_paper"), (identify_mod, "fit"), (inverse_mod, "inverse_force"),
+    for module, name in ((paper_method, "identify_paper"), (identify_mod, "fit"), (inverse_mod, "inverse_force"),
                          (discover_mod, "discover"), (discover_mod, "discovery_json"), (grasp_mod, "grasp_pressure"),
                          (compare_mod, "compare_models"), (compare_report, "effects_note"), (demo, "_sweep_errors")):
         monkeypatch.setattr(module, name, Anything())

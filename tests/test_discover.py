@@ -120,15 +120,15 @@ def weight_case():
     return _case(11 + len("self_weight") + 10, "self_weight", 1.0)
 
 
-def _fit_patched(monkeypatch, change, raising: dict[str, Exception] | None = None):
+def _fit_patched(monkeypatch, change, raising: dict[tuple[str, ...], Exception] | None = None):
     """``discover``'s ``fit`` made to return the real fit (computed once) passed through ``change``,
     or to raise for the effects in ``raising``."""
-    def fake(act, log, free_effect=None, **kw):
-        if free_effect in (raising or {}):
-            raise raising[free_effect]
-        if free_effect not in _FITS:
-            _FITS[free_effect] = real_fit(act, log, free_effect, **kw)
-        return change(free_effect, _FITS[free_effect])
+    def fake(act, log, free_effects=(), **kw):
+        if free_effects in (raising or {}):
+            raise raising[free_effects]
+        if free_effects not in _FITS:
+            _FITS[free_effects] = real_fit(act, log, free_effects, **kw)
+        return change(free_effects, _FITS[free_effects])
     monkeypatch.setattr(discover_module, "fit", fake)
 
 
@@ -148,7 +148,7 @@ def test_an_unconverged_fit_is_never_named(weight_case, monkeypatch, how):
     truth, log = weight_case
     spoil = {"optimiser": dict(success=False, message="The maximum number of function evaluations is exceeded."),
              "reweighting": dict(settled=False)}[how]
-    _fit_patched(monkeypatch, lambda name, r: replace(r, **spoil) if name == "self_weight" else r)
+    _fit_patched(monkeypatch, lambda name, r: replace(r, **spoil) if name == ("self_weight",) else r)
     d = discover(START, log, candidates=("self_weight",))
     assert d.effect == "none", d.reason
     assert d.chosen is None and d.augmented.effects == {}
@@ -165,7 +165,7 @@ def test_an_unconverged_fit_is_never_named(weight_case, monkeypatch, how):
 def test_a_candidate_whose_fit_raises_is_reported(weight_case, monkeypatch):
     truth, log = weight_case
 
-    _fit_patched(monkeypatch, lambda name, r: r, {"base_compliance": RuntimeError("injected | failure")})
+    _fit_patched(monkeypatch, lambda name, r: r, {("base_compliance",): RuntimeError("injected | failure")})
     # the first-order screen would not refit base_compliance on this log: make both worth a refit
     monkeypatch.setattr(discover_module, "linearised_gains", lambda act, log, effects, cands, values, **kw:
                         {c: 1e6 for c in cands})

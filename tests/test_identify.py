@@ -16,17 +16,11 @@ import pytest
 from scipy import stats
 
 from usba_ctrl import cli
-from usba_ctrl.experiments.identify import (
-    KINDS,
-    FitResult,
-    Sigmas,
-    fit,
-    fit_report,
-    gauge_moments,
-    identify_paper,
-    paper_report,
-)
+from usba_ctrl.experiments.identify import FitResult, fit
+from usba_ctrl.experiments.identify_report import fit_report, paper_report
 from usba_ctrl.experiments.logs import ExperimentLog, parse_log, read_log
+from usba_ctrl.experiments.noise import KINDS, Sigmas, gauge_moments
+from usba_ctrl.experiments.paper_method import identify_paper
 from usba_ctrl.experiments.synthetic import (
     NO_NOISE,
     PAPER_PLAN,
@@ -160,7 +154,7 @@ def test_interval_coverage_over_seeds():
 def sample_fit_self_weight():
     act = load_actuator(SAMPLE_DIR / "sample_actuator.toml")
     log = read_log(SAMPLE_DIR / "sample_log.csv")
-    return log, fit(act, log, "self_weight")
+    return log, fit(act, log, ("self_weight",))
 
 
 def test_fit_with_a_free_effect_on_the_sample(sample_fit_self_weight):
@@ -197,7 +191,7 @@ def test_fit_result_structure(sample_fit_self_weight):
 def test_log_scaled_effect_parameter():
     """A stiffness-like effect parameter (k_base, fitted in log) comes back within its interval."""
     truth = Actuator(ei=0.09, ea=280.0).with_effect("base_compliance", effect_values("base_compliance"))
-    r = fit(GEOMETRY, _log(truth, REDUCED, seed=7), "base_compliance")
+    r = fit(GEOMETRY, _log(truth, REDUCED, seed=7), ("base_compliance",))
     assert r.names == ("ei", "ea", "k_base")
     lo, hi = r.ci95["k_base"]
     assert lo < truth.effects["base_compliance"]["k_base"] < hi
@@ -353,7 +347,7 @@ def test_sample_self_weight_recovered_from_several_starts(w_start):
     act = load_actuator(PACKAGE_DATA / "sample_actuator.toml")
     log = read_log(PACKAGE_DATA / "sample_log.csv")
     truth = json.loads((PACKAGE_DATA / "sample_truth.json").read_text())["effect_params"]["w"]
-    r = fit(act, log, "self_weight", start={"w": w_start})
+    r = fit(act, log, ("self_weight",), start={"w": w_start})
     assert r.converged, r.notes
     lo, hi = r.ci95["w"]
     assert lo < truth < hi, (w_start, r.values["w"], (lo, hi))
@@ -363,8 +357,8 @@ def test_sample_self_weight_recovered_from_several_starts(w_start):
 
 import usba_ctrl.experiments.predict as predict_module  # noqa: E402
 from usba_ctrl.errors import ConvergenceError  # noqa: E402
+from usba_ctrl.experiments.identify_report import sweep_errors  # noqa: E402
 from usba_ctrl.experiments.predict import force_error_figure, predict_log, tip_error_figure  # noqa: E402
-from usba_ctrl.experiments.identify import sweep_errors  # noqa: E402
 
 
 def _fail_one_weight_row(monkeypatch, pressure_pa: float) -> None:

@@ -60,8 +60,9 @@ def _rows(d: dict, key: str) -> str:
 def run(args: argparse.Namespace) -> int:
     from ..errors import UsageError
     from ..experiments.discover import discover, discovery_report
-    from ..experiments.identify import fit, identify_paper
+    from ..experiments.identify import fit
     from ..experiments.logs import read_log
+    from ..experiments.paper_method import identify_paper
     from ..model.actuator import load_actuator, save_actuator
     from ..output import plots
     from ..output.atomic import atomic_directory, relocate, write_text_atomic

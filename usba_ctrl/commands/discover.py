@@ -58,8 +58,8 @@ def _candidates(text: str | None) -> tuple[str, ...]:
 
 def run(args: argparse.Namespace) -> int:
     from ..experiments.discover import discover, discovery_json, discovery_report
-    from ..experiments.identify import Sigmas
     from ..experiments.logs import read_log
+    from ..experiments.noise import Sigmas
     from ..model.actuator import save_actuator
 
     act = actuator_from_args(args)

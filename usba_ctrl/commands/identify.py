@@ -21,8 +21,9 @@ from .common import (
 )
 
 if TYPE_CHECKING:
-    from ..experiments.identify import FitResult, PaperResult
+    from ..experiments.identify import FitResult
     from ..experiments.logs import ExperimentLog
+    from ..experiments.paper_method import PaperResult
 
 HELP = "identify EI and EA, with 95-percent intervals, from an experiment log"
 
@@ -60,7 +61,7 @@ def _check_out(path: str | None) -> None:
 
 
 def _errors(log: ExperimentLog, preds) -> dict[str, object]:
-    from ..experiments.identify import error_figures, sweep_errors
+    from ..experiments.identify_report import error_figures, sweep_errors
 
     return {
         **error_figures(preds),
@@ -125,7 +126,7 @@ def _full_json(r: FitResult, log: ExperimentLog, start: dict[str, float] | None)
 
 def _plots(directory: str, log: ExperimentLog, act, paper: PaperResult | None, full: FitResult | None,
            quiet: bool) -> list[str]:
-    from ..experiments.identify import paper_estimate, paper_rows
+    from ..experiments.paper_method import paper_estimate, paper_rows
     from ..output import plots
 
     d = Path(directory)
@@ -167,8 +168,11 @@ def _unconverged(r: FitResult) -> str | None:
 
 
 def run(args: argparse.Namespace) -> int:
-    from ..experiments.identify import Sigmas, fit, fit_report, identify_paper, paper_estimate, paper_report, paper_rows
+    from ..experiments.identify import fit
+    from ..experiments.identify_report import fit_report, paper_report
     from ..experiments.logs import read_log
+    from ..experiments.noise import Sigmas
+    from ..experiments.paper_method import identify_paper, paper_estimate, paper_rows
     from ..model.actuator import save_actuator
 
     act = actuator_from_args(args)
@@ -193,7 +197,7 @@ def run(args: argparse.Namespace) -> int:
             kfit, efit = paper_estimate(act, log)
             if kfit.slope > 0 and efit.slope > 0:
                 start = {"ei_nm2": act.a_in * act.e0 / kfit.slope, "ea_n": act.a_in / efit.slope}
-        full = fit(act, log, args.effect, sigmas=sigmas, progress=say)
+        full = fit(act, log, (args.effect,) if args.effect else (), sigmas=sigmas, progress=say)
         why = _unconverged(full) if args.out else None
         if why is not None:  # an unconverged fit is not an answer: nothing is written
             raise ConvergenceError(f"{why}; {args.out} not written")

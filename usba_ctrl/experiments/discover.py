@@ -36,8 +36,9 @@ from scipy import stats
 from ..errors import UsageError
 from ..model.actuator import Actuator
 from ..model.effects import EFFECT_NAMES, get_effect, to_public
-from .identify import FitResult, Residual, Sigmas, evaluate, fit, linearised_gains
+from .identify import FitResult, Residual, evaluate, fit, linearised_gains
 from .logs import ExperimentLog
+from .noise import Sigmas
 from .predict import (
     ErrorFigure,
     RowPrediction,
@@ -386,10 +387,6 @@ def without_rows(log: ExperimentLog, rows: Sequence[int]) -> ExperimentLog:
 # ---------------------------------------------------------------- selection
 
 
-def _free(effects: tuple[str, ...]) -> str | tuple[str, ...] | None:
-    return None if not effects else effects[0] if len(effects) == 1 else effects
-
-
 def _start(result: FitResult, effects: Sequence[str]) -> dict[str, float]:
     keep = {"ei", "ea"} | {p.symbol for e in effects for p in get_effect(e).params}
     return {k: v for k, v in result.values.items() if k in keep}
@@ -397,9 +394,9 @@ def _start(result: FitResult, effects: Sequence[str]) -> dict[str, float]:
 
 def _fit_job(args: tuple, raise_errors: bool = False) -> FitResult | Exception:
     """One candidate fit (module level, so that a process pool can run it)."""
-    act, log, free, sigmas, start, extra = args
+    act, log, effects, sigmas, start, extra = args
     try:
-        return fit(act, log, free, sigmas=sigmas, start=start, **extra)
+        return fit(act, log, effects, sigmas=sigmas, start=start, **extra)
     except Exception as exc:
         if raise_errors:
             raise
@@ -419,7 +416,7 @@ class _Selector:
 
     def _fit_args(self, effects: tuple[str, ...], start_from: FitResult, quick: bool) -> tuple:
         extra = dict(max_nfev=QUICK_NFEV, max_outer=1) if quick else dict(max_nfev=CANDIDATE_NFEV)
-        return self.act, self.log, _free(effects), self.sigmas, _start(start_from, effects), extra
+        return self.act, self.log, effects, self.sigmas, _start(start_from, effects), extra
 
     def refit(self, effects: tuple[str, ...], start_from: FitResult, quick: bool = False) -> FitResult:
         key = (frozenset(effects), quick)
@@ -463,7 +460,7 @@ class _Selector:
         self.say(f"discover: continuing the fit of {c.effect} (stopped by its evaluation budget)")
         key = frozenset(effects + (c.effect,))
         try:
-            more = fit(self.act, self.log, _free(effects + (c.effect,)), sigmas=self.sigmas,
+            more = fit(self.act, self.log, effects + (c.effect,), sigmas=self.sigmas,
                        start=_start(c.fit, effects + (c.effect,)), max_nfev=CANDIDATE_NFEV)
         except Exception:
             return c
@@ -699,7 +696,7 @@ def _against_the_way_up(act: Actuator, log: ExperimentLog, final: FitResult, eff
         return misfit
     say("discover: refitting the final model to the rows of rising pressure, to place the misfit")
     try:
-        up = fit(act, without_rows(log, falling), _free(effects), sigmas=sigmas, start=_start(final, effects),
+        up = fit(act, without_rows(log, falling), effects, sigmas=sigmas, start=_start(final, effects),
                  max_nfev=CANDIDATE_NFEV)
         scored = evaluate(up.actuator, log, sigmas)
     except Exception as exc:  # the placement is extra evidence; without it the summary stands
@@ -786,7 +783,7 @@ def discover(act: Actuator, log: ExperimentLog, *, sigmas: Sigmas = Sigmas(),
         get_effect(name)
     pool = [c for c in dict.fromkeys(candidates) if c not in act.effects]
     say("discover: fitting the base model (EI, EA)")
-    base_all = fit(act, log, None, sigmas=sigmas)
+    base_all = fit(act, log, (), sigmas=sigmas)
     # outliers are judged under the selected model, never the base one: a missing effect can leave a few
     # rows far off (a weight sweep near its swing-over) that the effect then explains
     outliers: tuple[Outlier, ...] = ()
@@ -798,7 +795,7 @@ def discover(act: Actuator, log: ExperimentLog, *, sigmas: Sigmas = Sigmas(),
         work = without_rows(log, key)
         if key:
             say(f"discover: {len(key)} outlier rows left out (lines {', '.join(str(o.line) for o in outliers)})")
-            base = fit(act, work, None, sigmas=sigmas, start=_start(base_all, ()))
+            base = fit(act, work, (), sigmas=sigmas, start=_start(base_all, ()))
         else:
             base = base_all
         selector = _Selector(act, work, base, pool, sigmas, cross_validation, say, jobs)
@@ -932,7 +929,7 @@ def _reason(d: Discovery) -> str:
 
 
 def _effects_of(result: FitResult) -> tuple[str, ...]:
-    return result.free_effects or ((result.free_effect,) if result.free_effect else ())
+    return result.free_effects
 
 
 def _candidate_json(c: Candidate, ref_cv: float | None) -> dict[str, object]:

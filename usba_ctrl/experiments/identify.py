@@ -1,37 +1,29 @@
-"""Identification of EI and EA (and any effect's parameters) from an experiment log.
+"""The full identification: EI, EA (and any effects' parameters) fitted to every row of a log.
 
-Two methods (docs/identification.md):
+:func:`fit` — nonlinear least squares of the rod model itself over every row of a log at once
+(free tips, lengths, bend angles, contact forces and angles), optionally with the parameters of
+some effects free (docs/identification.md). ``scipy.optimize.least_squares`` with CasADi's exact
+Jacobians (:mod:`usba_ctrl.solvers.sensitivity`). Every evaluation follows each sweep's loading
+path at the trial parameters, each row warm-started from the previous row's state
+(docs/solvers.md), so the model is a function of the parameters alone. Parameters are optimised in
+scaled form (``log EI``, ``log EA``, effect parameters scaled to a tenth of their physical range or
+in log for wide positive ranges, each starting from the effect off where admissible:
+:mod:`usba_ctrl.model.effects`). EI and EA start from the paper's straight lines
+(:mod:`usba_ctrl.experiments.paper_method`) where the log has their rows.
 
-- :func:`identify_paper` — the paper's (eqs. 32–37): straight lines through the origin of the
-  curvature ``K = θ/l_d`` and the strain ``ε = (l_d − l0)/l0`` against the logged pressure, on
-  the zero-load, horizontal-plane rows; ``EI = A_in·e0/k_b``, ``EA = A_in/k_e``.
-- :func:`fit` — nonlinear least squares of the rod model itself over every row of a log at once
-  (free tips, lengths, bend angles, contact forces and angles), optionally with the parameters
-  of one effect free. ``scipy.optimize.least_squares`` with CasADi's exact Jacobians
-  (:mod:`usba_ctrl.solvers.sensitivity`). Every evaluation follows each sweep's loading path at the trial
-  parameters, each row warm-started from the previous row's state (docs/solvers.md), so the model is a
-  function of the parameters alone. Parameters are optimised in scaled form (``log EI``,
-  ``log EA``, effect parameters scaled to a tenth of their physical range or in log for wide
-  positive ranges, each starting from the effect off where admissible: :mod:`usba_ctrl.model.effects`).
+The residuals are weighted by the effective variance of :mod:`usba_ctrl.experiments.noise`
+(sensor noise plus the gauge's spread, from three Gauss–Legendre sigma points of its uniform
+error: near a fold, where a hanging weight swings over and a row within the gauge's range of it
+may be on either branch, the tangent is unbounded or on the wrong branch and the fit would not
+settle). Covariance and bias are taken at the current estimate and recomputed after each pass
+until the estimate moves less than 0.05 σ (or the likelihood stops improving, when the model does
+not fit: the best pass is kept). Intervals come from the whitened Jacobian at the optimum,
+``(JᵀJ)⁻¹``; a reduced χ² clearly above 1 (p < 0.01) is reported and inflates them by it.
 
-The gauge. The logged pressure is a reading with a uniform ±h error (paper: h = 0.25 kPa), which
-near 10 kPa moves the tip by tens of mm. :func:`fit` uses the effective variance: per row the
-residual vector has covariance ``diag(σ_sensor²) + Cov_P(outputs)``, the second term being the
-spread of the row's outputs over the gauge's error. To first order that is ``g·gᵀ·σ_P²`` with
-``g = ∂(outputs)/∂P`` (σ_P² = h²/3); it is computed from three Gauss–Legendre sigma points of
-the uniform error (each sweep followed at ``max(logged + δ_j, 0)``), which equals the tangent form
-where the outputs are smooth in P and stays right where they are not: near a fold, where a
-hanging weight swings over and a row within the gauge's range of it may be on either branch (the
-tangent there is unbounded or on the wrong branch, and the fit does not settle). The model runs at
-the gauge's expected true pressure (the logged value; below ``h`` the clipping at 0 shifts it) and
-each row's prediction carries the gauge's mean effect ``E[y] − y(P̄)``. Residuals are whitened by
-the covariance's Cholesky factor; covariance and bias are taken at the current estimate and
-recomputed after each pass until the estimate moves less than 0.05 σ (or the likelihood stops
-improving, when the model does not fit: the best pass is kept). Intervals come from the whitened
-Jacobian at the optimum, ``(JᵀJ)⁻¹``; a reduced χ² clearly above 1 (p < 0.01) is reported and
-inflates them by it.
-
-:func:`fit_report` renders a result as text, in the spirit of lmfit's ``fit_report``.
+:func:`linearised_gains` screens candidate effects to first order and :func:`evaluate` scores a
+fixed model with the same likelihood (both for :mod:`usba_ctrl.experiments.discover`).
+:mod:`usba_ctrl.experiments.identify_report` renders a result as text, in the spirit of lmfit's
+``fit_report``.
 """
 
 from __future__ import annotations
@@ -50,190 +42,16 @@ from ..model.effects import get_effect
 from ..model.equilibrium import Condition
 from ..solvers.continuation import PathState, loading_path
 from ..solvers.sensitivity import state_sensitivities
-from .logs import ExperimentLog, LogRow
-from .predict import (
-    ErrorFigure,
-    RowPrediction,
-    angle_error_figure,
-    force_error_figure,
-    predict_log,
-    tip_distances,
-    tip_error_figure,
-)
-
-KINDS: tuple[str, ...] = ("tip_x", "tip_y", "length", "bend_angle", "force", "contact_angle")
-"""Residual kinds; each is the :class:`LogRow` attribute of the same name."""
+from .logs import ExperimentLog
+from .noise import FitRow, Sigmas, fit_rows, gauge_moments, row_weights, whiten
+from .paper_method import paper_estimate, paper_rows
+from .predict import RowPrediction, predict_log
 
 _OUTPUT = {"tip_x": 0, "tip_y": 1, "bend_angle": 2, "length": 3, "force": 4, "contact_angle": 2}
-_UNIT = {"tip_x": (1e3, "mm"), "tip_y": (1e3, "mm"), "length": (1e3, "mm"), "bend_angle": (180 / math.pi, "deg"),
-         "force": (1.0, "N"), "contact_angle": (180 / math.pi, "deg")}
-_FAILED_RESIDUAL = 1e3  # whitened residual of a row the model cannot solve at a trial point
 _INFLATE_P = 0.01  # χ² upper-tail probability below which the intervals are inflated
 _MISFIT = 30.0  # reduced χ² beyond which reweighting passes stop (the model is clearly wrong)
 _GAUGE_NODES = 3  # Gauss–Legendre sigma points of the gauge error per row (0: tangent linearisation)
-_GAUGE_BIAS = True  # correct each row's prediction by the gauge's mean effect E[y] − y(P̄)
 _SETTLED = 0.05  # a reweighting pass that moves the estimate less than this many σ ends the fit
-
-
-# ---------------------------------------------------------------- noise model
-
-
-@dataclass(frozen=True)
-class Sigmas:
-    """Measurement noise of the residual kinds (SI) and the gauge's half-width.
-
-    ``position`` is the σ of tip coordinates and lengths [m], ``angle`` of bend and contact
-    angles [rad], ``force`` of contact forces [N]; ``gauge`` is the half-width ``h`` of the
-    uniform gauge error [Pa] (σ_P = h/√3).
-    """
-
-    position: float = 1e-3
-    angle: float = math.radians(0.5)
-    force: float = 0.01
-    gauge: float = 250.0
-
-    def __post_init__(self) -> None:
-        for name in ("position", "angle", "force"):
-            v = getattr(self, name)
-            if not (isinstance(v, (int, float)) and math.isfinite(v) and v > 0):
-                raise UsageError(f"sigma {name} must be a positive finite number, got {v!r}")
-        if not (math.isfinite(self.gauge) and self.gauge >= 0):
-            raise UsageError(f"the gauge half-width must be a finite number >= 0, got {self.gauge!r}")
-
-    def of(self, kind: str) -> float:
-        """The sensor σ of residual ``kind`` (SI)."""
-        if kind in ("tip_x", "tip_y", "length"):
-            return self.position
-        if kind in ("bend_angle", "contact_angle"):
-            return self.angle
-        return self.force
-
-
-def gauge_moments(logged: float, half_width: float) -> tuple[float, float]:
-    """Mean and variance of the true pressure given a reading: ``max(logged + U(−h, h), 0)`` [Pa, Pa²]."""
-    h = half_width
-    if h == 0:
-        return logged, 0.0
-    if logged >= h:
-        return logged, h * h / 3
-    top = logged + h
-    mean = top * top / (4 * h)
-    second = top**3 / (6 * h)
-    return mean, max(second - mean * mean, 0.0)
-
-
-# ---------------------------------------------------------------- the paper's method
-
-
-@dataclass(frozen=True)
-class LinearFit:
-    """A straight line through the origin, ``y = slope·x`` (SI), by least squares."""
-
-    x: np.ndarray
-    y: np.ndarray
-    slope: float
-    stderr: float
-    ci95: tuple[float, float]
-    residual_std: float
-
-    @classmethod
-    def through_origin(cls, x: np.ndarray, y: np.ndarray) -> "LinearFit":
-        """Fit ``y = k·x``; the slope's interval from the scatter about the line (Student t)."""
-        sxx = float(x @ x)
-        k = float(x @ y) / sxx
-        r = y - k * x
-        dof = x.size - 1
-        s = math.sqrt(float(r @ r) / dof) if dof > 0 else math.nan
-        se = s / math.sqrt(sxx)
-        t = float(stats.t.ppf(0.975, dof)) if dof > 0 else math.nan
-        return cls(x, y, k, se, (k - t * se, k + t * se), s)
-
-
-@dataclass(frozen=True)
-class PaperResult:
-    """The paper's identification (eqs. 32–37).
-
-    ``curvature`` fits ``K = θ/l_d`` [1/m] against the logged pressure [Pa], ``strain`` fits
-    ``ε``; ``ei``/``ea`` with their standard errors, 95 % intervals (the slopes' intervals,
-    inverted) and correlation; ``endpoint_error`` is the paper's mean tip distance on the
-    identification rows [m] (the model with the identified EI/EA at the logged pressures);
-    ``actuator`` is the identified actuator and ``predictions`` the model on every row of the log;
-    ``endpoint`` is ``endpoint_error`` with its rows and the rows left out (no solution).
-    """
-
-    ei: float
-    ea: float
-    ei_stderr: float
-    ea_stderr: float
-    ei_ci95: tuple[float, float]
-    ea_ci95: tuple[float, float]
-    correlation: float
-    curvature: LinearFit
-    strain: LinearFit
-    rows: tuple[LogRow, ...]
-    endpoint_error: float
-    actuator: Actuator
-    predictions: tuple[RowPrediction, ...]
-    endpoint: ErrorFigure
-
-    @property
-    def values(self) -> dict[str, float]:
-        """``{"ei": …, "ea": …}`` (SI)."""
-        return {"ei": self.ei, "ea": self.ea}
-
-
-def paper_rows(log: ExperimentLog) -> tuple[LogRow, ...]:
-    """The identification rows usable by the paper's method: measured length and bend angle, P > 0."""
-    return tuple(r for r in log.identification_rows() if r.length is not None and r.bend_angle is not None and r.pressure > 0)
-
-
-def paper_estimate(act: Actuator, log: ExperimentLog) -> tuple[LinearFit, LinearFit]:
-    """The two straight-line fits of the paper's method (no model runs)."""
-    rows = paper_rows(log)
-    if len(rows) < 2:
-        raise UsageError(
-            f"{log.path}: the paper's identification needs at least 2 free rows with zero load, an empty "
-            f"gravity_dir_deg (horizontal plane), a positive pressure and measured length_mm and bend_angle_deg; "
-            f"found {len(rows)}"
-        )
-    p = np.array([r.pressure for r in rows])
-    ld = np.array([r.length for r in rows])
-    theta = np.array([r.bend_angle for r in rows])
-    return LinearFit.through_origin(p, theta / ld), LinearFit.through_origin(p, (ld - act.l0) / act.l0)
-
-
-def identify_paper(act: Actuator, log: ExperimentLog) -> PaperResult:
-    """The paper's identification on ``log``'s zero-load horizontal-plane rows (geometry from ``act``)."""
-    kfit, efit = paper_estimate(act, log)
-    if kfit.slope <= 0 or efit.slope <= 0:
-        raise UsageError(f"{log.path}: the identification rows do not bend and stretch with pressure "
-                         f"(curvature slope {kfit.slope:.3g}, strain slope {efit.slope:.3g})")
-    num_ei, num_ea = act.a_in * act.e0, act.a_in
-    ei, ea = num_ei / kfit.slope, num_ea / efit.slope
-
-    def invert(num: float, ci: tuple[float, float]) -> tuple[float, float]:
-        return (num / ci[1], num / ci[0] if ci[0] > 0 else math.inf)
-
-    # both slopes are Σ P·e / Σ P²: their correlation (that of EI and EA, both decreasing in their
-    # slope) from the residuals, P²-weighted (sandwich form)
-    w = kfit.x**2
-    rk, re = kfit.y - kfit.slope * kfit.x, efit.y - efit.slope * efit.x
-    denom = math.sqrt(float((rk * rk) @ w) * float((re * re) @ w))
-    corr = float((rk * re) @ w) / denom if denom > 0 else 0.0
-    fitted = replace(act, ei=ei, ea=ea)
-    preds = tuple(predict_log(fitted, log))
-    id_index = {r.index for r in paper_rows(log)}
-    endpoint = ErrorFigure.of(tip_distances([p for p in preds if p.row.index in id_index]))
-    return PaperResult(
-        ei=ei, ea=ea,
-        ei_stderr=ei * kfit.stderr / kfit.slope, ea_stderr=ea * efit.stderr / efit.slope,
-        ei_ci95=invert(num_ei, kfit.ci95), ea_ci95=invert(num_ea, efit.ci95),
-        correlation=corr, curvature=kfit, strain=efit, rows=paper_rows(log),
-        endpoint_error=endpoint.value, actuator=fitted, predictions=preds, endpoint=endpoint,
-    )
-
-
-# ---------------------------------------------------------------- the full fit
 
 
 @dataclass(frozen=True)
@@ -281,7 +99,6 @@ class FitResult:
     residuals : every residual, by row and kind
     actuator : the fitted actuator
     predictions : the fitted model at every row of the log, at the logged pressures
-    free_effect : the (first) effect whose parameters were free, or ``None``
     free_effects : every effect whose parameters were free, in order
     success, message : whether the optimiser converged, and its message
     settled : whether the effective-variance reweighting settled (the last pass moved the estimate
@@ -311,7 +128,7 @@ class FitResult:
     residuals: tuple[Residual, ...]
     actuator: Actuator
     predictions: tuple[RowPrediction, ...]
-    free_effect: str | None
+    free_effects: tuple[str, ...]
     success: bool
     message: str
     nfev: int
@@ -323,7 +140,11 @@ class FitResult:
     whitened: np.ndarray = field(default_factory=lambda: np.zeros(0))
     whitened_jacobian: np.ndarray = field(default_factory=lambda: np.zeros((0, 0)))
     blocks: tuple[tuple[str, int, float], ...] = ()
-    free_effects: tuple[str, ...] = ()
+
+    @property
+    def free_effect(self) -> str | None:
+        """The first effect whose parameters were free, or ``None``."""
+        return self.free_effects[0] if self.free_effects else None
 
     @property
     def converged(self) -> bool:
@@ -382,9 +203,11 @@ class _Param:
         return self.coord(self.lower), self.coord(self.upper)
 
 
-def _effect_names(free_effect: str | Sequence[str] | None) -> tuple[str, ...]:
-    """The free effects as a tuple: ``None`` → none, a name → one, a sequence → those, each known."""
-    names = () if free_effect is None else (free_effect,) if isinstance(free_effect, str) else tuple(free_effect)
+def _effect_names(free_effects: tuple[str, ...]) -> tuple[str, ...]:
+    """The free effects, each checked to be known and freed once."""
+    if isinstance(free_effects, str):
+        raise TypeError(f"free effects are a tuple of names, got the string {free_effects!r}")
+    names = tuple(free_effects)
     for name in names:
         get_effect(name)
     if len(set(names)) != len(names):
@@ -392,36 +215,13 @@ def _effect_names(free_effect: str | Sequence[str] | None) -> tuple[str, ...]:
     return names
 
 
-def _params(free_effect: str | Sequence[str] | None) -> list[_Param]:
+def _params(free_effects: tuple[str, ...]) -> list[_Param]:
     out = [_Param("ei", True, 1.0, 1e-5, 10.0), _Param("ea", True, 1.0, 1e-1, 1e6)]
-    for name in _effect_names(free_effect):
+    for name in _effect_names(free_effects):
         for p in get_effect(name).params:
             out.append(_Param(p.symbol, p.log_scaled, p.scale, p.lower, p.upper))
     return out
 
-
-@dataclass(frozen=True)
-class _FitRow:
-    row: LogRow
-    sweep: str
-    cond: Condition  # at the gauge's expected true pressure
-    kinds: tuple[str, ...]
-    measured: np.ndarray
-    sigma: np.ndarray
-    var_p: float
-
-
-def _fit_rows(log: ExperimentLog, sigmas: Sigmas) -> list[_FitRow]:
-    labels = {r.index: s.label for s in log.sweeps() for r in s.rows}
-    out = []
-    for r in log.rows:
-        kinds = tuple(k for k in KINDS if getattr(r, k) is not None)
-        if not kinds:
-            continue
-        mean, var = gauge_moments(r.pressure, sigmas.gauge)
-        out.append(_FitRow(r, labels[r.index], replace(r.condition(), pressure=mean), kinds,
-                           np.array([getattr(r, k) for k in kinds]), np.array([sigmas.of(k) for k in kinds]), var))
-    return out
 
 
 def _sweep_states(act: Actuator, conds: Sequence[Condition]) -> list[tuple[Condition, PathState] | Exception]:
@@ -472,9 +272,9 @@ class _Model:
     parameter set. Following a sweep costs about one Newton solve per row.
     """
 
-    def __init__(self, act: Actuator, log: ExperimentLog, rows: list[_FitRow], params: list[_Param],
-                 free_effect: str | None, gauge: float):
-        self.act, self.rows, self.params, self.free_effect = act, rows, params, free_effect
+    def __init__(self, act: Actuator, log: ExperimentLog, rows: list[FitRow], params: list[_Param],
+                 free_effects: tuple[str, ...], gauge: float):
+        self.act, self.rows, self.params, self.free_effects = act, rows, params, free_effects
         self.columns = tuple(p.name for p in params) + ("pressure",)
         measured = {fr.row.index for fr in rows}
         # every row of a sweep with a measured row is followed (an unmeasured row still shapes the path)
@@ -489,7 +289,7 @@ class _Model:
     def actuator(self, t: np.ndarray) -> Actuator:
         v = {p.name: p.value(float(x)) for p, x in zip(self.params, t)}
         act = replace(self.act, ei=v["ei"], ea=v["ea"])
-        for name in _effect_names(self.free_effect):
+        for name in _effect_names(self.free_effects):
             act = act.with_effect(name, {p.symbol: v[p.symbol] for p in get_effect(name).params})
         return act
 
@@ -548,51 +348,6 @@ class _Model:
         return out
 
 
-def _weights(rows: list[_FitRow], evals, spread) -> tuple[list[np.ndarray], list[np.ndarray]]:
-    """Per row, the lower Cholesky factor of the residual covariance and the gauge's bias.
-
-    With ``spread`` (sigma points, :meth:`_Model.gauge_spread`): ``diag(σ²) + Cov_gauge`` and the
-    bias ``E[y] − y(P̄)``; without: the tangent ``diag(σ²) + g gᵀ σ_P²`` and no bias.
-    """
-    chol, bias = [], []
-    for fr, ev, sp in zip(rows, evals, spread or [None] * len(rows)):
-        cov = np.diag(fr.sigma**2)
-        b = np.zeros(len(fr.kinds))
-        if sp is not None and ev is not None:
-            cov = cov + sp[1]
-            b = sp[0] - ev[0] if _GAUGE_BIAS else b
-        elif ev is not None:
-            g = ev[2]
-            cov = cov + fr.var_p * np.outer(g, g)
-        chol.append(np.linalg.cholesky(cov))
-        bias.append(b)
-    return chol, bias
-
-
-def _lower_solve(L: np.ndarray, b: np.ndarray) -> np.ndarray:
-    """``L⁻¹ b`` for a small lower-triangular ``L`` (a row's few measurements) by forward substitution.
-
-    For these 1–5-row systems this is ~100× faster than LAPACK's ``trsm``, whose threads spin on
-    a busy machine.
-    """
-    x = np.array(b, dtype=float)
-    for i in range(L.shape[0]):
-        x[i] = (x[i] - L[i, :i] @ x[:i]) / L[i, i]
-    return x
-
-
-def _whitened(rows, evals, weights, n_par: int) -> tuple[np.ndarray, np.ndarray]:
-    res, jac = [], []
-    for fr, ev, L, b in zip(rows, evals, *weights):
-        if ev is None:
-            res.append(np.full(len(fr.kinds), _FAILED_RESIDUAL))
-            jac.append(np.zeros((len(fr.kinds), n_par)))
-            continue
-        res.append(_lower_solve(L, ev[0] + b - fr.measured))
-        jac.append(_lower_solve(L, ev[1]))
-    return np.concatenate(res), np.vstack(jac)
-
-
 def _covariance(J: np.ndarray) -> tuple[np.ndarray, list[int]]:
     """``(JᵀJ)⁻¹`` of a whitened Jacobian; a parameter no residual depends on gets an infinite variance.
 
@@ -613,7 +368,7 @@ def _covariance(J: np.ndarray) -> tuple[np.ndarray, list[int]]:
 def fit(
     act: Actuator,
     log: ExperimentLog,
-    free_effect: str | Sequence[str] | None = None,
+    free_effects: tuple[str, ...] = (),
     *,
     sigmas: Sigmas = Sigmas(),
     start: dict[str, float] | None = None,
@@ -622,22 +377,22 @@ def fit(
     start_from_paper: bool = True,
     progress: Callable[[str], None] | None = None,
 ) -> FitResult:
-    """Fit EI, EA (and ``free_effect``'s parameters) to every row of ``log`` by weighted least squares.
+    """Fit EI, EA (and the parameters of ``free_effects``) to every row of ``log`` by weighted least squares.
 
     Parameters
     ----------
-    act : geometry, the starting EI/EA, and effects held fixed (an effect named ``free_effect`` is
-        freed, starting from its value in ``act``)
+    act : geometry, the starting EI/EA, and effects held fixed (an effect named in ``free_effects``
+        is freed, starting from its value in ``act``)
     log : the experiment log; every measured cell of every row is a residual
-    free_effect : an effect name from :data:`usba_ctrl.model.effects.REGISTRY` (or a sequence of them)
-        whose parameters are also
-        fitted, or ``None``
+    free_effects : effect names from :data:`usba_ctrl.model.effects.REGISTRY` whose parameters are
+        also fitted (``()``: EI and EA alone)
     sigmas : sensor noise and gauge half-width
     start : starting values (SI, by name: ``"ei"``, ``"ea"``, effect symbols) overriding ``act``;
         an effect parameter without one starts at its neutral start
         (:attr:`usba_ctrl.model.effects.EffectParam.start`: the effect off where admissible)
     start_from_paper : start EI and EA (unless given in ``start``) from the paper's straight-line
-        estimate when the log has usable identification rows (:func:`paper_estimate`, no model runs)
+        estimate when the log has usable identification rows
+        (:func:`usba_ctrl.experiments.paper_method.paper_estimate`, no model runs)
     max_outer : most reweighting (effective-variance) iterations
     max_nfev : most model evaluations of the optimiser in one pass
     progress : called with a line of text as the fit proceeds
@@ -650,15 +405,13 @@ def fit(
     """
     t0 = time.perf_counter()
     say = progress or (lambda msg: None)
-    free_effect = _effect_names(free_effect) or None
-    if free_effect is not None and len(free_effect) == 1:
-        free_effect = free_effect[0]
-    params = _params(free_effect)
-    t, bounds = _start_coordinates(act, log, free_effect, params, start, start_from_paper)
-    rows = _fit_rows(log, sigmas)
+    free_effects = _effect_names(free_effects)
+    params = _params(free_effects)
+    t, bounds = _start_coordinates(act, log, free_effects, params, start, start_from_paper)
+    rows = fit_rows(log, sigmas)
     if not rows:
         raise UsageError(f"{log.path}: no measured cell to fit (every row has empty measurement columns)")
-    model = _Model(act, log, rows, params, free_effect, sigmas.gauge)
+    model = _Model(act, log, rows, params, free_effects, sigmas.gauge)
     say(f"fit: {len(rows)} rows, {sum(len(r.kinds) for r in rows)} residuals, "
         f"parameters {', '.join(p.name for p in params)}")
     notes: list[str] = []
@@ -670,7 +423,7 @@ def fit(
     return replace(result, nfev=model.nfev, elapsed=elapsed)
 
 
-def linearised_gains(act: Actuator, log: ExperimentLog, free_effects: Sequence[str], candidates: Sequence[str],
+def linearised_gains(act: Actuator, log: ExperimentLog, free_effects: tuple[str, ...], candidates: Sequence[str],
                      values: dict[str, float], *, sigmas: Sigmas = Sigmas()) -> dict[str, float]:
     """The χ² each candidate effect would remove, to first order, from the model ``values`` (a screen).
 
@@ -684,9 +437,9 @@ def linearised_gains(act: Actuator, log: ExperimentLog, free_effects: Sequence[s
     """
     free_effects, candidates = tuple(free_effects), tuple(c for c in candidates if c not in free_effects)
     every = free_effects + candidates
-    params = _params(every or None)
-    rows = _fit_rows(log, sigmas)
-    model = _Model(act, log, rows, params, every or None, sigmas.gauge)
+    params = _params(every)
+    rows = fit_rows(log, sigmas)
+    model = _Model(act, log, rows, params, every, sigmas.gauge)
     init = dict(values)
     for name in candidates:
         for p in get_effect(name).params:
@@ -702,7 +455,7 @@ def linearised_gains(act: Actuator, log: ExperimentLog, free_effects: Sequence[s
     evals = [evals[i] for i in keep]
     spread = model.gauge_spread(t) if _GAUGE_NODES else None
     spread = [spread[i] for i in keep] if spread is not None else None
-    r, J = _whitened(rows, evals, _weights(rows, evals, spread), len(params))
+    r, J = whiten(rows, evals, row_weights(rows, evals, spread), len(params))
     n_cur = 2 + sum(len(get_effect(e).params) for e in free_effects)
 
     def best(cols: list[int]) -> float:
@@ -719,7 +472,7 @@ def linearised_gains(act: Actuator, log: ExperimentLog, free_effects: Sequence[s
     return out
 
 
-def _start_coordinates(act: Actuator, log: ExperimentLog, free_effect: str | Sequence[str] | None, params: list[_Param],
+def _start_coordinates(act: Actuator, log: ExperimentLog, free_effects: tuple[str, ...], params: list[_Param],
                        start: dict[str, float] | None, start_from_paper: bool
                        ) -> tuple[np.ndarray, tuple[np.ndarray, np.ndarray]]:
     """The fit's starting point in scaled coordinates (inside the bounds) and those bounds."""
@@ -728,7 +481,7 @@ def _start_coordinates(act: Actuator, log: ExperimentLog, free_effect: str | Seq
         kfit, efit = paper_estimate(act, log)
         if kfit.slope > 0 and efit.slope > 0:
             init.update(ei=act.a_in * act.e0 / kfit.slope, ea=act.a_in / efit.slope)
-    for name in _effect_names(free_effect):
+    for name in free_effects:
         given = act.effects.get(name, {})
         for p in get_effect(name).params:
             init[p.symbol] = given.get(p.symbol, p.start)
@@ -741,8 +494,8 @@ def _start_coordinates(act: Actuator, log: ExperimentLog, free_effect: str | Seq
     return np.clip(t, lo + 1e-9 * (hi - lo), hi - 1e-9 * (hi - lo)), (lo, hi)
 
 
-def _drop_unsolvable(model: "_Model", rows: list[_FitRow], t: np.ndarray, notes: list[str],
-                     log: ExperimentLog) -> tuple[list[_FitRow], "_Model"]:
+def _drop_unsolvable(model: "_Model", rows: list[FitRow], t: np.ndarray, notes: list[str],
+                     log: ExperimentLog) -> tuple[list[FitRow], "_Model"]:
     """Leave out the rows without a solution at the start (noted); all of them is an error."""
     bad = [fr for fr, ev in zip(rows, model.evaluate(t)) if ev is None]
     if not bad:
@@ -752,7 +505,7 @@ def _drop_unsolvable(model: "_Model", rows: list[_FitRow], t: np.ndarray, notes:
     notes.append(f"{len(bad)} rows without a solution at the starting point were left out (lines "
                  + ", ".join(str(fr.row.line) for fr in bad) + ")")
     rows = [fr for fr in rows if fr not in bad]
-    return rows, _Model(model.act, log, rows, model.params, model.free_effect, model.gauge)
+    return rows, _Model(model.act, log, rows, model.params, model.free_effects, model.gauge)
 
 
 class _Pass(NamedTuple):
@@ -767,7 +520,7 @@ class _Pass(NamedTuple):
     settled: bool = False
 
 
-def _reweighted_passes(model: "_Model", rows: list[_FitRow], t: np.ndarray, bounds, max_outer: int,
+def _reweighted_passes(model: "_Model", rows: list[FitRow], t: np.ndarray, bounds, max_outer: int,
                        max_nfev: int, notes: list[str], say: Callable[[str], None]) -> _Pass:
     """Least squares under fixed effective-variance weights, reweighted until the estimate settles.
 
@@ -778,11 +531,11 @@ def _reweighted_passes(model: "_Model", rows: list[_FitRow], t: np.ndarray, boun
     params = model.params
 
     def weights_at(x):
-        return _weights(rows, model.evaluate(x), model.gauge_spread(x) if _GAUGE_NODES else None)
+        return row_weights(rows, model.evaluate(x), model.gauge_spread(x) if _GAUGE_NODES else None)
 
     def score(x, w) -> float:
         """−2 log L up to a constant: χ² with the weights ``w`` plus their log-determinant."""
-        r = _whitened(rows, model.evaluate(x), w, n_par)[0]
+        r = whiten(rows, model.evaluate(x), w, n_par)[0]
         return float(r @ r) + 2 * sum(float(np.sum(np.log(np.diag(L)))) for L in w[0])
 
     weights = weights_at(t)
@@ -791,10 +544,10 @@ def _reweighted_passes(model: "_Model", rows: list[_FitRow], t: np.ndarray, boun
         w_pass = weights
 
         def fun(x):
-            return _whitened(rows, model.evaluate(x), w_pass, n_par)[0]
+            return whiten(rows, model.evaluate(x), w_pass, n_par)[0]
 
         def jac(x):
-            return _whitened(rows, model.evaluate(x), w_pass, n_par)[1]
+            return whiten(rows, model.evaluate(x), w_pass, n_par)[1]
 
         sol = optimize.least_squares(fun, t, jac=jac, bounds=(lo, hi), method="trf", x_scale=1.0,
                                      ftol=1e-9, xtol=1e-9, gtol=1e-9, max_nfev=max_nfev)
@@ -821,7 +574,7 @@ def _reweighted_passes(model: "_Model", rows: list[_FitRow], t: np.ndarray, boun
     return best._replace(n_outer=len(passes))
 
 
-def _result_at(model: "_Model", rows: list[_FitRow], best: _Pass, bounds, log: ExperimentLog, sigmas: Sigmas,
+def _result_at(model: "_Model", rows: list[FitRow], best: _Pass, bounds, log: ExperimentLog, sigmas: Sigmas,
                notes: list[str]) -> FitResult:
     """Intervals, scores and predictions at the optimum, with the weights taken there."""
     params, t, weights = model.params, best.t, best.weights
@@ -829,7 +582,7 @@ def _result_at(model: "_Model", rows: list[_FitRow], best: _Pass, bounds, log: E
     n_par = len(params)
     evals = model.evaluate(t)
     chol = weights[0]
-    r, J = _whitened(rows, evals, weights, n_par)
+    r, J = whiten(rows, evals, weights, n_par)
     failed = sum(ev is None for ev in evals)
     if failed:
         notes.append(f"{failed} rows have no solution at the optimum")
@@ -870,7 +623,7 @@ def _result_at(model: "_Model", rows: list[_FitRow], best: _Pass, bounds, log: E
         covariance=cov, correlation=corr, chi2=chi2, dof=dof, reduced_chi2=red, p_value=p_value,
         inflation=inflation, neg2_log_likelihood=chi2 + logdet, n_data=n_data, n_rows=len(rows),
         residuals=tuple(residuals), actuator=fitted, predictions=preds,
-        free_effect=(_effect_names(model.free_effect) or (None,))[0], free_effects=_effect_names(model.free_effect),
+        free_effects=model.free_effects,
         success=best.success, message=best.message, settled=best.settled, nfev=model.nfev, n_outer=best.n_outer,
         elapsed=0.0,
         sigmas=sigmas, notes=tuple(notes), whitened=r, whitened_jacobian=J, blocks=blocks,
@@ -893,18 +646,18 @@ def evaluate(act: Actuator, log: ExperimentLog, sigmas: Sigmas = Sigmas()) -> Ev
     model fitted on some sweeps can be scored on held-out ones. A row the model cannot solve makes
     both scores infinite.
     """
-    rows = _fit_rows(log, sigmas)
+    rows = fit_rows(log, sigmas)
     if not rows:
         raise UsageError(f"{log.path}: no measured cell to score")
-    params = _params(None)
-    model = _Model(act, log, rows, params, None, sigmas.gauge)
+    params = _params(())
+    model = _Model(act, log, rows, params, (), sigmas.gauge)
     t = np.array([math.log(act.ei), math.log(act.ea)])
     evals = model.evaluate(t)
     n_data = sum(len(fr.kinds) for fr in rows)
     if any(ev is None for ev in evals):
         return Evaluation(math.inf, math.inf, n_data, ())
-    weights = _weights(rows, evals, model.gauge_spread(t) if _GAUGE_NODES else None)
-    r = _whitened(rows, evals, weights, len(params))[0]
+    weights = row_weights(rows, evals, model.gauge_spread(t) if _GAUGE_NODES else None)
+    r = whiten(rows, evals, weights, len(params))[0]
     chi2 = float(r @ r)
     logdet = 2 * sum(float(np.sum(np.log(np.diag(L)))) for L in weights[0]) + n_data * math.log(2 * math.pi)
     return Evaluation(chi2 + logdet, chi2, n_data, tuple(_residuals(rows, evals, weights)))
@@ -923,127 +676,5 @@ def _residuals(rows, evals, weights) -> list[Residual]:
     return out
 
 
-# ---------------------------------------------------------------- errors and report
 
-
-def error_figures(preds: Sequence[RowPrediction]) -> dict[str, object]:
-    """The model's tip [mm], force [N] and contact-angle [deg] errors, each with ``_rows`` (the rows
-    it is the mean over) and ``_left_out`` (measured rows the model could not compute)."""
-    return {**tip_error_figure(preds).public("tip_error_mm", 1e3),
-            **force_error_figure(preds).public("force_error_n"),
-            **angle_error_figure(preds).public("contact_angle_error_deg", 180 / math.pi)}
-
-
-def sweep_errors(log: ExperimentLog, preds: Sequence[RowPrediction]) -> list[dict[str, object]]:
-    """Per sweep: label, test, rows, and the model's errors with their rows (:func:`error_figures`)."""
-    by_index = {p.row.index: p for p in preds}
-    out = []
-    for sweep in log.sweeps():
-        ps = [by_index[r.index] for r in sweep.rows]
-        out.append({"sweep": sweep.label, "test": sweep.test, "rows": len(ps), **error_figures(ps)})
-    return out
-
-
-def _fmt_ci(ci: tuple[float, float]) -> str:
-    return f"[{ci[0]:.6g}, {ci[1]:.6g}]"
-
-
-def _figure_parts(preds: Sequence[RowPrediction]) -> list[tuple[str, str]]:
-    """(quantity, "12.3 mm over 10 rows, none left out") for each error the rows measure."""
-    figs = (("tip", tip_error_figure(preds), 1e3, ".3f", "mm"), ("force", force_error_figure(preds), 1.0, ".4f", "N"),
-            ("angle", angle_error_figure(preds), 180 / math.pi, ".3f", "deg"))
-    return [(name, fig.text(f, spec, unit)) for name, fig, f, spec, unit in figs if fig.rows or fig.left_out]
-
-
-def _errors_block(log: ExperimentLog, preds: Sequence[RowPrediction]) -> list[str]:
-    lines = ["[[Errors]] (model at the logged pressures)"]
-    label = {"tip": "tip error (free rows with a measured tip):", "force": "contact force error:",
-             "angle": "contact angle error:"}
-    lines += [f"    {label[name]:<42} {text}" for name, text in _figure_parts(preds)]
-    by_index = {p.row.index: p for p in preds}
-    for sweep in log.sweeps():
-        ps = [by_index[r.index] for r in sweep.rows]
-        parts = [f"{name} {text}" for name, text in _figure_parts(ps)]
-        lines.append(f"    {sweep.label:<36} {len(ps):3d} rows  " + "; ".join(parts or ["(nothing measured)"]))
-    return lines
-
-
-_PUBLIC = {"ei": ("EI", 1.0, "N·m²"), "ea": ("EA", 1.0, "N")}
-
-
-def _public_name(name: str, free_effect: str | Sequence[str] | None) -> tuple[str, float, str]:
-    if name in _PUBLIC:
-        return _PUBLIC[name]
-    for effect in _effect_names(free_effect):
-        for p in get_effect(effect).params:
-            if p.symbol == name:
-                return p.key, 1 / p.to_si, p.unit
-    return name, 1.0, ""
-
-
-def fit_report(result: FitResult, log: ExperimentLog | None = None) -> str:
-    """A text report of a :func:`fit`: values ± stderr, intervals, correlations, χ², errors per sweep."""
-    r = result
-    lines = [
-        "[[Fit Statistics]]",
-        "    method             = full (rod model, least squares, effective variance)",
-        f"    free effect        = {', '.join(r.free_effects) or r.free_effect or 'none'}",
-        f"    rows / residuals   = {r.n_rows} / {r.n_data}",
-        f"    parameters         = {len(r.names)}",
-        f"    degrees of freedom = {r.dof}",
-        f"    chi-square         = {r.chi2:.4g}",
-        f"    reduced chi-square = {r.reduced_chi2:.4g} (p = {r.p_value:.3g})",
-        f"    noise              = {r.sigmas.position * 1e3:g} mm, {math.degrees(r.sigmas.angle):g} deg, "
-        f"{r.sigmas.force:g} N, gauge ±{r.sigmas.gauge / 1e3:g} kPa",
-        f"    evaluations        = {r.nfev} ({r.n_outer} reweighting passes, {r.elapsed:.1f} s)",
-        f"    converged          = {r.success} ({r.message})",
-        "[[Variables]]",
-    ]
-    for n in r.names:
-        label, f, unit = _public_name(n, r.free_effects or r.free_effect)
-        v, s = r.values[n] * f, r.stderr[n] * abs(f)
-        lo, hi = sorted((r.ci95[n][0] * f, r.ci95[n][1] * f))
-        rel = f" ({100 * s / abs(v):.2f}%)" if v else ""
-        lines.append(f"    {label + ':':<14} {v:.6g} +/- {s:.3g} {unit}{rel}   95%: {_fmt_ci((lo, hi))}")
-    corr = r.correlations()
-    if corr:
-        lines.append("[[Correlations]]")
-        for (a, b), c in sorted(corr.items(), key=lambda kv: -abs(kv[1])):
-            lines.append(f"    C({_public_name(a, r.free_effects or r.free_effect)[0]}, {_public_name(b, r.free_effects or r.free_effect)[0]}) = {c:+.4f}")
-    lines.append("[[Residuals]] (rms of normalized residuals, by kind)")
-    for kind in KINDS:
-        a = r.residual_array(kind)
-        if a.size:
-            lines.append(f"    {kind:<14} {a.size:4d}  rms {math.sqrt(float(a @ a) / a.size):.3f}")
-    if log is not None:
-        lines += _errors_block(log, r.predictions)
-    if r.notes:
-        lines.append("[[Notes]]")
-        lines += [f"    {n}" for n in r.notes]
-    return "\n".join(lines)
-
-
-def paper_report(result: PaperResult, log: ExperimentLog | None = None) -> str:
-    """A text report of :func:`identify_paper`."""
-    r = result
-    lines = [
-        "[[Fit Statistics]]",
-        "    method             = paper (linear fits of curvature and strain against pressure, eqs. 32-37)",
-        f"    identification rows = {len(r.rows)}",
-        f"    curvature slope    = {r.curvature.slope * 1e3:.6g} +/- {r.curvature.stderr * 1e3:.3g} 1/(m·kPa)",
-        f"    strain slope       = {r.strain.slope * 1e3:.6g} +/- {r.strain.stderr * 1e3:.3g} 1/kPa",
-        "[[Variables]]",
-        f"    EI:            {r.ei:.6g} +/- {r.ei_stderr:.3g} N·m² ({100 * r.ei_stderr / r.ei:.2f}%)   95%: {_fmt_ci(r.ei_ci95)}",
-        f"    EA:            {r.ea:.6g} +/- {r.ea_stderr:.3g} N ({100 * r.ea_stderr / r.ea:.2f}%)   95%: {_fmt_ci(r.ea_ci95)}",
-        "[[Correlations]]",
-        f"    C(EI, EA) = {r.correlation:+.4f}",
-        "[[Endpoint error]] identification sweep, model at the logged pressures: "
-        + r.endpoint.text(1e3, ".3f", "mm"),
-    ]
-    if log is not None:
-        lines += _errors_block(log, r.predictions)
-    return "\n".join(lines)
-
-
-__all__ = ["KINDS", "Sigmas", "gauge_moments", "LinearFit", "PaperResult", "paper_rows", "paper_estimate",
-           "identify_paper", "Residual", "FitResult", "fit", "linearised_gains", "Evaluation", "evaluate", "error_figures", "sweep_errors", "fit_report", "paper_report"]
+__all__ = ["Residual", "FitResult", "fit", "linearised_gains", "Evaluation", "evaluate"]
