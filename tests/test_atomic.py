@@ -161,6 +161,7 @@ def test_demo_report_failing_halfway_leaves_the_old_report(tmp_path: Path, monke
     """The demo's heavy steps are stood in for: only the report writing runs for real."""
     import usba_ctrl.commands.demo as demo
     from usba_ctrl.experiments import discover as discover_mod
+    from usba_ctrl.experiments import discover_report
     from usba_ctrl.experiments import identify as identify_mod
     from usba_ctrl.experiments import paper_method
     from usba_ctrl.tasks import compare as compare_mod
@@ -171,7 +172,7 @@ def test_demo_report_failing_halfway_leaves_the_old_report(tmp_path: Path, monke
     from usba_ctrl.contact import grasp_output
 
     for module, name in ((paper_method, "identify_paper"), (identify_mod, "fit"), (inverse_mod, "inverse_force"),
-                         (discover_mod, "discover"), (discover_mod, "discovery_json"), (grasp_mod, "grasp_pressure"),
+                         (discover_mod, "discover"), (discover_report, "discovery_json"), (grasp_mod, "grasp_pressure"),
                          (compare_mod, "compare_models"), (compare_report, "effects_note"), (demo, "_sweep_errors")):
         monkeypatch.setattr(module, name, Anything())
     for name in ("identification_figure", "endpoints_figure", "residuals_figure", "tip_paths_figure"):

@@ -18,6 +18,7 @@ import pytest
 
 from usba_ctrl.cli import main
 from usba_ctrl.errors import ConvergenceError, NoSolutionError, UsageError
+from usba_ctrl.experiments.discover_report import discovery_reason
 from usba_ctrl.experiments.logs import HEADER, ExperimentLog, read_log, write_log
 from usba_ctrl.model.actuator import DEFAULT_ACTUATOR, Actuator
 from usba_ctrl.model.equilibrium import Condition
@@ -210,7 +211,7 @@ def test_the_proposed_model_is_the_most_accurate_on_a_synthetic_log(source: str,
     assert prop.tip_error < 0.02 and prop.force_error < 0.05  # the truth model: noise-level errors
     assert prop.overall.failed_rows == 0 and prop.overall.force_rows > 0
     # discovery ran and invented nothing: the proposed model is the bare one
-    assert result.discovery is not None and result.discovery.effect == "none", result.discovery.reason
+    assert result.discovery is not None and result.discovery.effect == "none", discovery_reason(result.discovery)
     assert dict(result.proposed_effects) == {} and result.effects_source == "none"
     with pytest.raises(FrozenInstanceError):
         result.identification_rows = 0  # type: ignore[misc]

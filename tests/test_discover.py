@@ -16,6 +16,7 @@ import pytest
 
 from usba_ctrl.cli import main
 from usba_ctrl.experiments.discover import discover
+from usba_ctrl.experiments.discover_report import discovery_reason
 from usba_ctrl.experiments.predict import predict_log, tip_error
 from usba_ctrl.experiments.synthetic import make_log, paper_plan, random_actuator
 from usba_ctrl.model.actuator import DEFAULT_ACTUATOR, load_actuator
@@ -37,10 +38,10 @@ def _case(seed: int, effect: str | None, strength: float | None):
 def test_hidden_effect_is_named_and_closes_the_gap(effect, strength):
     truth, log = _case(11 + len(effect) + int(strength * 10), effect, strength)
     d = discover(START, log)
-    assert d.effect == effect, d.reason
+    assert d.effect == effect, discovery_reason(d)
     true_error = tip_error(predict_log(truth, log))
-    assert d.error_after < d.error_before
-    assert d.error_after <= 1.25 * true_error + 0.5e-3
+    assert d.tip_after.value < d.tip_before.value
+    assert d.tip_after.value <= 1.25 * true_error + 0.5e-3
     # the named effect's parameter is recovered to within a few of its standard errors
     for sym, value in d.chosen.fit.effect_params.items():
         truth_value = truth.effects[effect][sym]
@@ -53,8 +54,8 @@ def test_hidden_effect_is_named_and_closes_the_gap(effect, strength):
 def test_no_effect_names_none(seed):
     truth, log = _case(seed, None, None)
     d = discover(START, log)
-    assert d.effect == "none", d.reason
-    assert d.error_after == d.error_before
+    assert d.effect == "none", discovery_reason(d)
+    assert d.tip_after.value == d.tip_before.value
     assert d.augmented.effects == {}
 
 
@@ -64,9 +65,9 @@ def test_strong_self_weight_with_snap_through():
     syn = make_log(truth, plan=paper_plan(step_kpa=1.0, contacts_mm=(40.0,), weight_max_kpa=16.0), seed=5)
     assert any(r["snapped"] for r in syn.truth["rows"]), "a weight sweep should snap through"
     d = discover(START, syn.experiment_log())
-    assert d.effect == "self_weight", d.reason
+    assert d.effect == "self_weight", discovery_reason(d)
     assert d.chosen.fit.effect_params["w"] == pytest.approx(3.0, rel=0.05)
-    assert d.error_after < 0.25 * d.error_before
+    assert d.tip_after.value < 0.25 * d.tip_before.value
 
 
 @pytest.mark.slow  # discovery on a synthetic log
@@ -107,7 +108,7 @@ def test_discover_cli_bad_input(tmp_path, capsys):
 # ---------------------------------------------------------------- convergence and failed candidates
 
 import usba_ctrl.experiments.discover as discover_module  # noqa: E402
-from usba_ctrl.experiments.discover import discovery_json, discovery_report  # noqa: E402
+from usba_ctrl.experiments.discover_report import discovery_json, discovery_report  # noqa: E402
 from usba_ctrl.experiments.identify import fit as real_fit  # noqa: E402
 from usba_ctrl.experiments.predict import tip_distances  # noqa: E402
 
@@ -137,7 +138,7 @@ def test_converged_self_weight_is_named(weight_case, monkeypatch):
     truth, log = weight_case
     _fit_patched(monkeypatch, lambda name, r: r)
     d = discover(START, log, candidates=("self_weight",))
-    assert d.effect == "self_weight", d.reason
+    assert d.effect == "self_weight", discovery_reason(d)
     assert d.chosen.converged and "self_weight" in d.augmented.effects
     assert discovery_json(d)["candidates"]["self_weight"]["converged"] is True
 
@@ -150,10 +151,10 @@ def test_an_unconverged_fit_is_never_named(weight_case, monkeypatch, how):
              "reweighting": dict(settled=False)}[how]
     _fit_patched(monkeypatch, lambda name, r: replace(r, **spoil) if name == ("self_weight",) else r)
     d = discover(START, log, candidates=("self_weight",))
-    assert d.effect == "none", d.reason
+    assert d.effect == "none", discovery_reason(d)
     assert d.chosen is None and d.augmented.effects == {}
-    assert d.error_after == d.error_before
-    assert "did not converge" in d.reason and "cannot be named" in d.reason
+    assert d.tip_after.value == d.tip_before.value
+    assert "did not converge" in discovery_reason(d) and "cannot be named" in discovery_reason(d)
     j = discovery_json(d)
     assert j["effect"] == "none" and j["params"] == {}
     assert j["candidates"]["self_weight"]["converged"] is False
@@ -170,8 +171,8 @@ def test_a_candidate_whose_fit_raises_is_reported(weight_case, monkeypatch):
     monkeypatch.setattr(discover_module, "linearised_gains", lambda act, log, effects, cands, values, **kw:
                         {c: 1e6 for c in cands})
     d = discover(START, log, candidates=("self_weight", "base_compliance"))
-    assert d.effect == "self_weight", d.reason
-    assert d.failed == {"base_compliance": "injected | failure"}
+    assert d.effect == "self_weight", discovery_reason(d)
+    assert d.steps[0].failed == {"base_compliance": "injected | failure"}
     j = discovery_json(d)
     assert j["candidates"]["base_compliance"] == {"error": "injected | failure", "converged": False,
                                                   "significant": False}
@@ -202,9 +203,10 @@ def test_discovery_errors_carry_their_rows(weight_case, monkeypatch):
 
 import functools  # noqa: E402
 
-from usba_ctrl.experiments.discover import find_outliers, misfit_summary, without_rows  # noqa: E402
+from usba_ctrl.experiments.discover import without_rows  # noqa: E402
 from usba_ctrl.experiments.identify import Residual  # noqa: E402
 from usba_ctrl.experiments.logs import parse_log  # noqa: E402
+from usba_ctrl.experiments.misfit import find_outliers, misfit_summary  # noqa: E402
 from usba_ctrl.experiments.synthetic import effect_values, up_down_plan, with_outliers  # noqa: E402
 
 # hidden effects at their typical size (docs/effects.md), or a buoyant actuator (w < 0); seeds are arbitrary
@@ -254,13 +256,13 @@ def _outlier_case():
 @pytest.mark.parametrize("case", list(HIDDEN))
 def test_exactly_the_hidden_effects_are_named(case):
     truth, log, d = _hidden(case)
-    assert d.verdict == "named", d.reason
-    assert set(d.effects) == set(truth.effects), d.reason
+    assert d.verdict == "named", discovery_reason(d)
+    assert set(d.effects) == set(truth.effects), discovery_reason(d)
     assert d.effect == d.effects[0]
     assert d.augmented.effects.keys() == truth.effects.keys()
     true_error = tip_error(predict_log(truth, log))
-    assert d.error_after <= 1.25 * true_error + 0.5e-3
-    assert d.error_after < d.error_before
+    assert d.tip_after.value <= 1.25 * true_error + 0.5e-3
+    assert d.tip_after.value < d.tip_before.value
     j = discovery_json(d)
     assert [e["effect"] for e in j["effects"]] == list(d.effects)
     added = [s for s in j["steps"] if s["action"] == "add" and s["effect"]]
@@ -278,7 +280,7 @@ def test_exactly_the_hidden_effects_are_named(case):
 @pytest.mark.slow  # discovery on a synthetic log
 def test_gross_outliers_are_flagged_and_never_an_effect():
     truth, syn, d = _outlier_case()
-    assert d.effects == () and d.verdict == "none", d.reason
+    assert d.effects == () and d.verdict == "none", discovery_reason(d)
     lines = sorted(o["line"] for o in syn.truth["outliers"])
     assert sorted(o.line for o in d.outliers) == lines
     assert all(o.columns == ("tip_y_mm",) for o in d.outliers)
@@ -288,15 +290,15 @@ def test_gross_outliers_are_flagged_and_never_an_effect():
     log = syn.experiment_log()
     clean = without_rows(log, [o.row for o in d.outliers])
     assert j["error_after_rows"] == sum(1 for r in clean.rows if r.test == "free" and r.has_tip)
-    assert d.error_after <= 1.25 * tip_error(predict_log(truth, clean)) + 0.5e-3
-    assert all(f"line {n}" in d.reason for n in lines)
+    assert d.tip_after.value <= 1.25 * tip_error(predict_log(truth, clean)) + 0.5e-3
+    assert all(f"line {n}" in discovery_reason(d) for n in lines)
     assert "## Outliers (left out)" in discovery_report(d, log)
 
 
 @pytest.mark.slow  # discovery on a synthetic log
 def test_up_and_down_with_a_softer_way_down_is_unexplained_on_the_downward_rows():
     truth, syn, d = _up_down()
-    assert d.verdict == "unexplained", d.reason
+    assert d.verdict == "unexplained", discovery_reason(d)
     assert not d.explains
     m = d.misfit
     # fitted to the way up (the loading path the model describes), the way down is where it misfits

@@ -59,7 +59,8 @@ def _rows(d: dict, key: str) -> str:
 
 def run(args: argparse.Namespace) -> int:
     from ..errors import UsageError
-    from ..experiments.discover import discover, discovery_report
+    from ..experiments.discover import discover
+    from ..experiments.discover_report import discovery_report
     from ..experiments.identify import fit
     from ..experiments.logs import read_log
     from ..experiments.paper_method import identify_paper
@@ -115,7 +116,7 @@ def run(args: argparse.Namespace) -> int:
 
     progress("[5/6] discover: which effect is missing", quiet)
     d = discover(act, log, progress=lambda m: progress("      " + m, quiet))
-    from ..experiments.discover import discovery_json
+    from ..experiments.discover_report import discovery_json
 
     found = discovery_json(d)
     summary["discover"] = {k: v for k, v in found.items() if k not in ("candidates", "sweeps", "reason")}

@@ -57,7 +57,8 @@ def _candidates(text: str | None) -> tuple[str, ...]:
 
 
 def run(args: argparse.Namespace) -> int:
-    from ..experiments.discover import discover, discovery_json, discovery_report
+    from ..experiments.discover import discover
+    from ..experiments.discover_report import discovery_json, discovery_reason, discovery_report
     from ..experiments.logs import read_log
     from ..experiments.noise import Sigmas
     from ..model.actuator import save_actuator
@@ -111,7 +112,7 @@ def run(args: argparse.Namespace) -> int:
             out["report"] = str(report_dir / "discover.md")
         emit_json(out)
         return 0
-    print(d.reason)
+    print(discovery_reason(d))
     print()
     print(f"verdict: {d.verdict}")
     for e in d.effects or ("none",):

@@ -154,9 +154,8 @@ def contact_figure(log: "ExperimentLog", preds: Sequence["RowPrediction"]) -> "F
 def residuals_figure(d: "Discovery", log: "ExperimentLog") -> "Figure":
     """Normalized residuals (measured − model, in effective σ) against pressure per sweep, base vs augmented."""
     sweeps = [s.label for s in log.sweeps()]
-    final = getattr(d, "final", None) or (d.chosen.fit if d.chosen else None)
-    effects = ", ".join(getattr(d, "effects", ()) or ((d.effect,) if d.chosen else ()))
-    fits = [("base model", d.base)] + ([(f"with {effects}", final)] if final is not None and effects else [])
+    effects = ", ".join(d.effects)
+    fits = [("base model", d.base)] + ([(f"with {effects}", d.final)] if d.effects else [])
     fig, axes = new_figure(len(fits), 1, size=(6.0 * len(fits), 4.5))
     for ax, (title, fit) in zip(axes, fits):
         _residual_panel(ax, fit, sweeps, title)

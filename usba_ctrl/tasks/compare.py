@@ -463,7 +463,7 @@ class ComparisonResult:
             "models": {name: m.public() for name, m in self.models.items()},
         }
         if self.discovery is not None:
-            from ..experiments.discover import discovery_json
+            from ..experiments.discover_report import discovery_json
 
             full = discovery_json(self.discovery)
             out["discovery"] = {k: full[k] for k in ("effect", "params", "error_before_mm", "error_before_rows",
