@@ -30,7 +30,7 @@ from __future__ import annotations
 import math
 import time
 from dataclasses import dataclass, replace
-from typing import Callable, Sequence
+from typing import Callable, NamedTuple, Sequence
 
 import numpy as np
 from scipy import stats
@@ -334,6 +334,24 @@ def _fit_job(args: tuple, raise_errors: bool = False) -> FitResult | Exception:
         return exc
 
 
+class _Current(NamedTuple):
+    """The selection's current model: its fit, its named effects and its held-out score."""
+
+    fit: FitResult
+    effects: tuple[str, ...]
+    cv: float | None
+
+
+class _Selection(NamedTuple):
+    """What :meth:`_Selector.run` returns: the final fit, its effects, every step, and the evidence
+    for each named effect in the final model (against the same model without it)."""
+
+    final: FitResult
+    effects: tuple[str, ...]
+    steps: list[Step]
+    named: tuple[Candidate, ...]
+
+
 class _Selector:
     """Forward selection and the backward check on one (outlier-free) log; refits are cached by effect set."""
 
@@ -437,85 +455,117 @@ class _Selector:
             scored = sorted((done if c.effect == lead.effect else c for c in scored), key=lambda c: -c.delta_bic)
         return scored
 
-    def run(self) -> tuple[FitResult, tuple[str, ...], list[Step]]:
-        current, effects = self.base, ()
-        cur_cv = _cv(current, self.cv)
+    def run(self) -> _Selection:
+        """The forward selection, then the undoing of unconverged additions, then the backward check."""
+        current, steps = self._forward()
+        current, undone = self._undo_unconverged(current, steps)
+        current, removed = self._backward(current)
+        named = tuple(_evidence(e, current.fit, self.fits[key], self.cv) for e in current.effects
+                      if (key := frozenset(x for x in current.effects if x != e)) in self.fits)
+        return _Selection(current.fit, current.effects, steps + undone + removed, named)
+
+    def _forward(self) -> tuple[_Current, list[Step]]:
+        """Add the best clearly significant effect while one passes; the last step adds none."""
+        current = _Current(self.base, (), _cv(self.base, self.cv))
         remaining = list(self.pool)
         steps: list[Step] = []
         while remaining:
-            self.say(f"discover: screening {', '.join(remaining)}" + (f" given {', '.join(effects)}" if effects else ""))
-            try:
-                screened = linearised_gains(self.act, self.log, effects, remaining, current.values, sigmas=self.sigmas)
-            except Exception as exc:  # the screen is only a ranking: without it every candidate is refitted
-                self.say(f"discover: the screen failed ({' '.join(str(exc).split())}); refitting every candidate")
-                screened = {c: math.inf for c in remaining}
-            order = sorted(remaining, key=lambda c: -screened[c] if math.isfinite(screened[c]) else -math.inf)
-            top = max((screened[c] for c in order if not math.isnan(screened[c])), default=0.0)
-            eligible = [c for c in order if screened[c] >= SCREEN_MIN or math.isinf(screened[c])]
-            first = [c for c in eligible if screened[c] >= SCREEN_SHARE * top or math.isinf(top)][:SCREEN_FITS]
-            rest = [c for c in eligible if c not in first]
-            # the best screened first; if none of them passes, the next ones (the screen is only first order)
-            batches = [first] + [rest[i:i + SCREEN_FITS] for i in range(0, len(rest), SCREEN_FITS)]
-            scored: list[Candidate] = []
-            failed: dict[str, str] = {}
-            passing: list[Candidate] = []
-            for batch in (b for b in batches if b):
-                part = self._fit_batch(batch, effects, current, cur_cv, screened, failed)
-                scored += part
-                # while effects are still missing the model misfits and its weights cannot settle: such a
-                # step is provisional, and the selection must end on a converged fit (checked below)
-                passing = sorted((c for c in scored if self._passes(c, cur_cv)), key=lambda c: -c.delta_bic)
-                if passing:
-                    break
-            scored.sort(key=lambda c: -c.delta_bic)
-            if not passing:
-                steps.append(Step("add", None, effects, current, current, cur_cv, cur_cv, screened,
-                                  tuple(scored), failed, scored[0] if scored else None))
+            step = self._forward_step(current, remaining)
+            steps.append(step)
+            if step.effect is None:
                 break
-            best = passing[0]
-            best = replace(best, tip_shift=_tip_shift(best.fit.actuator, best.effect, self.log, best.fit.predictions))
-            scored = [best if c.effect == best.effect else c for c in scored]
-            effects = effects + (best.effect,)
-            steps.append(Step("add", best.effect, effects, current, best.fit, cur_cv, best.cv_m2ll, screened,
-                              tuple(scored), failed, best))
-            self.say(f"discover: added {best.effect} (ΔBIC {best.delta_bic:.4g}); tip error "
-                     f"{best.tip.value * 1e3:.3g} mm" + ("" if best.converged else " (provisional: not converged)"))
-            current, cur_cv = best.fit, best.cv_m2ll
-            remaining.remove(best.effect)
-        # an effect is named only from a converged fit: undo provisional steps from the end until the model converges
-        while effects and not current.converged:
+            current = _Current(step.after, step.effects, step.cv_after)
+            remaining.remove(step.effect)
+        return current, steps
+
+    def _screen(self, current: _Current, remaining: list[str]) -> tuple[dict[str, float], list[list[str]]]:
+        """The first-order χ² gain of each remaining candidate and the batches to refit, best first."""
+        effects = current.effects
+        self.say(f"discover: screening {', '.join(remaining)}" + (f" given {', '.join(effects)}" if effects else ""))
+        try:
+            screened = linearised_gains(self.act, self.log, effects, remaining, current.fit.values, sigmas=self.sigmas)
+        except Exception as exc:  # the screen is only a ranking: without it every candidate is refitted
+            self.say(f"discover: the screen failed ({' '.join(str(exc).split())}); refitting every candidate")
+            screened = {c: math.inf for c in remaining}
+        order = sorted(remaining, key=lambda c: -screened[c] if math.isfinite(screened[c]) else -math.inf)
+        top = max((screened[c] for c in order if not math.isnan(screened[c])), default=0.0)
+        eligible = [c for c in order if screened[c] >= SCREEN_MIN or math.isinf(screened[c])]
+        first = [c for c in eligible if screened[c] >= SCREEN_SHARE * top or math.isinf(top)][:SCREEN_FITS]
+        rest = [c for c in eligible if c not in first]
+        # the best screened first; if none of them passes, the next ones (the screen is only first order)
+        batches = [first] + [rest[i:i + SCREEN_FITS] for i in range(0, len(rest), SCREEN_FITS)]
+        return screened, [b for b in batches if b]
+
+    def _forward_step(self, current: _Current, remaining: list[str]) -> Step:
+        """Screen the remaining candidates, refit them batch by batch until one passes, and add the best."""
+        effects, cur_fit, cur_cv = current.effects, current.fit, current.cv
+        screened, batches = self._screen(current, remaining)
+        scored: list[Candidate] = []
+        failed: dict[str, str] = {}
+        passing: list[Candidate] = []
+        for batch in batches:
+            scored += self._fit_batch(batch, effects, cur_fit, cur_cv, screened, failed)
+            # while effects are still missing the model misfits and its weights cannot settle: such a
+            # step is provisional, and the selection must end on a converged fit (see _undo_unconverged)
+            passing = sorted((c for c in scored if self._passes(c, cur_cv)), key=lambda c: -c.delta_bic)
+            if passing:
+                break
+        scored.sort(key=lambda c: -c.delta_bic)
+        if not passing:
+            return Step(action="add", effect=None, effects=effects, before=cur_fit, after=cur_fit,
+                        cv_before=cur_cv, cv_after=cur_cv, screened=screened, candidates=tuple(scored),
+                        failed=failed, evidence=scored[0] if scored else None)
+        best = passing[0]
+        best = replace(best, tip_shift=_tip_shift(best.fit.actuator, best.effect, self.log, best.fit.predictions))
+        scored = [best if c.effect == best.effect else c for c in scored]
+        self.say(f"discover: added {best.effect} (ΔBIC {best.delta_bic:.4g}); tip error "
+                 f"{best.tip.value * 1e3:.3g} mm" + ("" if best.converged else " (provisional: not converged)"))
+        return Step(action="add", effect=best.effect, effects=effects + (best.effect,), before=cur_fit,
+                    after=best.fit, cv_before=cur_cv, cv_after=best.cv_m2ll, screened=screened,
+                    candidates=tuple(scored), failed=failed, evidence=best)
+
+    def _undo_unconverged(self, current: _Current, steps: list[Step]) -> tuple[_Current, list[Step]]:
+        """An effect is named only from a converged fit: undo additions from the end until the model converges."""
+        undone: list[Step] = []
+        while current.effects and not current.fit.converged:
+            effects = current.effects
             last = next(s for s in reversed(steps) if s.action == "add" and s.effect == effects[-1])
-            steps.append(Step("remove", effects[-1], effects[:-1], current, last.before, cur_cv, last.cv_before,
-                              {}, (), {}, last.evidence,
-                              note=f"the selection ended on a fit that did not converge "
-                                   f"({last.evidence.unconverged_reason if last.evidence else 'not converged'}): "
-                                   "an effect is named only from a converged fit"))
+            why = last.evidence.unconverged_reason if last.evidence else "not converged"
+            undone.append(Step(action="remove", effect=effects[-1], effects=effects[:-1], before=current.fit,
+                               after=last.before, cv_before=current.cv, cv_after=last.cv_before, screened={},
+                               candidates=(), failed={}, evidence=last.evidence,
+                               note=f"the selection ended on a fit that did not converge ({why}): "
+                                    "an effect is named only from a converged fit"))
             self.say(f"discover: removed {effects[-1]} (the model with it did not converge)")
-            current, cur_cv, effects = last.before, last.cv_before, effects[:-1]
-        # backward check: every named effect must stay clearly significant given the others
-        while len(effects) >= 2:
+            current = _Current(last.before, effects[:-1], last.cv_before)
+        return current, undone
+
+    def _backward(self, current: _Current) -> tuple[_Current, list[Step]]:
+        """Remove, one at a time, the weakest named effect that is no longer clearly significant given the others."""
+        removed: list[Step] = []
+        while len(current.effects) >= 2:
             weakest: Candidate | None = None
-            for name in effects:
-                others = tuple(e for e in effects if e != name)
+            for name in current.effects:
+                others = tuple(e for e in current.effects if e != name)
                 self.say(f"discover: backward check of {name} given {', '.join(others)}")
                 try:
-                    without = self.refit(others, current)
+                    without = self.refit(others, current.fit)
                 except Exception:
                     continue
-                ev = _evidence(name, current, without, self.cv)
+                ev = _evidence(name, current.fit, without, self.cv)
                 if not ev.significant(_cv(without, self.cv)) and (weakest is None or ev.delta_bic < weakest.delta_bic):
                     weakest = ev
             if weakest is None:
                 break
-            others = tuple(e for e in effects if e != weakest.effect)
+            others = tuple(e for e in current.effects if e != weakest.effect)
             without = self.fits[frozenset(others)]
-            steps.append(Step("remove", weakest.effect, others, current, without, cur_cv, _cv(without, self.cv),
-                              {}, (), {}, weakest))
+            without_cv = _cv(without, self.cv)
+            removed.append(Step(action="remove", effect=weakest.effect, effects=others, before=current.fit,
+                                after=without, cv_before=current.cv, cv_after=without_cv, screened={},
+                                candidates=(), failed={}, evidence=weakest))
             self.say(f"discover: removed {weakest.effect} (no longer significant: ΔBIC {weakest.delta_bic:.4g})")
-            current, effects, cur_cv = without, others, _cv(without, self.cv)
-        self.named = tuple(_evidence(e, current, self.fits[key], self.cv) for e in effects
-                           if (key := frozenset(x for x in effects if x != e)) in self.fits)
-        return current, effects, steps
+            current = _Current(without, others, without_cv)
+        return current, removed
 
 
 def _against_the_way_up(act: Actuator, log: ExperimentLog, final: FitResult, effects: tuple[str, ...],
@@ -588,8 +638,7 @@ def discover(act: Actuator, log: ExperimentLog, *, sigmas: Sigmas = Sigmas(),
             base = fit(act, work, (), sigmas=sigmas, start=_start(base_all, ()))
         else:
             base = base_all
-        selector = _Selector(act, work, base, pool, sigmas, cross_validation, say, jobs)
-        final, effects, steps = selector.run()
+        final, effects, steps, named = _Selector(act, work, base, pool, sigmas, cross_validation, say, jobs).run()
         scored = evaluate(final.actuator, log, sigmas)
         again = find_outliers(scored.residuals, log) if scored.residuals else outliers
         if tuple(o.row for o in again) == key:
@@ -612,7 +661,7 @@ def discover(act: Actuator, log: ExperimentLog, *, sigmas: Sigmas = Sigmas(),
     return Discovery(
         verdict=verdict, effects=effects, base=base, base_bic=base_bic, base_aic=base_aic,
         base_cv_m2ll=_cv(base, cross_validation), final=final, augmented=final.actuator, steps=tuple(steps),
-        named=selector.named, outliers=outliers, breakdown=parts, final_breakdown=final_parts, misfit=misfit,
+        named=named, outliers=outliers, breakdown=parts, final_breakdown=final_parts, misfit=misfit,
         predictions_before=tuple(before), predictions_after=tuple(after),
         tip_before=tip_error_figure(before), tip_after=tip_error_figure(after),
         force_before=force_error_figure(before), force_after=force_error_figure(after),
