@@ -170,11 +170,13 @@ def test_demo_report_failing_halfway_leaves_the_old_report(tmp_path: Path, monke
     from usba_ctrl.experiments import compare as compare_mod
     from usba_ctrl.experiments import compare_report
     from usba_ctrl.experiments import discover as discover_mod
+    from usba_ctrl.experiments import discover_report
     from usba_ctrl.experiments import identify as identify_mod
+    from usba_ctrl.experiments import paper_method
     from usba_ctrl.solvers import inverse as inverse_mod
 
-    for module, name in ((identify_mod, "identify_paper"), (identify_mod, "fit"), (inverse_mod, "inverse_force"),
-                         (discover_mod, "discover"), (discover_mod, "discovery_json"), (grasp_mod, "grasp_pressure"),
+    for module, name in ((paper_method, "identify_paper"), (identify_mod, "fit"), (inverse_mod, "inverse_force"),
+                         (discover_mod, "discover"), (discover_report, "discovery_json"), (grasp_mod, "grasp_pressure"),
                          (compare_mod, "compare_models"), (compare_report, "effects_note"), (demo, "_sweep_errors")):
         monkeypatch.setattr(module, name, Anything())
     for name in ("identification_figure", "endpoints_figure", "residuals_figure", "tip_paths_figure"):

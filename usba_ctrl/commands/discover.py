@@ -62,15 +62,16 @@ def _candidates(text: str | None) -> tuple[str, ...]:
 
 def summary(d: Discovery) -> dict[str, object]:
     """The JSON object of ``discover --json`` (without the report's path, which ``run`` adds)."""
-    from ..experiments.discover import discovery_json
+    from ..experiments.discover_report import discovery_json
 
     return discovery_json(d)
 
 
 def run(args: argparse.Namespace) -> int:
-    from ..experiments.discover import discover, discovery_report
-    from ..experiments.identify import Sigmas
+    from ..experiments.discover import discover
+    from ..experiments.discover_report import discovery_reason, discovery_report
     from ..experiments.logs import read_log
+    from ..experiments.noise import Sigmas
     from ..model.actuator import save_actuator
 
     act = actuator_from_args(args)
@@ -122,7 +123,7 @@ def run(args: argparse.Namespace) -> int:
             out["report"] = str(report_dir / "discover.md")
         emit_json(out)
         return 0
-    print(d.reason)
+    print(discovery_reason(d))
     print()
     print(f"verdict: {d.verdict}")
     for e in d.effects or ("none",):

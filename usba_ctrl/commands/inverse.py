@@ -14,7 +14,7 @@ import argparse
 import math
 from typing import TYPE_CHECKING
 
-from ..errors import NoSolutionError, UsageError
+from ..errors import UsageError
 from .common import (
     actuator_from_args,
     add_actuator_options,

@@ -464,7 +464,7 @@ def grasp_pressure(target_hold: float, gripper: Gripper = Gripper(), obj: GraspO
 
     def crossing(excess, lo: tuple[float, PathPoint, float], hi: tuple[float, PathPoint, float, Grasp]):
         """The first pressure in ``(lo, hi]`` where ``excess`` turns ≥ 0: regula falsi, Illinois."""
-        (pa, sa, fa), (pb, sb, fb, best) = lo, hi
+        (pa, sa, fa), (pb, _, fb, best) = lo, hi  # each trial starts from the state below it
         side = 0
         while pb - pa > tol:
             frac = min(0.9, max(0.1, fa / (fa - fb))) if fb != fa else 0.5
@@ -472,7 +472,7 @@ def grasp_pressure(target_hold: float, gripper: Gripper = Gripper(), obj: GraspO
             gm, sm = at(pm, sa)
             fm = excess(gm)
             if fm >= 0:
-                pb, sb, fb, best = pm, sm, fm, gm
+                pb, fb, best = pm, fm, gm
                 fa, side = (fa / 2 if side == -1 else fa), -1
             else:
                 pa, sa, fa = pm, sm, fm

@@ -28,7 +28,6 @@ comparison (docs/mpc.md has the measurements).
 
 from __future__ import annotations
 
-import math
 import time
 from dataclasses import dataclass, field
 
