@@ -15,8 +15,9 @@ if TYPE_CHECKING:
     from ..contact.grasp import GraspPressure
     from ..experiments.compare import ComparisonResult
     from ..experiments.discover import Discovery
-    from ..experiments.identify import FitResult, PaperResult
+    from ..experiments.identify import FitResult
     from ..experiments.logs import ExperimentLog
+    from ..experiments.paper_method import PaperResult
     from ..solvers.inverse import InverseResult
 
 HELP = "run the paper's study end to end on the bundled sample log (identify, predict, inverse, grasp, discover, compare)"

@@ -129,7 +129,7 @@ def summary(result: PaperResult | FitResult, log: ExperimentLog, *,
     """The JSON object of ``identify --json`` for the paper's fit or the full fit on ``log`` (its
     errors per sweep need the log); ``paper_start`` is the full fit's start from the paper's
     method. ``run`` adds the paths of the plots and the recording it wrote."""
-    from ..experiments.identify import PaperResult
+    from ..experiments.paper_method import PaperResult
 
     if isinstance(result, PaperResult):
         return _paper_json(result, log)
