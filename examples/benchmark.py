@@ -35,7 +35,8 @@ ratios of times measured in this same run, so a noisy machine affects both sides
   ``api_first_solve_s``: import and first ``solve()`` in a new process; ``compile_s``: building
   every compiled function into an empty cache.
 * ``grasp_inverse_ms``: the demo's grasp inverse (``usba_ctrl.grasp.grasp_pressure``: 3 fingers on a
-  100 mm radius, ``sphere:75``, 2 N × 1.5), pull tests included; ``grasp_friction_ms``: one grasp
+  100 mm radius, ``sphere:75``, 2 N × 1.5), pull tests included; ``grasp_forward_ms`` one
+  frictionless grasp at 10 kPa; ``grasp_friction_ms``: one grasp
   with friction (μ = 0.3 at 12 kPa).
 * ``identify_s``: the full fit (EI, EA) of the 70-row log of ``discover_s``.
 * ``jit_vs_vm_rel``: the problems solved with and without compilation (see :func:`bench_jit_vs_vm`).
@@ -426,10 +427,10 @@ def bench_discover_two_effects() -> tuple[float, int, list[str]]:
     return time.perf_counter() - t, len(log.rows), list(d.effects)
 
 
-def bench_grasp() -> tuple[float, float, float]:
+def bench_grasp() -> tuple[float, float, float, float]:
     """``grasp_inverse_ms``: the demo's grasp inverse (3 fingers on 100 mm, ``sphere:75``, 2 N × 1.5,
-    60 nodes), from a cold start of the fingers' path; also one forward grasp with friction (μ = 0.3,
-    12 kPa) [ms], and the inverse's pressure [kPa]."""
+    60 nodes), from a cold start of the fingers' path; one frictionless forward grasp at 10 kPa
+    (``grasp_forward_ms``) and one with friction (μ = 0.3, 12 kPa) [ms]; the inverse's pressure [kPa]."""
     from usba_ctrl.grasp import Gripper, Sphere, grasp, grasp_pressure
 
     gripper, ball = Gripper(3, 0.1), Sphere(0.075)
@@ -438,8 +439,11 @@ def bench_grasp() -> tuple[float, float, float]:
     res = grasp_pressure(2.0, gripper, ball, safety=1.5)
     inv = time.perf_counter() - t
     t = time.perf_counter()
+    grasp(10e3, gripper, ball)
+    fwd = time.perf_counter() - t
+    t = time.perf_counter()
     grasp(12e3, gripper, ball, mu=0.3)
-    return inv * 1e3, (time.perf_counter() - t) * 1e3, res.grasp.pressure / 1e3
+    return inv * 1e3, fwd * 1e3, (time.perf_counter() - t) * 1e3, res.grasp.pressure / 1e3
 
 
 WHAT = {  # the README table's third column, one line per key
@@ -465,6 +469,7 @@ WHAT = {  # the README table's third column, one line per key
     "jit_vs_vm_rel": "largest relative difference of the problems' answers (loading path, elliptic, cold) compiled against CasADi's virtual machine",
     "batch_solves_per_s": "`solve_free_grid` on a 100 × 101 grid (8–14 kPa, 0.3–1 N), whole call: start table, compiled mapped Newton, points left to the path",
     "grasp_inverse_ms": "pressure for a 2 N × 1.5 hold of `sphere:75` by 3 fingers on 100 mm (60 nodes, pull tests included)",
+    "grasp_forward_ms": "one frictionless grasp (10 kPa, the same gripper): closing path and pull test",
     "grasp_friction_ms": "one grasp with friction (μ = 0.3, 12 kPa): closing path and pull test",
     "identify_s": "full fit (EI, EA) of a 70-row paper-like log",
     "discover_s": "discrepancy workflow on the same log (one hidden effect)",
@@ -510,7 +515,7 @@ def main(argv: list[str] | None = None) -> int:
     say("inverse ...")
     res["inverse_force_ms"], res["inverse_new_plane_ms"] = bench_inverse(args.repeats)
     say("grasp ...")
-    res["grasp_inverse_ms"], res["grasp_friction_ms"], res["_grasp_pressure_kpa"] = bench_grasp()
+    res["grasp_inverse_ms"], res["grasp_forward_ms"], res["grasp_friction_ms"], res["_grasp_pressure_kpa"] = bench_grasp()
     say("identify ...")
     res["identify_s"] = bench_identify()
     say("dynamics ...")
@@ -533,7 +538,7 @@ def main(argv: list[str] | None = None) -> int:
             "pso_only_ms", "pso_only_error_mm", "pso_only_wrong_root", "speedup_vs_pso", "speedup_vs_pso_ipopt",
             "shooting_ms", "shooting_wrong_root", "speedup_vs_shooting", "api_solve_free_ms", "api_solve_contact_ms",
             "api_first_solve_s", "api_sweep_100_ms", "inverse_force_ms", "inverse_new_plane_ms", "batch_solves_per_s",
-            "jit_vs_vm_rel", "grasp_inverse_ms", "grasp_friction_ms", "identify_s", "discover_s", "discover_two_effects_s", "dynamics_realtime_factor", "compile_s", "cli_help_s", "cli_solve_s", "demo_s",
+            "jit_vs_vm_rel", "grasp_inverse_ms", "grasp_forward_ms", "grasp_friction_ms", "identify_s", "discover_s", "discover_two_effects_s", "dynamics_realtime_factor", "compile_s", "cli_help_s", "cli_solve_s", "demo_s",
             "problems", "forward_cold_per_problem_ms", "pso_only_per_problem_ms", "shooting_per_problem_ms"]
     keys = [k for k in keys if k in res]
     if args.json:
