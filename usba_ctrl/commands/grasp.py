@@ -175,7 +175,8 @@ def _print(out: dict, g: Grasp) -> None:
     print(f"{g.gripper.fingers} fingers ({g.gripper.layout}, base radius {g.gripper.base_radius * 1e3:g} mm) "
           f"on {out['object']} mm, mu {g.mu:g}, weight {g.weight:g} N")
     for k in ("pressure_kpa", "holding_force_n", "holding_force_with_friction_n", "holding_force_without_friction_n",
-              "max_contact_force_n", "max_resistance_n", "required_hold_n", "contact_force_holding_n", "holds_weight"):
+              "max_contact_force_n", "max_resistance_n", "required_hold_n", "contact_force_holding_n", "holds_weight",
+              "held_by", "fingers_pressed"):
         if k in out:
             v = out[k]
             print(f"  {k:34s} {v:.6g}" if isinstance(v, float) else f"  {k:34s} {v}")
