@@ -1,4 +1,4 @@
-"""``usba-ctrl inverse``: the pressure for one target, or a grasp table for a controller.
+"""``usba-ctrl inverse``: the pressure for one target, or a pressure table for a controller.
 
 Exactly one target: ``--target-y-mm``; ``--target-angle-deg``; ``--target-x-mm`` with
 ``--target-y-mm`` (the closest approach, least squares); or ``--target-force-n`` with
@@ -32,7 +32,7 @@ if TYPE_CHECKING:
 
 MAX_TABLE_ROWS = 100_000  # a table this long is already far finer than any gauge
 
-HELP = "the smallest pressure reaching a target tip height, angle, position or grip force (or a grasp table)"
+HELP = "the smallest pressure reaching a target tip height, angle, position or grip force (or a pressure table)"
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
