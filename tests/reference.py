@@ -12,17 +12,18 @@ Used only by the tests.
 from __future__ import annotations
 
 import math
-import warnings
 from dataclasses import dataclass, field
 
 import numpy as np
 from scipy.integrate import solve_ivp
-from scipy.optimize import brentq, fsolve
+from scipy.optimize import brentq
 
 TOL_MU = 1e-13  # N·m: the tip moment at a root
 TOL_Y = 1e-13  # m: the tip height on the plane at a root
 MAX_JUMP = 0.3  # rad: a step that turns the tip more than this is refined
 RAMP = dict(rtol=1e-10, tol=1e-10, max_iter=12)  # along the path; the final state is polished at 1e-13
+STALL = 3  # Newton iterations without a smaller residual: the residual is at its noise floor
+ACCEPT = 100.0  # a stalled Newton keeps its best iterate within ACCEPT × its tolerance
 
 
 def shoot(mu0, reaction, *, l0, e0, a_in, ei, ea, p, fx=0.0, fy=0.0, qx=0.0, qy=0.0,
@@ -44,31 +45,6 @@ def shoot(mu0, reaction, *, l0, e0, a_in, ei, ea, p, fx=0.0, fy=0.0, qx=0.0, qy=
     sol = solve_ivp(rhs, (0.0, l0), [th0, 0.0, 0.0, mu0, 0.0], method="DOP853",
                     rtol=rtol, atol=1e-15, dense_output=dense)
     return sol
-
-
-def free_state(mu_guess, **kw):
-    """Free tip: solve μ(l0) = 0 for μ0 from ``mu_guess``. Returns (tip dict, mu0)."""
-    def res(v):
-        return [shoot(v[0], 0.0, **kw).y[3, -1]]
-
-    with warnings.catch_warnings():
-        warnings.simplefilter("ignore", RuntimeWarning)  # "not making progress" = at round-off
-        mu0 = fsolve(res, [mu_guess], xtol=1e-14)[0]
-    st = shoot(mu0, 0.0, **kw).y[:, -1]
-    return {"theta": st[0], "x": st[1], "y": st[2], "length": st[4]}, mu0
-
-
-def contact_state(mu_guess, r_guess, dy, **kw):
-    """Tip on the plane y = dy: solve μ(l0) = 0 and y(l0) = dy for (μ0, R)."""
-    def res(v):
-        st = shoot(v[0], v[1], **kw).y[:, -1]
-        return [st[3], st[2] - dy]
-
-    with warnings.catch_warnings():
-        warnings.simplefilter("ignore", RuntimeWarning)
-        mu0, r = fsolve(res, [mu_guess, r_guess], xtol=1e-14)
-    st = shoot(mu0, r, **kw).y[:, -1]
-    return {"theta": st[0], "x": st[1], "y": st[2], "length": st[4], "force": r}, (mu0, r)
 
 
 # ------------------------------------------------------------------------------------------
@@ -134,56 +110,78 @@ def _g(mu0, kw, p, rtol=1e-13):
     return _tip(mu0, 0.0, kw, p, rtol)[3]
 
 
+def _newton(fun, u, tol, max_iter):
+    """Newton on ``fun(u) = (residual, tip state)`` with forward-difference columns.
+
+    It ends where every |residual| < ``tol``. Near 1e-13 the residual is the integrator's noise: on
+    a heavily loaded rod one ulp of μ(0) moves μ(l0) by ~1e-13 N·m and the adaptive steps scatter
+    it by as much, with last digits that differ between machines, so the iteration may circle
+    there above ``tol`` (a 2-cycle at ±2.5e-13 N·m for the 20 N buckled rod at 5 kPa). It then ends
+    after ``STALL`` iterations without a smaller residual and keeps its best iterate if that is
+    within ``ACCEPT``·tol, well above the noise.
+
+    Returns (u, tip state, the Jacobian of the iteration before or ``None``), or ``None``.
+    """
+    u = np.array(u, dtype=float)
+    best, stall, J = None, 0, None
+    for _ in range(max_iter):
+        r, st = fun(u)
+        size = float(np.max(np.abs(r)))
+        if not math.isfinite(size):
+            break
+        if size < tol:
+            return u, st, J
+        if best is None or size < best[0]:
+            best, stall = (size, u, st, J), 0
+        else:
+            stall += 1
+            if stall >= STALL:
+                break
+        J = np.empty((r.size, u.size))
+        for j in range(u.size):
+            e = np.zeros(u.size)
+            e[j] = 1e-6 * max(1.0, abs(u[j]))
+            J[:, j] = (fun(u + e)[0] - r) / e[j]
+        try:
+            u = u - (r / J[0, 0] if u.size == 1 else np.linalg.solve(J, r))
+        except np.linalg.LinAlgError:
+            break
+        if not np.all(np.isfinite(u)):
+            break
+    if best is None or not best[0] < ACCEPT * tol:
+        return None
+    return best[1], best[2], best[3]
+
+
 def _newton_free(mu0, kw, p, max_iter=30, rtol=1e-13, tol=TOL_MU):
-    """Newton on μ(l0) = 0 with a finite-difference slope.
+    """Newton on μ(l0) = 0 for μ0 (:func:`_newton`).
 
     Returns (μ0, ∂μ(l0)/∂μ(0), tip state [θ, x, y, μ, s]) or ``None`` if it does not converge.
     The slope is the last iteration's forward difference, enough for its sign (stability).
     """
-    dg = None
-    for _ in range(max_iter):
-        st = _tip(mu0, 0.0, kw, p, rtol)
-        g = st[3]
-        if abs(g) < tol:
-            if dg is None:
-                h = 1e-6 * max(1.0, abs(mu0))
-                dg = (_g(mu0 + h, kw, p, rtol) - g) / h
-            return mu0, dg, st
-        h = 1e-6 * max(1.0, abs(mu0))
-        dg = (_g(mu0 + h, kw, p, rtol) - g) / h
-        if not math.isfinite(dg) or dg == 0:
-            return None
-        mu0 -= g / dg
-        if not math.isfinite(mu0):
-            return None
-    return None
+    def fun(v):
+        st = _tip(v[0], 0.0, kw, p, rtol)
+        return st[3:4], st
+
+    with np.errstate(divide="ignore", invalid="ignore"):  # a zero slope ends the iteration
+        out = _newton(fun, [mu0], tol, max_iter)
+    if out is None:
+        return None
+    u, st, J = out
+    if J is None:
+        h = 1e-6 * max(1.0, abs(u[0]))
+        return u[0], (_g(u[0] + h, kw, p, rtol) - st[3]) / h, st
+    return u[0], J[0, 0], st
 
 
 def _newton_contact(u, kw, p, dy, max_iter=30, rtol=1e-13, tol=TOL_MU):
-    """Newton on (μ(l0), y(l0) − dy) = 0 for (μ0, R); ``None`` if it does not converge."""
-    u = np.array(u, dtype=float)
-
-    def res(v):
+    """Newton on (μ(l0), y(l0) − dy) = 0 for (μ0, R) (:func:`_newton`); ``None`` if it fails."""
+    def fun(v):
         st = _tip(v[0], v[1], kw, p, rtol)
-        return np.array([st[3], st[2] - dy])
+        return np.array([st[3], (st[2] - dy) * (TOL_MU / TOL_Y)]), st
 
-    for _ in range(max_iter):
-        r = res(u)
-        if abs(r[0]) < tol and abs(r[1]) < tol * TOL_Y / TOL_MU:
-            return u
-        J = np.empty((2, 2))
-        for j in range(2):
-            h = 1e-6 * max(1.0, abs(u[j]))
-            e = np.zeros(2)
-            e[j] = h
-            J[:, j] = (res(u + e) - r) / h
-        try:
-            u = u - np.linalg.solve(J, r)
-        except np.linalg.LinAlgError:
-            return None
-        if not np.all(np.isfinite(u)):
-            return None
-    return None
+    out = _newton(fun, u, tol, max_iter)
+    return None if out is None else out[0]
 
 
 def _free(mu0, kw, p, jac=None, rtol=1e-13, st=None) -> RefState:
@@ -330,7 +328,8 @@ def reference_loading_path(act, cond, steps: int | None = None, start: RefState 
 
 
 def _polish(state: RefState, kw: dict, p: float, dy: float | None, notes: list[str]) -> RefState:
-    """The path's last state solved again at the integrator's tight tolerance."""
+    """The path's last state solved again at the integrator's tight tolerance (to ``TOL_MU``, or to
+    the residual's noise floor where that lies above it: :func:`_newton`)."""
     if state.force is None:
         r = _newton_free(state.mu0, kw, p)
         if r is None:
@@ -356,7 +355,10 @@ def _touch(before: RefState, kw: dict, dy: float, p_after: float, notes: list[st
         return r[2][2] - dy
 
     p_on = brentq(height, before.pressure, p_after, xtol=1e-10, rtol=1e-15)
-    mu_on = _newton_free(before.mu0, kw, p_on)[0]
+    r = _newton_free(before.mu0, kw, p_on)
+    if r is None:
+        raise ReferenceError_(f"free state lost at the contact onset ({p_on:.6g} Pa)")
+    mu_on = r[0]
     notes.append(f"contact onset at {p_on:.10g} Pa")
     u = (mu_on, 0.0)
     for p in np.linspace(p_on, p_after, 5)[1:]:
