@@ -74,6 +74,21 @@ def test_reference_loading_path_meets_the_closed_form_arc():
     assert on == pytest.approx(brentq(lambda P: arc_tip(P)[1] - dy, 100.0, 6e3, xtol=1e-9), abs=1e-6)
 
 
+
+def test_reference_newton_ends_on_a_noise_floor_above_its_tolerance():
+    """The reference's Newton where its residual cannot go below its tolerance, as μ(l0) of the
+    20 N buckled rod at rtol 1e-13 circles at ±2.5e-13 N·m (TOL_MU = 1e-13) with last digits that
+    differ between machines: a residual that jumps by ±2e-13 across its root 2-cycles, and the
+    Newton keeps its best iterate. Where no iterate comes near a root it still fails."""
+    from reference import TOL_MU, _newton
+
+    def floor(u):  # slope 1, root at 1, |residual| >= 2e-13 everywhere
+        return (u - 1.0) + np.where(u >= 1.0, 2e-13, -2e-13), None
+
+    u, _, _ = _newton(floor, [1.1], TOL_MU, 30)
+    assert abs(u[0] - 1.0) < 1e-12
+    assert _newton(lambda u: (u**2 + 1.0, None), [0.3], TOL_MU, 30) is None
+
 def _random_cases(seed, n):
     rng = np.random.default_rng(seed)
     cases = []
