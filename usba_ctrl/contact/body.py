@@ -147,6 +147,7 @@ class PathPoint:
     iterations: int = 0
     residual: float = 0.0
     snaps: tuple[float, ...] = ()
+    where: np.ndarray | None = None  # N × K × [τ*, x*, y*]: where each segment's force acts
 
 
 def _op(objects: Sequence[Object]) -> np.ndarray:
@@ -170,18 +171,19 @@ def _kc(c: np.ndarray) -> float:
 
 
 def _evaluate(st: _Setting, u, c, op, xprev, op_prev, jac: bool = True, core: bool = False):
-    """``(r, D, nodes, gaps)`` at ``u``: ``D`` the derivatives :func:`_newton_step` takes (``None``
-    without ``jac``; with ``core``, the 3 × 3 Jacobian of the free end in the base unknowns)."""
+    """``(r, D, nodes, gaps, where)`` at ``u``: ``D`` the derivatives :func:`_newton_step` takes
+    (``None`` without ``jac``; with ``core``, the 3 × 3 Jacobian of the free end in the base
+    unknowns); ``where`` each segment's closest point to each object, ``N × K × [τ*, x*, y*]``."""
     fn = numeric(cf.contact_function, st.kinds, st.friction, st.n_nodes)
     fr = np.array([*st.mu, _kc(c)])
     dop = _anchor(st.kinds, op) - _anchor(st.kinds, op_prev)
-    r, nodes, gaps, *derivatives = fn(u, c, op, xprev, dop, fr)
+    r, nodes, gaps, where, *derivatives = fn(u, c, op, xprev, dop, fr)
     D: Any
     if core:
         D = cf.core_jacobian(derivatives[0], derivatives[-1])
     else:
         D = derivatives if jac else None
-    return r.ravel(), D, nodes, gaps
+    return r.ravel(), D, nodes, gaps, np.asarray(where).reshape(st.n_nodes, len(st.kinds), 3)
 
 
 def newton(st: _Setting, u0: np.ndarray, c: np.ndarray, op: np.ndarray, xprev: np.ndarray,
@@ -199,7 +201,7 @@ def newton(st: _Setting, u0: np.ndarray, c: np.ndarray, op: np.ndarray, xprev: n
 def _newton(st: _Setting, u0, c, op, xprev, op_prev, line_search: bool):
     u = np.array(u0, dtype=float)
     scale = _tolerances(st, c, op)
-    r, D, nodes, _ = _evaluate(st, u, c, op, xprev, op_prev)
+    r, D, nodes, _, where = _evaluate(st, u, c, op, xprev, op_prev)
     tip0 = float(nodes[-1, 0])
     history: list[float] = []
     for it in range(LIMITS["contact"].max_newton):
@@ -207,7 +209,7 @@ def _newton(st: _Setting, u0, c, op, xprev, op_prev, line_search: bool):
             return None
         merit = float(np.max(np.abs(r) / scale))
         if merit <= 1.0:
-            return u, it, float(np.max(np.abs(r))), nodes, tip0
+            return u, it, float(np.max(np.abs(r))), nodes, tip0, where
         history.append(merit)
         if it >= 6 and merit > 1e-2 * history[-5]:
             return None  # not converging: let the caller shorten the step
@@ -224,7 +226,7 @@ def _newton(st: _Setting, u0, c, op, xprev, op_prev, line_search: bool):
             if line_search:
                 return None
         u = u + t * du
-        r, D, nodes, _ = _evaluate(st, u, c, op, xprev, op_prev)
+        r, D, nodes, _, where = _evaluate(st, u, c, op, xprev, op_prev)
     return None
 
 
@@ -250,6 +252,15 @@ def _newton_step(derivatives, r: np.ndarray) -> np.ndarray | None:
 
 def _active(st: _Setting, u: np.ndarray) -> frozenset[int]:
     return frozenset(np.nonzero(np.asarray(u[3::st.m]) > 0)[0].tolist())
+
+
+def _one_change(new: frozenset[int], old: frozenset[int], n_objects: int) -> bool:
+    """Whether the contact set changes by one segment at most: one contact made or released, or
+    one moved to the neighbouring segment (a contact point sliding past a node)."""
+    gained, lost = new - old, old - new
+    if len(gained) + len(lost) <= 1:
+        return True
+    return len(gained) == len(lost) == 1 and abs(next(iter(gained)) - next(iter(lost))) == n_objects
 
 
 def _zero_pressure_start(act: Actuator, cond: Condition, st: _Setting) -> np.ndarray:
@@ -301,7 +312,7 @@ def start_point(act: Actuator, cond: Condition, objects: tuple[Object, ...], *, 
     if free is None:
         raise ConvergenceError("could not solve the loaded state at zero pressure")
     u = free
-    _, _, nodes, gaps = _evaluate(st, u, c0, op, xy0, op, jac=False)
+    _, _, nodes, gaps, _ = _evaluate(st, u, c0, op, xy0, op, jac=False)
     if np.any(gaps <= 0):
         j, k = np.unravel_index(int(np.argmin(gaps)), gaps.shape)
         raise UsageError(f"object {k} ({objects[k].describe()}) overlaps the actuator at zero pressure "
@@ -318,8 +329,8 @@ def advance(act: Actuator, cond: Condition, objects: tuple[Object, ...], point: 
     engine (:func:`usba_ctrl.solvers.path.march`, limits ``LIMITS["contact"]``).
 
     Steps are at most ``max_step`` Pa and ``max_move`` m of object travel, cut by 4 on a failure.
-    A step may change the contact set by one node at most (a sliding contact is followed node by
-    node) and its solution must stay near the prediction. Where no step of the smallest size
+    A step may change the contact set by one segment at most (a contact made, released or moved to
+    the neighbouring segment as it slides) and its solution must stay near the prediction. Where no step of the smallest size
     converges (a fold) the state snaps (:func:`_snap`, with ``snap``), and the point records the
     pressure in ``snaps``. ``on_step`` sees every accepted state and may stop the path there by
     returning ``True``. Raises :class:`ConvergenceError` when there is nothing to snap to.
@@ -350,7 +361,7 @@ def advance(act: Actuator, cond: Condition, objects: tuple[Object, ...], point: 
         if sol is None and extrapolate:
             sol = newton(st, cur.point.u, c, op_next, cur.point.xy, cur.point.op, line_search=small)
         if sol is not None and not small:
-            if len(_active(st, sol[0]) ^ _active(st, cur.point.u)) > 1:
+            if not _one_change(_active(st, sol[0]), _active(st, cur.point.u), len(st.kinds)):
                 sol = None
             elif not _near(guess, sol):
                 sol = None  # Newton went far from the prediction: perhaps another branch; refine
@@ -384,7 +395,7 @@ class _At:
 
 
 def _point(sol, pressure: float, op: np.ndarray, snaps: tuple[float, ...]) -> PathPoint:
-    return PathPoint(sol[0], pressure, op, sol[3][1:, 1:3].T.copy(), sol[1], sol[2], snaps)
+    return PathPoint(sol[0], pressure, op, sol[3][1:, 1:3].T.copy(), sol[1], sol[2], snaps, sol[5])
 
 
 def _snap(act: Actuator, cond: Condition, objects: tuple[Object, ...], st: _Setting, cur: PathPoint,
@@ -402,11 +413,11 @@ def _snap(act: Actuator, cond: Condition, objects: tuple[Object, ...], st: _Sett
     sol = newton(st, free, c, op, cur.xy, cur.op)
     if sol is not None:
         return sol
-    _, _, nodes, _ = _evaluate(st, free, c, op, cur.xy, op, jac=False)
+    _, _, nodes, _, _ = _evaluate(st, free, c, op, cur.xy, op, jac=False)
     xy = nodes[1:, 1:3].T.copy()
     clear = op.copy()
     for _ in range(8):  # move each object off its deepest node until nothing is inside
-        _, _, _, gaps = _evaluate(st, free, c, clear, xy, clear, jac=False)
+        _, _, _, gaps, _ = _evaluate(st, free, c, clear, xy, clear, jac=False)
         if np.all(gaps > 0):
             break
         for k, (kind, where) in enumerate(zip(st.kinds, param_slices(st.kinds))):
@@ -424,15 +435,15 @@ def _snap(act: Actuator, cond: Condition, objects: tuple[Object, ...], st: _Sett
         back = advance(act, cond, objects, start, pressure, op, mu=st.mu, n_nodes=st.n_nodes, snap=False)
     except ConvergenceError:
         return None
-    _, _, nodes, _ = _evaluate(st, back.u, c, op, cur.xy, cur.op, jac=False)
-    return back.u, back.iterations, back.residual, nodes, float(nodes[-1, 0])
+    _, _, nodes, _, where = _evaluate(st, back.u, c, op, cur.xy, cur.op, jac=False)
+    return back.u, back.iterations, back.residual, nodes, float(nodes[-1, 0]), where
 
 
 def _near(guess: np.ndarray, sol) -> bool:
     """Whether Newton's root stays near the prediction ``guess``: the tip angle within
     :data:`MAX_CORRECTION` and the base moment within 5 % (a guard against landing on another
     branch, which a semismooth Newton step can do)."""
-    u, _, _, nodes, tip_guess = sol
+    u, _, _, nodes, tip_guess, _ = sol
     return abs(float(nodes[-1, 0]) - tip_guess) <= MAX_CORRECTION and abs(u[0] - guess[0]) <= 0.05 * abs(guess[0]) + 1e-3
 
 
@@ -495,7 +506,9 @@ def equilibrium(act: Actuator, cond: Condition, objects: tuple[Object, ...], poi
     st = _setting(objects, mu, point.xy.shape[1])
     K, m, n_nodes = len(objects), st.m, st.n_nodes
     c = param_vector(act, cond)
-    _, _, nodes, gaps = _evaluate(st, point.u, c, point.op, point.xy, point.op, jac=False)
+    fn = numeric(cf.contact_function, st.kinds, st.friction, st.n_nodes)
+    _, nodes, gaps, where, *_ = fn(point.u, c, point.op, point.xy, np.zeros(2 * K), np.array([*st.mu, _kc(c)]))
+    where = np.asarray(where).reshape(n_nodes, K, 3)
     lam_all = np.asarray(point.u[3:]).reshape(n_nodes, K, m)
     lam = np.where(lam_all[:, :, 0] > 0, lam_all[:, :, 0], 0.0)
     lam_t = np.where(lam > 0, lam_all[:, :, 1], 0.0) if m == 2 else np.zeros_like(lam)
@@ -503,7 +516,7 @@ def equilibrium(act: Actuator, cond: Condition, objects: tuple[Object, ...], poi
     contacts: list[Contact] = []
     for k in range(K):
         for run in _runs(np.nonzero(lam[:, k] > 0)[0]):
-            contacts.append(_contact(objects[k], k, run, lam[:, k], lam_t[:, k], x, y, s, n_nodes))
+            contacts.append(_contact(objects[k], k, run, lam[:, k], lam_t[:, k], where[:, k], s, n_nodes))
     contacts.sort(key=lambda ct: ct.s)
     fx, fy = cond.tip_force
     qx, qy = _q(act, cond)
@@ -531,20 +544,24 @@ def _runs(active: np.ndarray) -> list[list[int]]:
     return runs
 
 
-def _contact(obj: Object, k: int, run: list[int], lam: np.ndarray, lam_t: np.ndarray, x, y, s, n_nodes: int) -> Contact:
-    idx = np.array(run) + 1  # node rows (row 0 is the clamp)
+def _contact(obj: Object, k: int, run: list[int], lam: np.ndarray, lam_t: np.ndarray, where: np.ndarray,
+             s: np.ndarray, n_nodes: int) -> Contact:
+    """The contact of a run of segments touching ``obj``: each segment's force acts where it comes
+    closest to the object (``where``: ``[τ*, x*, y*]`` per segment; ``s`` the nodes' arc lengths)."""
+    tau, xs, ys = where[run, 0], where[run, 1], where[run, 2]
+    ss = s[np.array(run)] + tau * (s[np.array(run) + 1] - s[np.array(run)])  # segment j runs from node j to j + 1
     fvec = np.zeros(2)
-    for j in run:
-        _, nx, ny = _normal(obj, x[j + 1], y[j + 1])
+    for j, x, y in zip(run, xs, ys):
+        _, nx, ny = _normal(obj, x, y)
         fvec += lam[j] * np.array([nx, ny]) + lam_t[j] * np.array([-ny, nx])
     total = float(np.sum(lam[run]))
     w = lam[run] / total
     if len(run) >= 3:
-        kind, s0, s1 = "arc", float(s[idx[0]]), float(s[idx[-1]])
+        kind, s0, s1 = "arc", float(ss[0]), float(ss[-1])
     else:
-        kind = "tip" if run[-1] == n_nodes - 1 else "body"
-        s0, s1 = float(np.dot(w, s[idx])), None
-    return Contact(kind, k, s0, float(np.dot(w, x[idx])), float(np.dot(w, y[idx])), total,
+        kind = "tip" if run[-1] == n_nodes - 1 and tau[-1] >= 1.0 - 1e-9 else "body"
+        s0, s1 = float(np.dot(w, ss)), None
+    return Contact(kind, k, s0, float(np.dot(w, xs)), float(np.dot(w, ys)), total,
                    float(np.sum(lam_t[run])), (float(fvec[0]), float(fvec[1])), s1, tuple(run))
 
 
@@ -569,7 +586,7 @@ def _free_newton(st: _Setting, u: np.ndarray, c: np.ndarray, op: np.ndarray, xy:
     u = np.array(u, dtype=float)
     u[3:] = 0.0
     for _ in range(LIMITS["contact"].max_newton):
-        r, J, _, _ = _evaluate(st, u, c, op, xy, op, core=True)
+        r, J, _, _, _ = _evaluate(st, u, c, op, xy, op, core=True)
         r = r[:3]
         if abs(r[0]) <= TOL_MU and np.all(np.abs(r[1:]) <= TOL_F):
             return u

@@ -41,9 +41,58 @@ def per_node(friction: bool) -> int:
     return 2 if friction else 1
 
 
+SEARCH_ITERATIONS = 5  # projected Newton steps locating the closest point of a segment to an object
+
+
+@functools.lru_cache(maxsize=None)
+def _closest(kind: str) -> ca.Function:
+    """``(p0, t0, p1, t1, L, prm, lo) → (τ*, g*, x*, y*)``: the point of a segment closest to an object.
+
+    The segment is the cubic Hermite curve through the node positions ``p0, p1`` with the unit
+    tangents ``t0, t1`` and length ``L`` (fourth-order accurate for the RK4 rod); ``τ* ∈ [0, 1]``
+    minimises the object's gap along it (projected Newton, the curvature clipped
+    positive, from the best of five points along it), ``g*`` is the gap there and ``(x*, y*)`` the point. The search is over
+    ``[lo, 1]``: the first segment's starts at its end node (the clamp's own point, on the palm,
+    is held by the clamp).
+    """
+    p0, t0, p1, t1 = ca.SX.sym("p0", 2), ca.SX.sym("t0", 2), ca.SX.sym("p1", 2), ca.SX.sym("t1", 2)
+    L, prm, tau, lo = ca.SX.sym("L"), ca.SX.sym("prm", OBJ_PARAMS[kind]), ca.SX.sym("tau"), ca.SX.sym("lo")
+
+    def point(t):
+        t2, t3 = t * t, t * t * t
+        return ((2 * t3 - 3 * t2 + 1) * p0 + (t3 - 2 * t2 + t) * L * t0
+                + (-2 * t3 + 3 * t2) * p1 + (t3 - t2) * L * t1)
+
+    p = point(tau)
+    g = KINDS[kind].gap_normal(prm, p[0], p[1])[0]
+    g1 = ca.jacobian(g, tau)
+    g2 = ca.jacobian(g1, tau)
+    step = ca.Function("gap_step", [tau, p0, t0, p1, t1, L, prm], [g1, g2])
+    gap = ca.Function("gap", [tau, p0, t0, p1, t1, L, prm], [g])
+    # start from the best of five points of the segment, then refine
+    t = lo
+    best = gap(lo, p0, t0, p1, t1, L, prm)
+    for frac in (0.25, 0.5, 0.75, 1.0):
+        cand = lo + frac * (1 - lo)
+        gc = gap(cand, p0, t0, p1, t1, L, prm)
+        t = ca.if_else(gc < best, cand, t)
+        best = ca.fmin(gc, best)
+    for _ in range(SEARCH_ITERATIONS):
+        d1, d2 = step(t, p0, t0, p1, t1, L, prm)
+        t = ca.fmin(ca.fmax(t - d1 / ca.fmax(d2, 1e-3 * ca.fabs(d1) + 1e-12), lo), 1)
+    q = point(t)
+    gq = KINDS[kind].gap_normal(prm, q[0], q[1])[0]
+    return ca.Function(f"closest_{kind}", [p0, t0, p1, t1, L, prm, lo], [t, gq, q[0], q[1]])
+
+
 @functools.lru_cache(maxsize=None)
 def _node_step(kinds: tuple[str, ...], friction: bool, sub: int, derivatives: bool = False) -> ca.Function:
-    """``([st; n], S, h, k, lam, op, xprev, dop, fr, kc) → ([st; n]⁺, phi, gap, node, points)``.
+    """``([st; n], S, h, k, lam, op, xprev, dop, fr, kc) → ([st; n]⁺, phi, gap, node, points, where)``.
+
+    Each object's force of the segment acts where the segment comes closest to the object
+    (:func:`_closest`, between the nodes), statically moved to the node at its end: the force
+    there and its moment ``(x* − x_j) × f`` (``μ`` is the moment of the distal loads). ``gap`` is
+    the gap at that point and ``where`` its ``[τ*, x*, y*]`` per object.
 
     With ``derivatives`` the node also carries ``P``, the transition of ``[st; n]`` from the clamp
     to its start (an input after ``[st; n]``, accumulated), and returns ``P⁺ = A·P`` after ``[st; n]⁺``
@@ -56,6 +105,7 @@ def _node_step(kinds: tuple[str, ...], friction: bool, sub: int, derivatives: bo
     lam, op = ca.SX.sym("lam", m * K), ca.SX.sym("op", n_params(kinds))
     xprev, dop, fr, kc = ca.SX.sym("xprev", 2), ca.SX.sym("dop", 2 * K), ca.SX.sym("fr", K + 1), ca.SX.sym("kc")
     st, n = acc[:5], acc[5:]
+    st0 = st
     l0, qx, qy = k[4], k[5], k[6]
     # the rod's step with the tip force that makes its n(S) = n − q·(S − S_j) on this segment
     k_seg = ca.vertcat(k[:7], n[0] - qx * (l0 - S), n[1] - qy * (l0 - S), k[9])
@@ -65,11 +115,16 @@ def _node_step(kinds: tuple[str, ...], friction: bool, sub: int, derivatives: bo
         st = step(st, S + i * hh, hh, k_seg)
         points.append(st)
     n = n - ca.vertcat(qx, qy) * h
-    phis, gaps = [], []
-    for kk, (kind, where) in enumerate(zip(kinds, param_slices(kinds))):
-        g, nx, ny = KINDS[kind].gap_normal(op[where], st[1], st[2])
+    p0, p1 = st0[1:3], st[1:3]
+    t0, t1 = ca.vertcat(ca.cos(st0[0]), ca.sin(st0[0])), ca.vertcat(ca.cos(st[0]), ca.sin(st[0]))
+    seg = st[4] - st0[4]
+    phis, gaps, where, moment = [], [], [], 0
+    for kk, (kind, prm) in enumerate(zip(kinds, param_slices(kinds))):
+        tau, g, cx, cy = _closest(kind)(p0, t0, p1, t1, seg, op[prm], ca.if_else(S > 0, 0, 1))
+        _, nx, ny = KINDS[kind].gap_normal(op[prm], cx, cy)
         ln = lam[m * kk]
         gaps.append(g)
+        where += [tau, cx, cy]
         phis.append(ca.fmin(ln, kc * g))
         force = ln * ca.vertcat(nx, ny)
         if friction:
@@ -79,9 +134,11 @@ def _node_step(kinds: tuple[str, ...], friction: bool, sub: int, derivatives: bo
             phis.append(lt - ca.fmin(ca.fmax(lt - fr[K] * slip, -bound), bound))
             force = force + lt * ca.vertcat(-ny, nx)
         n = n - force
+        moment = moment + (cx - st[1]) * force[1] - (cy - st[2]) * force[0]
+    st = ca.vertcat(st[:3], st[3] - moment, st[4])
     node = ca.vertcat(st, (k[1] + st[3]) / (k[2] * (1 - k[9] * (S + h) / l0)))
     acc_out, phi = ca.vertcat(st, n), ca.vertcat(*phis)
-    outs = [acc_out, phi, ca.vertcat(*gaps), node, ca.horzcat(*points)]
+    outs = [acc_out, phi, ca.vertcat(*gaps), node, ca.horzcat(*points), ca.vertcat(*where)]
     ins = [acc, S, h, k, lam, op, xprev, dop, fr, kc]
     if derivatives:  # P: the transition from the clamp to this node, carried along
         P = ca.SX.sym("P", 7, 7)
@@ -113,32 +170,33 @@ def _fold(kinds: tuple[str, ...], friction: bool, n_nodes: int, sub: int = 1, de
     if derivatives:
         res = _node_step(kinds, friction, sub, True).mapaccum("contact_nodes", n_nodes, 2, {})(
             acc0, ca.DM.eye(7), *rest)
-        res = [res[0], *res[2:6], res[1], *res[6:]]  # P after the last node joins the extras
+        res = [res[0], *res[2:7], res[1], *res[7:]]  # P after the last node joins the extras
     else:
         res = _node_step(kinds, friction, sub).mapaccum(n_nodes)(acc0, *rest)
-    acc, phi, gap, node, pts = res[:5]
+    acc, phi, gap, node, pts, where = res[:6]
     end = acc[:, -1]
     r = ca.vertcat(end[3], end[5] - k[7], end[6] - k[8], ca.vec(phi))
     first = ca.vertcat(acc0[:5], (k[1] + acc0[3]) / k[2])
     nodes = ca.horzcat(first, node).T
     points = ca.horzcat(acc0[:5], pts).T
-    extra = (*res[5:], C0) if derivatives else ()
-    return (u, c, op, xprev, dop, fr), (r, nodes, gap.T, points, *extra)
+    extra = (*res[6:], C0) if derivatives else ()
+    return (u, c, op, xprev, dop, fr), (r, nodes, gap.T, points, where.T, *extra)
 
 
 @functools.lru_cache(maxsize=None)
 def contact_function(kinds: tuple[str, ...], friction: bool = False, n_nodes: int = N_NODES) -> ca.Function:
-    """``(u, c, op, xprev, dop, fr) → (r, nodes, gaps, P, U, B, H, C0)``; :func:`newton_step`
+    """``(u, c, op, xprev, dop, fr) → (r, nodes, gaps, where, P, U, B, H, C0)``; :func:`newton_step`
     takes the Newton step ``−(∂r/∂u)⁻¹·r`` from the last five.
 
-    ``nodes`` is ``(N+1) × [θ, x, y, μ, s, κ]`` from the clamp, ``gaps`` is ``N × K``; ``xprev``
+    ``nodes`` is ``(N+1) × [θ, x, y, μ, s, κ]`` from the clamp, ``gaps`` is ``N × K`` (each
+    segment's closest approach to each object), ``where`` ``N × 3K`` (``[τ*, x*, y*]`` there); ``xprev``
     (``2 × N``) are the nodes' positions and ``dop`` (``2K``) the objects' displacement since the
     previous state, ``fr = [μ_1..μ_K, k_t]``: each object's friction coefficient and the tangential
     penalty (unused without friction).
     """
-    ins, (r, nodes, gaps, _, P, U, B, H, C0) = _fold(kinds, friction, n_nodes, derivatives=True)
-    return ca.Function("contact", list(ins), [r, nodes, gaps, P, U, B, H, C0],
-                       ["u", "c", "op", "xprev", "dop", "fr"], ["r", "nodes", "gaps", "P", "U", "B", "H", "C0"])
+    ins, (r, nodes, gaps, _, where, P, U, B, H, C0) = _fold(kinds, friction, n_nodes, derivatives=True)
+    return ca.Function("contact", list(ins), [r, nodes, gaps, where, P, U, B, H, C0],
+                       ["u", "c", "op", "xprev", "dop", "fr"], ["r", "nodes", "gaps", "where", "P", "U", "B", "H", "C0"])
 
 
 def newton_step(r: np.ndarray, P: np.ndarray, U: np.ndarray, B: np.ndarray, H: np.ndarray,
@@ -153,7 +211,8 @@ def newton_step(r: np.ndarray, P: np.ndarray, U: np.ndarray, B: np.ndarray, H: n
     A contact row whose derivative is a unit vector (a node on the ``λ`` branch of its
     complementarity function, away from every object) gives its step directly; only the rows of
     the free end and of the nodes in contact, usually a handful of the ``3 + N·m``, are assembled
-    and solved. ``None`` where ``J`` is not finite or singular.
+    and solved, by least squares where two segments claim one point (a contact at their shared
+    node splits its force between them in any proportion). ``None`` where ``J`` is not finite.
     """
     n_nodes = U.shape[1] // 7
     mk = B.shape[1] // n_nodes
@@ -188,10 +247,11 @@ def newton_step(r: np.ndarray, P: np.ndarray, U: np.ndarray, B: np.ndarray, H: n
         du = np.zeros(n)
         eye = 3 + np.nonzero(unit)[0]
         du[eye] = -r[eye]
-        try:
-            du[rows] = np.linalg.solve(Jk[:, rows], -r[rows] - Jk[:, eye] @ du[eye])
-        except np.linalg.LinAlgError:
-            return None
+        A, rhs = Jk[:, rows], -r[rows] - Jk[:, eye] @ du[eye]
+        if np.linalg.cond(A) < 1e12:
+            du[rows] = np.linalg.solve(A, rhs)
+        else:  # two segments claiming one point (a contact at their shared node): the least-norm step
+            du[rows] = np.linalg.lstsq(A, rhs, rcond=1e-12)[0]
     return du
 
 
@@ -204,7 +264,7 @@ def core_jacobian(P: np.ndarray, C0: np.ndarray) -> np.ndarray:
 @functools.lru_cache(maxsize=None)
 def residual_function(kinds: tuple[str, ...], friction: bool = False, n_nodes: int = N_NODES) -> ca.Function:
     """``(u, c, op, xprev, dop, fr) → r`` alone (the line search's merit)."""
-    ins, (r, _, _, _) = _fold(kinds, friction, n_nodes)
+    ins, (r, *_) = _fold(kinds, friction, n_nodes)
     return ca.Function("contact_residual", list(ins), [r])
 
 
@@ -213,5 +273,5 @@ def dense_function(kinds: tuple[str, ...], friction: bool = False, n_nodes: int 
                    sub: int = 9) -> ca.Function:
     """``(u, c, op, xprev, dop, fr) → points``: ``N·sub + 1`` rows ``[θ, x, y, μ, s]`` of the rod
     under the solved forces at ``sub`` RK4 steps per segment (a check between the nodes)."""
-    ins, (_, _, _, points) = _fold(kinds, friction, n_nodes, sub)
+    ins, (_, _, _, points, _) = _fold(kinds, friction, n_nodes, sub)
     return ca.Function("contact_dense", list(ins), [points])

@@ -286,7 +286,8 @@ def _axial_force(gripper: Gripper, p: PathPoint) -> tuple[float, int, float, boo
     lam = p.u[3:].reshape(p.xy.shape[1], len(WITH), m)[:, 0, :]  # the object's forces alone
     ln = np.where(lam[:, 0] > 0, lam[:, 0], 0.0)
     lt = np.where(ln > 0, lam[:, 1], 0.0) if m == 2 else np.zeros_like(ln)
-    d = p.xy - p.op[:2, None]
+    at = p.where[:, 0, 1:].T if p.where is not None else p.xy  # where the object's forces act
+    d = at - p.op[:2, None]
     nx, ny = d / np.hypot(d[0], d[1])
     worst = max((math.hypot(float(ln[r].sum()), float(lt[r].sum())) for r in _runs(np.nonzero(ln)[0])), default=0.0)
     return float(gripper.fingers * np.sum(ln * nx - lt * ny)), int(np.count_nonzero(ln)), worst, bool(ln[-1] > 0)
