@@ -82,16 +82,19 @@ def test_cli_bad_object_exit_2_one_line(capsys, spec):
 # ---------------------------------------------------------------- contact states (slow)
 
 def _rod_under_node_forces(eq, obj_geometry):
-    """Integrate the rod equations (docs/model.md) with DOP853 from the clamp, applying at each
-    node the reported force magnitude along the normal computed here from the object's geometry,
-    starting from the reported base reactions. Returns the tip state ``[θ, x, y, μ, nx, ny]``."""
-    return _rod_under(eq, lambda j, st: sum(eq.lam[j, k] * np.asarray(geo(st[1], st[2]))
-                                            for k, geo in enumerate(obj_geometry)))
+    """Integrate the rod equations (docs/model.md) with DOP853 from the clamp under each
+    segment's reported force magnitude, along the normal computed here from the object's
+    geometry at the reported contact point, starting from the reported base reactions. Returns
+    the tip state ``[θ, x, y, μ, nx, ny]``."""
+    return _rod_under(eq, lambda j, x, y: sum(eq.lam[j, k] * np.asarray(geo(x, y))
+                                              for k, geo in enumerate(obj_geometry)))
 
 
-def _rod_under(eq, node_force):
-    """DOP853 from the clamp with the reported base reactions, subtracting ``node_force(j, state)``
-    from the resultant at each node ``j``."""
+def _rod_under(eq, segment_force):
+    """DOP853 from the clamp with the reported base reactions. Segment ``j``'s force
+    ``segment_force(j, x*, y*)`` acts at its reported point ``(x*, y*)``; as in the model's
+    discretisation it is moved to the segment's end node with its moment about it (statically
+    the same load on everything beyond the segment)."""
     kw = problem(ACT, eq.condition)
     p = eq.condition.pressure
     fp, mp = p * ACT.a_in, p * ACT.a_in * ACT.e0
@@ -107,7 +110,10 @@ def _rod_under(eq, node_force):
     st = np.array([0.0, 0.0, 0.0, -eq.base_moment, -eq.base_force[0], -eq.base_force[1]])
     for j in range(n_nodes):
         st = solve_ivp(rhs, (j * h, (j + 1) * h), st, method="DOP853", rtol=1e-13, atol=1e-15).y[:, -1]
-        st[4:6] -= node_force(j, st)
+        xs, ys = eq.where[j, 0, 1], eq.where[j, 0, 2]  # one object in these tests
+        f = np.asarray(segment_force(j, xs, ys))
+        st[4:6] -= f
+        st[3] -= (xs - st[1]) * f[1] - (ys - st[2]) * f[0]
     return st
 
 
@@ -169,20 +175,20 @@ def test_body_contact_with_a_disc_satisfies_rod_equations_statics_and_complement
     assert eq.force is None  # the tip is free
     n_nodes = eq.lam.shape[0]
     lam = eq.lam[:, 0]
-    xs, ys = eq.x[1:], eq.y[1:]
+    xs, ys = eq.where[:, 0, 1], eq.where[:, 0, 2]  # each segment's point closest to the disc
     gaps = np.hypot(xs - disc.xc, ys - disc.yc) - disc.r  # geometry, not the solver's gaps
-    # complementarity at the nodes: forces push, no penetration, force only where touching
+    # complementarity where the segments come closest: forces push, no penetration, force only where touching
     assert np.all(lam >= 0)
     assert np.all(gaps >= -1e-12)
     assert np.max(lam * np.abs(gaps)) <= 1e-12
     assert lam.sum() > 0.1
-    # statics: the clamp balances the node forces (along the disc's normal) and moments
+    # statics: the clamp balances the contact forces (along the disc's normal) and moments
     nu = np.stack([(xs - disc.xc), (ys - disc.yc)], axis=1) / (gaps + disc.r)[:, None]
     f = lam[:, None] * nu
     assert np.array(eq.base_force) + f.sum(axis=0) == pytest.approx([0.0, 0.0], abs=1e-9)
     moment = np.sum(xs * f[:, 1] - ys * f[:, 0])
     assert eq.base_moment + moment == pytest.approx(0.0, abs=1e-9)
-    # the reported contact sums the node forces
+    # the reported contact sums the segments' forces
     assert eq.contacts[0].normal_force == pytest.approx(lam.sum(), rel=1e-12)
     # the rod equations: the free end of the tip holds under the reported forces
     tip = _rod_under_node_forces(eq, [_disc_normal(disc)])
@@ -190,12 +196,12 @@ def test_body_contact_with_a_disc_satisfies_rod_equations_statics_and_complement
     # (the normals follow the DOP853 positions here, 1e-7 m from the RK4 nodes)
     assert tip[4:6] == pytest.approx([0.0, 0.0], abs=1e-6)
     assert (tip[1], tip[2]) == pytest.approx((eq.tip_x, eq.tip_y), abs=1e-7)
-    # no penetration at 2,000 points along the body, within the discretisation's bound h²/8·(κ + 1/r)
+    # no penetration at 2,000 points along the body, within the bound of the force's move to the
+    # node (docs/grasping.md): the contact force F bends the segment by at most F·h³/EI
     pts = dense_points(eq, sub=17)
     assert pts.shape[0] > 2000
     h = ACT.l0 / n_nodes
-    kappa = np.max(np.abs(np.diff(eq.theta) / np.diff(eq.s)))
-    bound = h**2 / 8 * (kappa + 1 / disc.r) * 1.5
+    bound = lam.sum() * h**3 / ACT.ei
     dense_gap = np.hypot(pts[:, 1] - disc.xc, pts[:, 2] - disc.yc) - disc.r
     assert dense_gap.min() >= -bound
     assert bound < 1e-4
@@ -249,15 +255,16 @@ def test_friction_state_obeys_coulomb_statics_and_the_rod_equations():
     a, b = contact_path(ACT, Condition(20e3), (disc,), pressures=[19.5e3, 20e3], mu=mu)
     assert [c.kind for c in b.contacts] == ["body"]
     lam, lt = b.lam[:, 0], b.lam_t[:, 0]
-    xs, ys = b.x[1:], b.y[1:]
+    xs, ys = b.where[:, 0, 1], b.where[:, 0, 2]  # where the segments' forces act
     gaps = np.hypot(xs - disc.xc, ys - disc.yc) - disc.r
     assert np.all(lam >= 0) and np.all(gaps >= -1e-12) and np.max(lam * np.abs(gaps)) <= 1e-12
     assert np.all(np.abs(lt) <= mu * lam * (1 + 1e-9) + 1e-15)
     assert np.max(np.abs(lt)) > 1e-3  # friction acts
     # Coulomb along the path: a sticking node does not slide on the disc, a slipping one is resisted
+    # (the slip is measured at the segment's end node)
     for j in np.nonzero((lam > 0) & (a.lam[:, 0] > 0))[0]:
         nx, ny, tx, ty = _tangent_normal(disc, xs[j], ys[j])
-        slip = (xs[j] - a.x[j + 1]) * tx + (ys[j] - a.y[j + 1]) * ty
+        slip = (b.x[j + 1] - a.x[j + 1]) * tx + (b.y[j + 1] - a.y[j + 1]) * ty
         if abs(lt[j]) < mu * lam[j] * (1 - 1e-6):
             assert abs(slip) < 1e-9
         else:
@@ -269,7 +276,7 @@ def test_friction_state_obeys_coulomb_statics_and_the_rod_equations():
     assert b.base_moment + np.sum(xs * f[:, 1] - ys * f[:, 0]) == pytest.approx(0.0, abs=1e-9)
     assert b.contacts[0].tangential_force == pytest.approx(lt.sum(), rel=1e-12)
 
-    tip = _rod_under(b, lambda j, st: f[j])
+    tip = _rod_under(b, lambda j, x, y: f[j])
     assert tip[3] == pytest.approx(0.0, abs=1e-7)
     assert tip[4:6] == pytest.approx([0.0, 0.0], abs=1e-6)
     assert (tip[1], tip[2]) == pytest.approx((b.tip_x, b.tip_y), abs=1e-7)
@@ -421,7 +428,10 @@ def test_a_contact_switching_from_the_tip_to_the_body_is_followed_without_a_jump
     moment = np.array([e.base_moment for e in states])
     for series in (force, moment):
         steps = np.abs(np.diff(series))
-        assert np.max(steps) <= 2.5 * np.median(steps)
+        # no step a jump: each within 2.5 times the larger of its neighbours (the tip branch
+        # steepens towards the switch, so a median over the whole path would flag that slope)
+        neighbours = np.maximum(np.r_[steps[1], steps[:-1]], np.r_[steps[1:], steps[-2]])
+        assert np.all(steps <= 2.5 * neighbours)
 
 
 @pytest.mark.slow
@@ -444,11 +454,11 @@ def test_past_the_tip_on_plane_fold_the_finger_snaps_onto_the_plane():
     p_snap = float(note.split("fold at ")[1].split(" kPa")[0]) * 1e3
     assert p_fold - 20.0 < p_snap <= p_fold + 10.0  # the fold where the reference finds it
     lam = after.lam[:, 0]
-    gaps = after.y[1:] - D
+    gaps = after.where[:, 0, 2] - D  # where each segment comes closest to the plane
     assert np.all(lam >= 0) and np.all(-gaps >= -1e-12) and np.max(lam * np.abs(gaps)) <= 1e-12
     f = np.column_stack([np.zeros_like(lam), -lam])  # the plane pushes down, along its normal
     assert np.array(after.base_force) + f.sum(axis=0) == pytest.approx([0.0, 0.0], abs=1e-9)
-    tip = _rod_under(after, lambda j, st: f[j])
+    tip = _rod_under(after, lambda j, x, y: f[j])
     assert tip[3] == pytest.approx(0.0, abs=1e-7) and tip[4:6] == pytest.approx([0.0, 0.0], abs=1e-6)
 
 
@@ -473,7 +483,7 @@ def test_newton_step_matches_a_finite_difference_jacobian(mu):
     args = (c, op, xprev, np.zeros(2), np.array([mu, body._kc(c)]))
     u = point.u * (1 + 1e-4) + 1e-7  # near the root, off it: a residual to step on
     fn = numeric(cf.contact_function, ("disc",), mu > 0, 40)
-    r, _, _, *derivs = fn(u, *args)
+    r, _, _, _, *derivs = fn(u, *args)
     step = cf.newton_step(r.ravel(), *derivs)
     h = 1e-7 * np.maximum(np.abs(u), 1e-3)
     J = np.empty((u.size, u.size))
@@ -487,15 +497,22 @@ def test_newton_step_matches_a_finite_difference_jacobian(mu):
 
 
 def _node_forces(eq, objs):
-    """Each node's force from each object, with normals from the geometry (not the solver's): the
-    disc's radial direction, the wall's and the palm's plane normals."""
-    xs, ys = eq.x[1:], eq.y[1:]
-    disc = objs[0]
-    d = np.hypot(xs - disc.xc, ys - disc.yc)
-    normals = [np.stack([(xs - disc.xc) / d, (ys - disc.yc) / d], axis=1),
-               np.tile([0.0, -1.0], (xs.size, 1)),  # the wall between fingers: solid beyond y = wall
-               np.tile([1.0, 0.0], (xs.size, 1))]   # the palm: solid behind x = 0
-    return sum(eq.lam[:, k, None] * normals[k] for k in range(3)), xs, ys
+    """The total force of every object on the finger and its moment about the clamp, each
+    segment's force acting where it comes closest to the object (the reported points), with
+    normals from the geometry (not the solver's): the disc's radial direction, the wall's and the
+    palm's plane normals."""
+    total, moment = np.zeros(2), 0.0
+    for k in range(3):
+        xs, ys = eq.where[:, k, 1], eq.where[:, k, 2]
+        if k == 0:
+            d = np.hypot(xs - objs[0].xc, ys - objs[0].yc)
+            nu = np.stack([(xs - objs[0].xc) / d, (ys - objs[0].yc) / d], axis=1)
+        else:  # the wall between fingers (solid beyond y = wall), the palm (solid behind x = 0)
+            nu = np.tile([0.0, -1.0] if k == 1 else [1.0, 0.0], (xs.size, 1))
+        f = eq.lam[:, k, None] * nu
+        total += f.sum(axis=0)
+        moment += np.sum(xs * f[:, 1] - ys * f[:, 0])
+    return total, moment
 
 
 @pytest.mark.slow
@@ -525,9 +542,9 @@ def test_fingers_meet_at_their_wall_and_rest_on_the_palm_in_balance_and_never_pa
                         max_move=2e-3)
     eq = equilibrium(ACT, _condition(pressure), objs, point, mu=finger_mu(0.0))
     assert {ct.obj for ct in eq.contacts} == touching
-    f, xs, ys = _node_forces(eq, eq.objects)  # the object where the pull has moved it
-    assert np.asarray(eq.unknowns[1:3]) == pytest.approx(f.sum(axis=0), abs=1e-9)  # n0, the solver's unknown
-    assert eq.base_moment + np.sum(xs * f[:, 1] - ys * f[:, 0]) == pytest.approx(0.0, abs=1e-9)
+    total, moment = _node_forces(eq, eq.objects)  # the object where the pull has moved it
+    assert np.asarray(eq.unknowns[1:3]) == pytest.approx(total, abs=1e-9)  # n0, the solver's unknown
+    assert eq.base_moment + moment == pytest.approx(0.0, abs=1e-9)
     pts = np.asarray(dense_points(eq, ACT, sub=34))
     assert len(pts) >= 2000
     # 10 nm: the dense points' finer RK4 steps differ from the nodes' by a few nm

@@ -3,21 +3,23 @@
 
 Formulation. The rod ODE of docs/model.md, with the distal resultant ``n`` carried as a state
 (it is no longer known in closed form: contact forces act where the rod happens to be). The
-reference length is cut into :data:`N_NODES` equal RK4 steps; every node ``j = 1..N`` (the tip
-is node ``N``) is a candidate contact point with every object ``k``, with a force
-``λn_jk·ν_k(x_j) + λt_jk·τ_k(x_j)`` (normal and, with friction, tangential). Integrating from
-the clamp with the unknown base moment ``μ0`` and base resultant ``n0``, ``n`` drops by each
-node's force; the residuals (:mod:`usba_ctrl.contact.functions`) are the tip's free-end
-conditions and, at every node and object, the complementarity functions of contact and of
-Coulomb's law. The square, piecewise smooth system is solved by semismooth Newton (the
+reference length is cut into :data:`N_NODES` equal RK4 steps (segments); each segment ``j``
+touches each object ``k`` where it comes closest to it, the point ``x*_jk`` of the cubic Hermite
+curve through its end nodes that minimises the gap (between the nodes, not at them), with a force
+``λn_jk·ν_k(x*) + λt_jk·τ_k(x*)`` (normal and, with friction, tangential). Integrating from the
+clamp with the unknown base moment ``μ0`` and base resultant ``n0``, ``n`` drops by each
+segment's force at its end node and ``μ`` by that force's moment about the node (statically the
+load at ``x*``); the residuals (:mod:`usba_ctrl.contact.functions`) are the tip's free-end
+conditions and, for every segment and object, the complementarity functions of contact (at
+``x*``) and of Coulomb's law (the slip measured at the end node). The square, piecewise smooth system is solved by semismooth Newton (the
 primal–dual active-set method) with exact Jacobians, along the loading path: the dead loads at
 zero pressure, then the pressure raised (or an object moved) in steps; past a fold the state
 snaps to one found from the free shape. Friction makes the state depend on that path: each
 step's slip is measured from the state before it.
 
-Accuracy. Contact is enforced at the nodes: between two nodes, the rod can enter a disc by at
-most about ``h²/8·(κ + 1/r)`` (``h = l0/N``), 4e-5 m for a 75 mm disc at ``N = 120``; a point
-contact between nodes is carried by the one or two nodes beside it.
+Accuracy. The contact point slides continuously along the rod, so forces and points converge
+smoothly with the node count (second order from moving the force within its segment, ``F·h²``):
+a body contact's force to about 1e-5 relative at 60 nodes (docs/grasping.md).
 """
 
 from __future__ import annotations
@@ -79,8 +81,9 @@ class Contact:
 class ContactEquilibrium:
     """A solved state of one actuator among objects (SI). Shape arrays run from clamp to tip.
 
-    ``lam`` (``N × K``) are the node forces along each object's normal, ``lam_t`` along its
-    tangent (zeros without friction), ``gaps`` the nodes' gaps; ``force``/``contact_angle`` are
+    ``lam`` (``N × K``) are each segment's force along each object's normal, ``lam_t`` along its
+    tangent (zeros without friction), acting at ``where`` (``N × K × [τ*, x*, y*]``: the point of
+    segment ``j``, from node ``j`` to ``j + 1``, closest to the object), ``gaps`` the gaps there; ``force``/``contact_angle`` are
     the tip's normal force and angle when the tip touches. ``mu`` is the friction coefficient.
     """
 
@@ -110,6 +113,7 @@ class ContactEquilibrium:
     notes: tuple[str, ...] = field(default_factory=tuple)
     lam_t: np.ndarray | None = None
     mu: float = 0.0
+    where: np.ndarray | None = None  # N × K × [τ*, x*, y*]: where each segment's force acts
 
     def summary(self) -> dict[str, object]:
         """The ``solve --json`` keys plus ``contacts``."""
@@ -529,7 +533,7 @@ def equilibrium(act: Actuator, cond: Condition, objects: tuple[Object, ...], poi
         s=s, x=x, y=y, theta=theta, lam=lam, gaps=gaps, contacts=tuple(contacts), base_moment=-float(point.u[0]),
         base_force=(-float(ext[0]), -float(ext[1])), unknowns=np.array(point.u), iterations=point.iterations,
         residual=point.residual, force=tip[0].normal_force if tip else None,
-        contact_angle=float(theta[-1]) if tip else None, lam_t=lam_t, mu=max(st.mu),
+        contact_angle=float(theta[-1]) if tip else None, lam_t=lam_t, mu=max(st.mu), where=where,
         notes=tuple(f"snapped to another state past a fold at {p / 1e3:.6g} kPa (its stability is not checked)"
                     for p in point.snaps))
 
