@@ -294,7 +294,7 @@ def check_mu(mu: float) -> None:
 
 def _setting(objects: Sequence[Object], mu: float | Sequence[float], n_nodes: int) -> _Setting:
     """The path's setting; ``mu`` one coefficient for every object or one per object."""
-    mus = tuple(float(m) for m in mu) if isinstance(mu, (tuple, list)) else (float(mu),) * len(objects)
+    mus = tuple(float(m) for m in mu) if isinstance(mu, Sequence) else (float(mu),) * len(objects)
     if len(mus) != len(objects):
         raise UsageError(f"{len(mus)} friction coefficients for {len(objects)} objects")
     return _Setting(tuple(o.kind for o in objects), mus, n_nodes)

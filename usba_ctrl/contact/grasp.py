@@ -233,7 +233,7 @@ def finger_disc(gripper: Gripper, obj: GraspObject, delta: float = 0.0) -> Disc:
 WITH = ("object", "finger", "palm")  # what each of finger_objects' objects is
 
 
-def finger_objects(gripper: Gripper, obj: GraspObject) -> tuple[Object, ...]:
+def finger_objects(gripper: Gripper, obj: GraspObject) -> tuple[Disc, HalfPlane, HalfPlane]:
     """A finger's contact objects: the object's disc (:func:`finger_disc`), the wall where it
     meets its neighbours (a plane far beyond the axis without finger contact, so that the
     unknowns keep their layout) and the palm."""
