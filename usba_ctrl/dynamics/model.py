@@ -136,8 +136,8 @@ def build_model(n: int = DEFAULT_N, delay: float = 0.0, pade_order: int = 3) -> 
     dp = {name: p[N_ROD_PARAMS + i] for i, name in enumerate(DYN_NAMES)}
     l0, e0, a_in, ea = named["l0"], named["e0"], named["a_in"], named["ea"]
     ei0 = terms.ei
-    taper = getattr(terms, "taper", 0)
-    ftx, fty = getattr(terms, "tip_force", (named["fx"], named["fy"]))
+    taper = terms.taper
+    ftx, fty = terms.tip_force
     fp = terms.pressure * a_in
     mp = fp * e0
     h = l0 / n
