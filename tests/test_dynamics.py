@@ -283,3 +283,59 @@ def test_fixed_step_contact_settles_on_the_static_force():
     eq = solve_condition(ACT, cond)
     assert np.ptp(force) < 1e-3 * eq.force  # at rest on the plane
     assert np.mean(force) == pytest.approx(eq.force, rel=5e-3)  # N = 16 discretisation
+
+
+@pytest.mark.parametrize("contact_dy", [None, 0.04], ids=["free", "contact"])
+def test_linearisation_matches_central_differences(contact_dy):
+    """``analysis.linearise`` (CasADi's Jacobians) against central differences of ``f`` and of the output,
+    column by column, at a rest state: free (tip height) and on the plane (contact force)."""
+    from usba_ctrl.dynamics.analysis import linearise, static_rest_state
+    from usba_ctrl.dynamics.model import OUTPUT_NAMES
+
+    n = 8
+    model = build_model(n)
+    cond = Condition(8e3, 0.0, HANGING, contact_dy)
+    p = dynamic_param_vector(ACT, cond)
+    x = static_rest_state(model, ACT, p, cond).x
+    output = "tip_y" if contact_dy is None else "force"
+    lin = linearise(model, p, x, output)
+
+    def f(z):
+        return np.asarray(model.f(z, 8e3, p)).ravel()[:4 * n]
+
+    def y(z):
+        return float(np.asarray(model.outputs(z, 8e3, p)).ravel()[OUTPUT_NAMES.index(output)])
+
+    scale = np.max(np.abs(lin.A))
+    for j in list(range(0, 4 * n, 3)) + [model.pressure_index]:
+        h = 1e-7 if j < 2 * n else (1e-5 if j < 4 * n else 1.0)  # m, m/s, Pa
+        e = np.zeros(model.nx)
+        e[j] = h
+        col = (f(x + e) - f(x - e)) / (2 * h)
+        dy = (y(x + e) - y(x - e)) / (2 * h)
+        ref_col, ref_y = (lin.B, lin.D) if j == model.pressure_index else (lin.A[:, j], lin.C[j])
+        assert np.max(np.abs(col - ref_col)) <= 1e-6 * (scale if j < 4 * n else np.max(np.abs(lin.B))), j
+        assert dy == pytest.approx(ref_y, rel=1e-5, abs=1e-9 * max(1.0, abs(ref_y))), j
+    assert lin.pressure == 8e3
+    # the static gain dy/dP equals the static model's along the loading path (to the N = 8 error)
+    eq_lo, eq_hi = (solve_condition(ACT, replace(cond, pressure=8e3 + s)) for s in (-50.0, 50.0))
+    meas = (lambda e: e.tip_y) if contact_dy is None else (lambda e: e.force)
+    assert lin.static_gain == pytest.approx((meas(eq_hi) - meas(eq_lo)) / 100.0, rel=0.02)
+
+
+def test_simulated_plant_is_the_fixed_step_simulation():
+    """``SimulatedPlant`` advanced sample by sample equals ``simulate`` over the same command (ROS2, 5 ms)."""
+    from usba_ctrl.dynamics.simulate import SimulatedPlant
+
+    n = 8
+    cond = Condition(4e3)
+    plant = SimulatedPlant(ACT, cond, 4e3, n=n, dt=0.01, substeps=2)
+    model = build_model(n)
+    x0 = plant.x.copy()
+    commands = np.repeat([6e3, 5e3, 7e3], 5)
+    for u in commands:
+        plant.advance(u)
+    X = simulate(model, x0, np.repeat(commands, 2), plant.p, 5e-3)
+    assert np.allclose(plant.x, X[-1], rtol=1e-12, atol=1e-12)
+    assert plant.pressure == pytest.approx(X[-1, model.pressure_index], rel=1e-12)
+    assert plant.output("tip_y") == pytest.approx(float(np.asarray(model.outputs(X[-1], 0.0, plant.p))[1, 0]))

@@ -1,16 +1,19 @@
-"""Equilibria and natural frequencies of the dynamic model (docs/dynamics.md)."""
+"""Equilibria, linearisation and natural frequencies of the dynamic model (docs/dynamics.md)."""
 
 from __future__ import annotations
 
 import functools
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import casadi as ca
 import numpy as np
 from scipy.linalg import eig
 
-from ..errors import ConvergenceError
-from .model import DynamicModel
+from ..errors import ConvergenceError, NoSolutionError
+from ..model.actuator import Actuator
+from ..model.equilibrium import Condition
+from ..solvers.solve import solve_condition
+from .model import OUTPUT_NAMES, DynamicModel, state_from_shape
 
 
 @functools.lru_cache(maxsize=None)
@@ -88,6 +91,19 @@ def equilibrium(model: DynamicModel, p: np.ndarray, pressure: float, x0: np.ndar
     return DynamicEquilibrium(x, float(y[0]), float(y[1]), float(y[2]), float(y[3]), it, res)
 
 
+def static_rest_state(model: DynamicModel, act: Actuator, p: np.ndarray, cond: Condition) -> DynamicEquilibrium:
+    """The rest state under ``cond`` by :func:`equilibrium` from the static model's state there (the free
+    state where the static contact solve finds no touch: a tip just at, or short of, the plane)."""
+    try:
+        eq = solve_condition(act, cond)
+    except NoSolutionError:
+        if cond.contact_dy is None:
+            raise
+        eq = solve_condition(act, replace(cond, contact_dy=None))
+    x0 = state_from_shape(model, act, eq.s_ref, eq.x, eq.y, cond.pressure)
+    return equilibrium(model, p, cond.pressure, x0)
+
+
 def natural_frequencies(model: DynamicModel, p: np.ndarray, x_eq: np.ndarray, count: int = 3,
                         pressure: float = 0.0, kind: str = "bending") -> np.ndarray:
     """The lowest ``count`` undamped natural frequencies [rad/s] about the rest state ``x_eq``.
@@ -115,3 +131,42 @@ def natural_frequencies(model: DynamicModel, p: np.ndarray, x_eq: np.ndarray, co
     elif kind != "all":
         raise ValueError(f"unknown kind {kind!r}")
     return np.sqrt(np.sort(lam[keep])[:count])
+
+
+@dataclass(frozen=True)
+class MechanicalLinearisation:
+    """The mechanical part of the dynamic model linearised at a rest state, driven by the chamber pressure.
+
+    ``ẋ_m = A x_m + B δP``, ``δy = C x_m + D δP`` with ``x_m`` the node positions and velocities
+    (``4n`` states), ``δP`` the chamber pressure's deviation [Pa] and ``y`` the output ``output``
+    (one of :data:`usba_ctrl.dynamics.model.OUTPUT_NAMES`, SI). The pressure loop (Padé delay and lag)
+    is not in it: it is linear and known, and composes in series.
+    """
+
+    A: np.ndarray
+    B: np.ndarray
+    C: np.ndarray
+    D: float
+    output: str
+    pressure: float
+
+    @property
+    def static_gain(self) -> float:
+        """``dy/dP`` at rest: ``D − C A⁻¹ B`` [unit/Pa]."""
+        return float(self.D - self.C @ np.linalg.solve(self.A, self.B))
+
+
+def linearise(model: DynamicModel, p: np.ndarray, x_eq: np.ndarray, output: str) -> MechanicalLinearisation:
+    """CasADi's exact Jacobians of the mechanical ODE and of ``output`` at the rest state ``x_eq``."""
+    if output not in OUTPUT_NAMES:
+        raise ValueError(f"unknown output {output!r} (known: {', '.join(OUTPUT_NAMES)})")
+    n = model.n
+    x = ca.SX.sym("x", model.nx)
+    pressure = float(x_eq[model.pressure_index])
+    mech, P = x[:4 * n], x[model.pressure_index]
+    f = model.f(x, pressure, ca.DM(p))[:4 * n]
+    y = model.outputs(x, pressure, ca.DM(p))[OUTPUT_NAMES.index(output)]
+    jac = ca.Function("usba_mech_lin", [x], [ca.jacobian(f, mech), ca.jacobian(f, P), ca.jacobian(y, mech),
+                                              ca.jacobian(y, P)])
+    A, B, C, D = (np.asarray(v) for v in jac(x_eq))
+    return MechanicalLinearisation(A, B.ravel(), C.ravel(), float(D.ravel()[0]), output, pressure)

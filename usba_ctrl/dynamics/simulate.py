@@ -17,11 +17,13 @@ from __future__ import annotations
 
 import functools
 import math
+from dataclasses import replace
 
 import casadi as ca
 import numpy as np
 
-from .model import DynamicModel
+from .analysis import static_rest_state
+from .model import OUTPUT_NAMES, DynamicModel, build_model, dynamic_param_vector
 
 ROS2_GAMMA = 1.0 + 1.0 / math.sqrt(2.0)
 DEFAULT_DT = 5e-3
@@ -106,3 +108,37 @@ def simulate(model: DynamicModel, x0: np.ndarray, u: np.ndarray, p: np.ndarray, 
             out.append(np.asarray(F(x0=out[-1], p=np.concatenate([[uk], p]))["xf"]).ravel())
         return np.vstack(out)
     raise ValueError(f"unknown method {method!r} (ros2, cvodes)")
+
+
+class SimulatedPlant:
+    """The dynamic model as a plant: ``substeps`` ROS2 steps per sample of ``dt`` [s] under a held command.
+
+    Built from ``act`` under ``cond`` with ``n`` segments and the transport ``delay`` [s] (Padé, order
+    3), ``overrides`` of :data:`usba_ctrl.dynamics.model.DYN_NAMES` (SI); it starts at rest at
+    ``start_pressure`` [Pa] (:func:`usba_ctrl.dynamics.analysis.static_rest_state`). :attr:`x` is the
+    state; :meth:`output` reads one of :data:`usba_ctrl.dynamics.model.OUTPUT_NAMES`.
+    """
+
+    def __init__(self, act, cond, start_pressure: float, *, n: int, delay: float = 0.0,
+                 overrides: dict[str, float] | None = None, dt: float = 0.01, substeps: int = 2) -> None:
+        self.model = build_model(n, delay)
+        cond = replace(cond, pressure=float(start_pressure))
+        self.p = dynamic_param_vector(act, cond, overrides=overrides)
+        self.x = static_rest_state(self.model, act, self.p, cond).x
+        self.dt = float(dt)
+        self.substeps = int(substeps)
+        self._step = ros2_step(self.model, self.dt / self.substeps)
+
+    @property
+    def pressure(self) -> float:
+        """The chamber pressure [Pa]."""
+        return float(self.x[self.model.pressure_index])
+
+    def output(self, name: str) -> float:
+        """The output ``name`` (SI) of the present state."""
+        return float(np.asarray(self.model.outputs(self.x, 0.0, self.p)).ravel()[OUTPUT_NAMES.index(name)])
+
+    def advance(self, u: float) -> None:
+        """One sample ``dt`` under the command ``u`` [Pa]."""
+        for _ in range(self.substeps):
+            self.x = np.asarray(self._step(self.x, u, self.p)).ravel()
