@@ -228,3 +228,92 @@ def test_grip_measures_zero_force_off_the_plane():
     assert g(8e3) == pytest.approx(solve_condition(ACT, GRIP.condition(8e3)).force, rel=1e-10)
     assert g(500.0) == 0.0  # lift-off again
     assert g(8e3 + 10) == pytest.approx(solve_condition(ACT, GRIP.condition(8e3 + 10)).force, rel=1e-10)
+
+
+# ---------------------------------------------------------------- baselines on the dynamic plant
+
+
+def test_frequency_margins_match_python_control(grip_design):
+    """``baseline.frequency_margins`` on a sampled loop against ``control.stability_margins`` on its LTI."""
+    from usba_ctrl.control.baseline import frequency_margins
+
+    w = np.geomspace(1e-3, 1e3, 200001)
+    L = np.asarray(grip_design.loop(1j * w)).ravel()
+    m = frequency_margins(w, L)
+    ref = grip_design.margins
+    assert m.gain_margin == pytest.approx(ref.gain_margin, rel=1e-6)
+    assert m.phase_margin == pytest.approx(ref.phase_margin, rel=1e-6)
+    assert m.gain_crossover == pytest.approx(ref.gain_crossover, rel=1e-6)
+    assert m.phase_crossover == pytest.approx(ref.phase_crossover, rel=1e-6)
+    assert m.stability_margin == pytest.approx(ref.stability_margin, rel=1e-4)
+
+
+@pytest.fixture(scope="module")
+def grip_plant_n8():
+    from usba_ctrl.control.baseline import linear_plant
+
+    return linear_plant(ACT, uc.GripForce(contact_dy=0.040, gravity_dir=None), 8e3, delay=DELAY, n=8)
+
+
+def test_linear_plant_response_and_closed_loop_poles(grip_plant_n8):
+    """The modal frequency response and the closed loop's eigenvalues against python-control's state-space
+    algebra on the same linearisation (``series``, ``feedback``, ``poles``)."""
+    plant = grip_plant_n8
+    m = plant.mechanical
+    full = ct.series(uc.pressure_plant(plant.tau, plant.delay, plant.pade_order), ct.ss(m.A, m.B[:, None], m.C[None, :],
+                                                                                        m.D))
+    w = np.array([0.05, 0.7, 3.0, 9.0, 40.0])
+    ref = np.asarray(full(1j * w)).ravel()
+    assert np.allclose(plant.frequency_response(w), ref, rtol=1e-8, atol=0)
+    pid = uc.PID(kp=2000.0, ki=1e4)
+    cl = ct.feedback(ct.series(pid.state_space(), full), 1)
+    got = np.sort_complex(plant.closed_loop_poles(pid))
+    want = np.sort_complex(np.linalg.eigvals(np.asarray(cl.A)))
+    assert got.size == want.size
+    for z in want:  # every reference pole has a match (orderings of near-equal poles may differ)
+        assert np.min(np.abs(got - z)) <= 1e-7 * max(1.0, abs(z))
+
+
+def test_design_pi_takes_the_highest_qualifying_crossover(grip_plant_n8):
+    """The chosen PI crosses over where it was placed with the rule's 60° (unclamped), has GM ≥ 6 dB,
+    Ms ≤ 1.7 and a stable closed loop on the plant; the grid's next crossover up fails one of them."""
+    from usba_ctrl.control.baseline import design_pi, frequency_margins
+
+    grid = np.geomspace(0.1, 10.0, 120)
+    d = design_pi(grip_plant_n8, crossovers=grid)
+    L_c = (d.controller.kp + d.controller.ki / (1j * d.crossover)) * grip_plant_n8.frequency_response([d.crossover])[0]
+    assert abs(L_c) == pytest.approx(1.0, rel=1e-3)  # the rule's crossover, with its 60°
+    assert 180.0 + math.degrees(np.angle(L_c)) == pytest.approx(60.0, abs=0.05)
+    assert d.margins.gain_margin_db >= 6.0 and d.sensitivity_peak <= 1.7 and d.max_pole_real < 0
+    # another crossover near the resonance may lower the loop's phase margin, never below what Ms allows
+    assert d.margins.phase_margin >= math.degrees(2 * math.asin(1 / (2 * d.sensitivity_peak))) - 1e-6
+    up = grid[np.searchsorted(grid, d.crossover) + 1]
+    w = np.geomspace(1e-4, 1e3, 40000)
+    G = grip_plant_n8.frequency_response(w)
+    i = np.searchsorted(w, up)
+    pid = uc.pi_at_crossover(abs(G[i]), np.unwrap(np.angle(G))[i], float(w[i]), sign=grip_plant_n8.static_gain,
+                             max_integrator_lag=89.9)
+    m = frequency_margins(w, (pid.kp + pid.ki / (1j * w)) * G)
+    fails = (m.gain_margin_db < 6.0, 1 / m.stability_margin > 1.7,
+             np.max(grip_plant_n8.closed_loop_poles(pid).real) >= 0)
+    assert any(fails)
+
+
+def test_pi_loop_keeps_the_rate_limit_and_does_not_wind_up():
+    """Far below its reference the command ramps at exactly the rate limit up to ``p_max`` and stays there;
+    with the integrator held at the limit, it leaves the limit at the first step the error turns."""
+    from usba_ctrl.control.baseline import PILoop
+    from usba_ctrl.control.reduced import ReducedModel
+
+    P = np.arange(0.0, 30e3 + 1, 1e3)
+    model = ReducedModel(P, 1e-4 * P, 5.0, 0.3, 0.5, 0.1, 3, "force")
+    for kind in ("pi", "pi_2dof"):
+        loop = PILoop(uc.PID(kp=5e3, ki=2e4), model, 20e3, 40e3, kind=kind)
+        loop.reset(5e3, 0.5)
+        u = [loop.control(0.5, lambda t: 2.5, 0.01 * i) for i in range(500)]
+        du = np.diff(np.concatenate([[5e3], u]))
+        assert np.max(np.abs(du)) <= 40e3 * 0.01 * (1 + 1e-12)
+        assert np.max(u) == pytest.approx(20e3) and u[-1] == pytest.approx(20e3)
+        assert du[0] == pytest.approx(400.0)  # at the rate limit from the first step
+        after = loop.control(2.6, lambda t: 0.5, 5.0)  # the error turns: off the limit at once
+        assert after < 20e3 - 1.0, kind

@@ -254,6 +254,30 @@ def _phase_unwrapped(sys: ct.LTI, omega: float) -> tuple[float, float]:
     return float(abs(resp[-1])), float(phase[-1])
 
 
+def pi_at_crossover(magnitude: float, phase: float, crossover: float, *,
+                    phase_margin: float = DEFAULT_PHASE_MARGIN_DEG, sign: float = 1.0,
+                    max_integrator_lag: float = MAX_INTEGRATOR_LAG_DEG) -> PID:
+    """The PI ``kp (1 + 1/(Ti s))`` that crosses over at ``crossover`` [rad/s] with ``phase_margin`` [deg].
+
+    ``magnitude`` and ``phase`` [rad, unwrapped from low frequency] are the plant's (static gain
+    included, as a magnitude) at the crossover; ``sign`` is that of the static gain. The integrator's
+    lag is clamped at ``max_integrator_lag`` [deg] (the margin is then larger than asked). Raises
+    :class:`UsageError` when the plant lags too much for a PI there.
+    """
+    need = -math.pi + math.radians(phase_margin) - phase  # phase C must supply [rad]
+    w = crossover
+    if need >= 0:
+        raise UsageError(
+            f"a PI cannot reach {phase_margin:g}° phase margin at {w:g} rad/s (the plant lags "
+            f"{-math.degrees(phase):.1f}°): lower the crossover or use derivative=True")
+    need = max(need, -math.radians(max_integrator_lag))
+    ti = 1.0 / (w * math.tan(-need))
+    mag_c = math.sqrt(1.0 + 1.0 / (w * ti) ** 2)
+    kp = 1.0 / (magnitude * mag_c)
+    kp = math.copysign(kp, sign)
+    return PID(kp=kp, ki=kp / ti)
+
+
 def design_controller(plant: ct.LTI, k_static: float, crossover: float, *,
                       phase_margin: float = DEFAULT_PHASE_MARGIN_DEG, derivative: bool = False,
                       ti_over_td: float = 4.0, filter_ratio: float = 10.0) -> PID:
@@ -279,16 +303,7 @@ def design_controller(plant: ct.LTI, k_static: float, crossover: float, *,
     need = -math.pi + math.radians(phase_margin) - phase_g  # phase C must supply [rad]
     w = crossover
     if not derivative:
-        if need >= 0:
-            raise UsageError(
-                f"a PI cannot reach {phase_margin:g}° phase margin at {w:g} rad/s (the plant lags "
-                f"{-math.degrees(phase_g):.1f}°): lower the crossover or use derivative=True")
-        need = max(need, -math.radians(MAX_INTEGRATOR_LAG_DEG))
-        ti = 1.0 / (w * math.tan(-need))
-        mag_c = math.sqrt(1.0 + 1.0 / (w * ti) ** 2)
-        kp = 1.0 / (mag_g * mag_c)
-        kp = math.copysign(kp, k_static)
-        return PID(kp=kp, ki=kp / ti)
+        return pi_at_crossover(mag_g, phase_g, w, phase_margin=phase_margin, sign=k_static)
 
     def c_of(td: float) -> complex:
         ti = ti_over_td * td

@@ -1,143 +1,43 @@
 """Nonlinear model predictive control of the actuator in CasADi (docs/mpc.md).
 
-The controller predicts with a **reduced model derived from the dynamic model**
-(:mod:`usba_ctrl.dynamics`): the pressure loop exactly as the plant has it (Padé delay, first-order
-lag ``τ``), the static map ``y = g(P)`` of the task's output (tip height or contact force: the
-piecewise-linear interpolant of the static model's states every 1 kPa, its kinks rounded by
-softplus so that the NLP is smooth, :func:`smooth_table`) and, between them, the slowest
-mechanical mode of the dynamic model linearised at the operating point (``ω``, ``ζ`` from the
-eigenvalues of CasADi's Jacobian), as ``ÿ = ω²(g(P) − y) − 2ζω ẏ``. The linear part is discretised
-exactly (matrix exponential), ``g`` held over an interval at its mid-interval pressure. Offset-free:
-a steady-state Kalman filter estimates the reduced state and a constant output disturbance ``d``
-from the measured output, so a wrong model (the plant's EI, drag) leaves no steady-state error.
+The controller predicts with the reduced model of :mod:`usba_ctrl.control.reduced`: the pressure
+loop exactly as the plant has it (Padé delay, first-order lag ``τ``), the task's static map
+``y = g(P)`` (smoothed table) and one mechanical mode ``ÿ = ω²(g(P) − y) − 2ζω ẏ``. The linear part
+is discretised exactly (matrix exponential), ``g`` held over an interval at its mid-interval
+pressure. Offset-free: a steady-state Kalman filter estimates the reduced state and a constant
+output disturbance ``d`` from the measured output, so a wrong model (the plant's EI, drag) leaves no
+steady-state error.
 
 Each solve is a small NLP over the pressure commands ``U`` (``horizon`` intervals: the first the
 100 Hz control period, the rest ``dt_pred``): tracking cost plus a move penalty, ``0 ≤ U ≤ p_max``,
-a rate limit ``|ΔU| ≤ rate·Δt``, and an output limit (the contact-force limit for fragile objects)
-as a constraint softened by an L1+L2 slack so that the problem stays feasible, backed off by the
-model's gain uncertainty (``limit_backoff``, :func:`map_gain_uncertainty`).
+a rate limit ``|ΔU| ≤ rate·Δt``, and an output limit (the contact-force limit for fragile objects,
+or "do not pass the target") as a constraint softened by one L1+L2 slack (the largest violation) so that the problem stays
+feasible, backed off by the static map's slope uncertainty (``limit_backoff``,
+:func:`usba_ctrl.control.reduced.map_gain_uncertainty`).
 
 Default solver ``"rti"``: the pressure loop is linear and does not see the output, so the mid-
-interval pressures are affine in ``U`` and the outputs are ``Yx x0 + Yu U + Yg g(Mx x0 + Mu U)``
+interval pressures are affine in ``U`` and the outputs are ``Yx x0 + Yg g(Mx x0 + Mu U)``
 (constant matrices). A Gauss–Newton SQP on these condensed commands solves at most
-``sqp_iterations`` dense convex QPs (daqp), warm-started from the previous plan shifted by one
-interval, within a time budget: about 1 ms a solve. ``"ipopt"`` (multiple shooting, the same
-model on a uniform grid, warm-started primal and dual) and ``"sqpmethod"`` (qrqp) are kept for
-comparison (docs/mpc.md has the measurements).
+``sqp_iterations`` dense convex QPs (daqp, at most ``qp_iterations`` active-set iterations each),
+warm-started from the previous plan shifted by one interval; the time budget is checked before
+every QP, from the start of the control step. ``"ipopt"`` (multiple shooting, the same model on a
+uniform grid, warm-started primal and dual) and ``"sqpmethod"`` (qrqp) are kept for comparison
+(docs/mpc.md has the measurements); they have no limit back-off.
 """
 
 from __future__ import annotations
 
-import math
 import time
 from dataclasses import dataclass, field
 
 import casadi as ca
 import numpy as np
 
-from ..dynamics.analysis import equilibrium
-from ..dynamics.model import DynamicModel, build_model, dynamic_param_vector, state_from_shape
+from ..dynamics.model import pade_state_space
 from ..errors import UsageError
-from ..model.actuator import Actuator
-from ..solvers.solve import solve_condition, solve_sweep
+from .reduced import ReducedModel, rising_branch, smooth_table
 
 SOLVERS = ("rti", "ipopt", "sqpmethod")
-
-
-@dataclass(frozen=True)
-class ReducedModel:
-    """The MPC's prediction model (SI): static map table, slow mode, pressure loop."""
-
-    pressures: np.ndarray
-    outputs: np.ndarray
-    omega: float
-    zeta: float
-    tau: float
-    delay: float
-    pade_order: int
-    output_name: str
-
-
-def static_map(act: Actuator, task, p_max: float, step: float = 1000.0) -> tuple[np.ndarray, np.ndarray]:
-    """The task's output every ``step`` [Pa] from 0 along the loading path, up to ``p_max`` or the
-    last pressure with a state (a contact row before the touch counts as output 0)."""
-    grid = np.arange(0.0, p_max + step / 2, step)
-    out = []
-    for P, res in zip(grid, solve_sweep(act, [task.condition(float(P)) for P in grid])):
-        if isinstance(res, Exception):
-            if any(v != 0 for v in out):
-                break
-            out.append(0.0)
-            continue
-        out.append(task.measure(res))
-    return grid[:len(out)], np.array(out)
-
-
-def map_gain_uncertainty(act: Actuator, task, p_max: float, output_max: float, ei_rel: float = 0.2,
-                         step: float = 1000.0) -> float:
-    """The largest relative change of the static map's slope when ``EI`` is off by ``±ei_rel``,
-    over the rows whose nominal output lies in ``(0, output_max]`` (the range the limit guards)."""
-    from dataclasses import replace
-
-    P, y = static_map(act, task, p_max, step)
-    slope = np.diff(y) / np.diff(P)
-    worst = 0.0
-    for f in (1.0 - ei_rel, 1.0 + ei_rel):
-        P2, y2 = static_map(replace(act, ei=act.ei * f), task, p_max, step)
-        n = min(P.size, P2.size)
-        s2 = np.diff(y2[:n]) / np.diff(P2[:n])
-        rows = (y[1:n] > 0) & (y[:n - 1] > 0) & (y[1:n] <= output_max)
-        if np.any(rows):
-            worst = max(worst, float(np.max(np.abs(s2[rows] / slope[:n - 1][rows] - 1))))
-    return worst
-
-
-def smooth_table(pressures: np.ndarray, values: np.ndarray, P: ca.SX, width: float) -> ca.SX:
-    """The piecewise-linear interpolant of the table with its kinks rounded over ``width`` [Pa] (SX).
-
-    ``g(P) = g_0 + s_0 (P − P_0) + Σ_i (s_i − s_{i−1})·softplus_w(P − P_i)``, exact between knots
-    away from them; smooth, so the NLP has exact second derivatives.
-    """
-    slopes = np.diff(values) / np.diff(pressures)
-    g = values[0] + slopes[0] * (P - pressures[0])
-    for i in range(1, slopes.size):
-        dz = (P - pressures[i]) / width
-        g = g + (slopes[i] - slopes[i - 1]) * width * ca.log1p(ca.exp(-ca.fabs(dz))) + \
-            (slopes[i] - slopes[i - 1]) * ca.fmax(P - pressures[i], 0)
-    return g
-
-
-def slow_mode(model: DynamicModel, p: np.ndarray, x_eq: np.ndarray, pressure: float) -> tuple[float, float]:
-    """``(ω, ζ)`` of the slowest mechanical eigenvalue of the linearised dynamic model at ``x_eq``."""
-    n = model.n
-    x = ca.SX.sym("x", model.nx)
-    mech = ca.vertcat(x[:4 * n])
-    f = model.f(x, pressure, ca.DM(p))[:4 * n]
-    jac = np.asarray(ca.Function("usba_mech_jac", [x], [ca.jacobian(f, mech)])(x_eq))
-    lam = np.linalg.eigvals(jac)
-    slow = lam[np.argmin(np.abs(lam))]
-    omega = float(abs(slow))
-    return omega, float(-slow.real / omega)
-
-
-def reduced_model(act: Actuator, task, target_pressure: float, *, delay: float = 0.0, pade_order: int = 3,
-                  p_max: float | None = None, n: int = 16) -> ReducedModel:
-    """Derive the reduced model of ``task`` for ``act`` around ``target_pressure`` [Pa]."""
-    p_max = act.p_max_or_default if p_max is None else p_max
-    grid, values = static_map(act, task, p_max)
-    cond = task.condition(float(target_pressure))
-    eq = solve_condition(act, cond)
-    model = build_model(n)
-    p = dynamic_param_vector(act, cond)
-    d = equilibrium(model, p, cond.pressure, state_from_shape(model, act, eq.s_ref, eq.x, eq.y, cond.pressure))
-    omega, zeta = slow_mode(model, p, d.x, cond.pressure)
-    return ReducedModel(grid, values, omega, zeta, act.pressure_tau_or_default, float(delay), pade_order, task.name)
-
-
-def _pade(delay: float, order: int):
-    from ..dynamics.model import _pade_ss
-
-    return _pade_ss(delay, order)
 
 
 @dataclass
@@ -145,8 +45,11 @@ class MPC:
     """A nonlinear MPC on a :class:`ReducedModel`; call :meth:`control` every ``dt`` [s].
 
     ``rate`` is the pressure-rate limit [Pa/s], ``output_max`` the output limit (e.g. the contact
-    force [N], or ``None``), ``w_move`` the move penalty per (Pa)² relative to the output error
-    per unit², ``solver`` one of :data:`SOLVERS`.
+    force [N], or ``None``), ``w_move`` the move penalty per (kPa)² relative to the output error
+    per ``output_scale``², ``solver`` one of :data:`SOLVERS`. ``step_ms`` records the time of every
+    :meth:`control` call (observer, reference preview, QPs, prediction), ``iterations`` its QPs,
+    ``failures`` the QPs that failed (an iteration cap counts), ``fallbacks`` the steps that had no
+    QP solution and applied the previous plan.
     """
 
     model: ReducedModel
@@ -160,9 +63,9 @@ class MPC:
     w_move: float = 10.0
     w_slack: float = 1e4
     measurement_noise: float = 0.3
+    """The observer's measurement noise, relative to ``output_scale``: larger trusts the model longer."""
     disturbance_noise: float = 0.02
     """The output disturbance's random-walk step per control period, relative to ``output_scale``."""
-    """The observer's measurement noise, relative to ``output_scale``: larger trusts the model longer."""
     solver: str = "rti"
     sqp_iterations: int = 3
     """The most Gauss–Newton iterations per solve of the ``"rti"`` solver (it stops earlier once the
@@ -170,25 +73,32 @@ class MPC:
     sqp_tol: float = 1.0
     """[Pa]: the ``"rti"`` solver stops when no command moves by more than this in an iteration."""
     qpsol: str = "daqp"
+    qp_iterations: int = 25
+    """The cap on each QP's active-set iterations (daqp's ``iter_limit``); a QP that reaches it fails.
+    The example's QPs need at most 12 (docs/mpc.md#timing)."""
     time_budget_ms: float = 4.0
-    """The ``"rti"`` solver starts another Gauss–Newton iteration only while less than this has
-    elapsed in the solve: the last QP's commands are used (real-time iteration)."""
+    """A QP starts only while less than this has elapsed since the control step began (checked before
+    every QP, the first included): else the last QP's commands, or the previous plan, are applied."""
     limit_backoff: float = 0.0
-    """``δ``: the output limit holds for the predicted output plus ``δ`` times its predicted change from
-    the measurement, ``y_k + δ (y_k − y_meas) ≤ y_max`` (``"rti"``): the relative uncertainty of the
-    model's gain, e.g. :func:`map_gain_uncertainty`. At rest it costs nothing."""
+    """``δ`` [output unit/Pa]: the output limit holds for the predicted output plus the mode's response
+    to a static-map error ``δ·(P − P_now)`` (``"rti"``), ``y_k + δ·[Yg (P_mid − P_now)]_k ≤ y_max``:
+    a slope uncertainty, e.g. :func:`usba_ctrl.control.reduced.map_gain_uncertainty`. At rest it
+    costs nothing; a falling pressure relaxes it (safe on a rising map whose slope exceeds ``δ``)."""
     first_interval_dt: bool = True
     """The ``"rti"`` solver's first prediction interval is the control period ``dt`` (as the first
     command is applied), the others ``dt_pred``."""
-    solve_ms: list[float] = field(default_factory=list)
+    step_ms: list[float] = field(default_factory=list)
     iterations: list[int] = field(default_factory=list)
     failures: int = 0
+    fallbacks: int = 0
 
     def __post_init__(self) -> None:
         if self.solver not in SOLVERS:
             raise UsageError(f"unknown MPC solver {self.solver!r} (choose from {', '.join(SOLVERS)})")
+        if self.solver != "rti" and self.limit_backoff:
+            raise UsageError(f"the {self.solver!r} solver has no limit back-off (use solver='rti')")
         m = self.model
-        A, B, C, D = _pade(m.delay, m.pade_order)
+        A, B, C, D = pade_state_space(m.delay, m.pade_order)
         self._pade = (A, B, C, D)
         k = A.shape[0]
         self.nx = k + 3
@@ -242,11 +152,17 @@ class MPC:
         self.d = 0.0
         self._warm = None
 
+    @property
+    def preview_offsets(self) -> np.ndarray:
+        """[s] from now: the end of each prediction interval, where the reference is previewed."""
+        first = self.dt if (self.solver == "rti" and self.first_interval_dt) else self.dt_pred
+        return first + self.dt_pred * np.arange(self.horizon)
+
     def _build_nlp(self) -> None:
-        """Multiple shooting: variables ``[U (H), S (H), X (nx × H)]``, the interval map called H times."""
+        """Multiple shooting: variables ``[U (H), S, X (nx × H)]``, the interval map called H times."""
         H, nx = self.horizon, self.nx
         Uk = ca.MX.sym("U", H)  # kPa
-        S = ca.MX.sym("S", H)
+        S = ca.MX.sym("S")
         Xs = ca.MX.sym("X", nx, H)  # scaled by _x_scale
         xs = self._x_scale()
         U = 1e3 * Uk
@@ -260,7 +176,7 @@ class MPC:
         y = X[nx - 2, :].T + d
         prev = ca.vertcat(u_prev, U[:H - 1])
         cost = ca.sumsqr((y - ref) / sc) + self.w_move * ca.sumsqr((U - prev) / 1e3) + \
-            self.w_slack * (ca.sum1(S) + ca.sumsqr(S))
+            self.w_slack * (S + S ** 2)
         g = ca.vertcat(ca.vec((nxt - X) / ca.repmat(ca.DM(xs), 1, H)), (U - prev) / 1e3, (y - ymax) / sc - S)
         nlp = {"x": ca.vertcat(Uk, S, ca.vec(Xs)), "p": ca.vertcat(x0, par), "f": cost, "g": g}
         if self.solver == "sqpmethod":
@@ -277,8 +193,8 @@ class MPC:
         rate = np.array([self.rate * self.dt] + [self.rate * self.dt_pred] * (H - 1))
         self._lbg = np.concatenate([np.zeros(nx * H), -rate / 1e3, np.full(H, -np.inf)])
         self._ubg = np.concatenate([np.zeros(nx * H), rate / 1e3, np.zeros(H)])
-        self._lbx = np.concatenate([np.zeros(H), np.zeros(H), np.full(nx * H, -np.inf)])
-        self._ubx = np.concatenate([np.full(H, self.p_max / 1e3), np.full(H, np.inf), np.full(nx * H, np.inf)])
+        self._lbx = np.concatenate([np.zeros(H), [0.0], np.full(nx * H, -np.inf)])
+        self._ubx = np.concatenate([np.full(H, self.p_max / 1e3), [np.inf], np.full(nx * H, np.inf)])
 
     def _table(self, P: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """``g(P)`` of :func:`smooth_table` and its derivative, in numpy (vectorised over ``P``)."""
@@ -292,77 +208,80 @@ class MPC:
 
     def _build_condensed(self) -> None:
         """The prediction condensed onto the commands: ``P_mid = Mx x0 + Mu U`` (the pressure loop is
-        linear and independent of the output) and ``y = Yx x0 + Yu U + Yg g(P_mid)``, ``y_k`` the
-        output at the end of interval ``k``. Everything the solve needs but ``g`` is a constant matrix."""
+        linear and independent of the output) and ``y = Yx x0 + Yg g(P_mid)``, ``y_k`` the output at
+        the end of interval ``k`` (the commands reach the output only through ``g``). Everything the
+        solve needs but ``g`` is a constant matrix."""
         H, nx = self.horizon, self.nx
         k = self._pade[0].shape[0]
         # x_{j+1} = Ad x_j + Bu u_j + Bg g_j, P_mid_j = c x_j + e u_j; lift both over the horizon
         Xx, Xu, Xg = np.eye(nx), np.zeros((nx, H)), np.zeros((nx, H))
         Mx, Mu = np.zeros((H, nx)), np.zeros((H, H))
-        Yx, Yu, Yg = np.zeros((H, nx)), np.zeros((H, H)), np.zeros((H, H))
+        Yx, Yg = np.zeros((H, nx)), np.zeros((H, H))
         for j in range(H):
             # the first interval is the control period (the command is held that long), then dt_pred
             Ad, Bu, Bg, c, e = self._matrices_ctrl if (j == 0 and self.first_interval_dt) else self._matrices_pred
             Mx[j], Mu[j] = c @ Xx, c @ Xu
             Mu[j, j] += e
-            assert np.allclose(c @ Xg, 0.0)  # the pressure does not see the output
             Xx, Xu, Xg = Ad @ Xx, Ad @ Xu, Ad @ Xg
             Xu[:, j] += Bu
             Xg[:, j] += Bg
-            Yx[j], Yu[j], Yg[j] = Xx[k + 1], Xu[k + 1], Xg[k + 1]
-        self._cond = (Mx, Mu, Yx, Yu, Yg)
+            Yx[j], Yg[j] = Xx[k + 1], Xg[k + 1]  # (Xu[k + 1] = 0: the mode sees u only through g)
+        self._cond = (Mx, Mu, Yx, Yg)
         D = np.eye(H) - np.eye(H, k=-1)  # U_j − U_{j−1}, U_{−1} = u_prev
         self._D = D
         rate = np.array([self.rate * self.dt] + [self.rate * self.dt_pred] * (H - 1))
         self._rate_kpa = rate / 1e3
-        nz = 2 * H  # [U (kPa), S]
+        nz = H + 1  # [U (kPa), S]: one slack, the largest violation of the limit
+        opts = {"error_on_fail": False}
+        if self.qpsol == "daqp":
+            opts["daqp"] = {"iter_limit": int(self.qp_iterations)}
+        elif self.qpsol == "qpoases":
+            opts |= {"printLevel": "none", "sparse": False}
         self._qp = ca.conic("usba_mpc_qp", self.qpsol, {"h": ca.Sparsity.dense(nz, nz),
-                                                        "a": ca.Sparsity.dense(2 * H, nz)},
-                            {"error_on_fail": False} | ({"printLevel": "none", "sparse": False}
-                                                        if self.qpsol == "qpoases" else {}))
+                                                        "a": ca.Sparsity.dense(2 * H, nz)}, opts)
 
-    def _solve_rti(self, x0: np.ndarray, ref: np.ndarray, ymax: float, U: np.ndarray,
-                   measured: float = 0.0) -> np.ndarray:
+    def _solve_rti(self, x0: np.ndarray, ref: np.ndarray, ymax: float, U: np.ndarray, t0: float) -> np.ndarray | None:
         """Gauss–Newton SQP on the condensed problem from the commands ``U`` [Pa]: at most
-        :attr:`sqp_iterations` convex QPs, each the cost and the output limit with ``g``
-        linearised at the current commands (the Hessian ``2 JᵀJ + …`` is positive definite)."""
-        Mx, Mu, Yx, Yu, Yg = self._cond
+        :attr:`sqp_iterations` convex QPs, each the cost and the output limit with ``g`` linearised at
+        the current commands (the Hessian ``2 JᵀJ + …`` is positive definite), each started only
+        within the budget from ``t0``. ``None`` when no QP was solved."""
+        Mx, Mu, Yx, Yg = self._cond
         H, sc, D = self.horizon, self.output_scale, self._D
+        k = self._pade[0].shape[0]
         b = np.zeros(H)
         b[0] = self.u_prev / 1e3
-        lbx = np.concatenate([np.zeros(H), np.zeros(H)])
-        ubx = np.concatenate([np.full(H, self.p_max / 1e3), np.full(H, np.inf)])
-        hs = np.zeros((2 * H, 2 * H))
-        hs[H:, H:] = 2 * self.w_slack * np.eye(H)
+        lbx = np.zeros(H + 1)
+        ubx = np.concatenate([np.full(H, self.p_max / 1e3), [np.inf]])
+        hs = np.zeros((H + 1, H + 1))
+        hs[H, H] = 2 * self.w_slack
         hs[:H, :H] = 2 * self.w_move * D.T @ D
-        gs = np.concatenate([-2 * self.w_move * D.T @ b, np.full(H, self.w_slack)])
-        A = np.zeros((2 * H, 2 * H))
+        gs = np.concatenate([-2 * self.w_move * D.T @ b, [self.w_slack]])
+        A = np.zeros((2 * H, H + 1))
         A[:H, :H] = D
-        A[H:, H:] = -np.eye(H)
+        A[H:, H] = -1.0
         lba = np.concatenate([b - self._rate_kpa, np.full(H, -np.inf)])
         uba = np.concatenate([b + self._rate_kpa, np.zeros(H)])
         free = Yx @ x0 + self.d
         pm0 = Mx @ x0
+        # the back-off: the mode's response to a map error δ·(P_mid − P_now), affine in U
+        bo_u = self.limit_backoff * (Yg @ Mu) * (1e3 / sc)
+        bo_0 = self.limit_backoff * (Yg @ (pm0 - x0[k])) / sc
         self.iterations.append(0)
-        lam = None
-        t0 = time.perf_counter()
+        lam, solved = None, None
         for _ in range(max(1, self.sqp_iterations)):
-            if lam is not None and 1e3 * (time.perf_counter() - t0) > self.time_budget_ms:
-                break  # out of time: the commands of the last QP
+            if 1e3 * (time.perf_counter() - t0) > self.time_budget_ms:
+                break  # out of time: the commands of the last QP (or none)
             G, dG = self._table(pm0 + Mu @ U)
-            y = free + Yu @ U + Yg @ G
-            J = (Yu + (Yg * dG[None, :]) @ Mu) * (1e3 / sc)  # ∂((y)/s)/∂U[kPa]
+            y = free + Yg @ G
+            J = ((Yg * dG[None, :]) @ Mu) * (1e3 / sc)  # ∂(y/s)/∂U[kPa]
             a = (y - ref) / sc - J @ (U / 1e3)  # residual ≈ J Uk + a
             h = hs.copy()
             h[:H, :H] += 2 * J.T @ J
             g = gs.copy()
             g[:H] += 2 * J.T @ a
-            # the limit backed off by the uncertainty of the predicted change:
-            # y_k + δ·(y_k − y_meas) ≤ y_max (δ = limit_backoff; no back-off at rest)
-            bo = 1.0 + self.limit_backoff
-            A[H:, :H] = bo * J
-            uba[H:] = (ymax + self.limit_backoff * measured) / sc - bo * (a + ref / sc)
-            kw = dict(h=h, g=g, a=A, lba=lba, uba=uba, lbx=lbx, ubx=ubx, x0=np.concatenate([U / 1e3, np.zeros(H)]))
+            A[H:, :H] = J + bo_u
+            uba[H:] = ymax / sc - (a + ref / sc) - bo_0
+            kw = dict(h=h, g=g, a=A, lba=lba, uba=uba, lbx=lbx, ubx=ubx, x0=np.concatenate([U / 1e3, [0.0]]))
             if lam is not None:
                 kw["lam_a0"], kw["lam_x0"] = lam
             sol = self._qp(**kw)
@@ -373,10 +292,10 @@ class MPC:
             U_new = 1e3 * np.asarray(sol["x"]).ravel()[:H]
             lam = (sol["lam_a"], sol["lam_x"])
             step = np.max(np.abs(U_new - U))
-            U = np.clip(U_new, 0.0, self.p_max)
+            U = solved = np.clip(U_new, 0.0, self.p_max)
             if step < self.sqp_tol:
                 break
-        return U
+        return solved
 
     def _x_scale(self) -> np.ndarray:
         k = self._pade[0].shape[0]
@@ -388,12 +307,13 @@ class MPC:
 
     def _observer_gain(self, Ac: np.ndarray, Bg: np.ndarray, k: int) -> np.ndarray:
         """Steady-state Kalman gain of ``[x; d]`` at the control period, on the model linearised at the
-        table's mid-range slope. The pressure states are known (the command is), the mode's
-        velocity and the output disturbance take the model error."""
+        median slope of the map's rising branch. The pressure states are known (the command is), the
+        mode's velocity and the output disturbance take the model error."""
         from scipy.linalg import expm, solve_discrete_are
 
         m, nx = self.model, self.nx
-        slope = float(np.median(np.diff(m.outputs) / np.diff(m.pressures)))
+        end = rising_branch(m.outputs)
+        slope = float(np.median(np.diff(m.outputs[:end]) / np.diff(m.pressures[:end])))
         A = Ac.copy()
         A[:, k] += Bg * slope
         Ad = expm(A * self.dt)
@@ -412,7 +332,7 @@ class MPC:
         return (Pk @ Ca.T @ np.linalg.inv(Ca @ Pk @ Ca.T + Rn)).ravel()
 
     def reset(self, pressure: float, measured: float) -> None:
-        """Start at rest at ``pressure`` [Pa] with the output ``measured``; one untimed solve there
+        """Start at rest at ``pressure`` [Pa] with the output ``measured``; one untimed step there
         initialises the warm start (the controller runs at rest before a task begins)."""
         A, B, _, _ = self._pade
         k = A.shape[0]
@@ -425,64 +345,77 @@ class MPC:
         self.d = measured - x[k + 1]
         self.u_prev = pressure
         self._warm = None
-        # one solve at rest (holding the measured output), untimed: the first 100 Hz solve is warm
+        # one step at rest (holding the measured output), untimed: the first 100 Hz step is warm
         x_obs, d = self.x_obs.copy(), self.d
         self.control(measured, measured)
-        self.solve_ms.clear()
+        self.step_ms.clear()
         self.iterations.clear()
-        self.failures = 0
+        self.failures = self.fallbacks = 0
         self.x_obs, self.d, self.u_prev = x_obs, d, pressure
 
-    def control(self, measured: float, reference: np.ndarray | float) -> float:
-        """The pressure command [Pa] for the next ``dt`` given the measured output and the reference
-        over the horizon (a scalar holds it)."""
+    def control(self, measured: float, reference, t: float = 0.0) -> float:
+        """The pressure command [Pa] for the next ``dt`` given the measured output.
+
+        ``reference`` is a callable of the time [s] (previewed at ``t +`` :attr:`preview_offsets`, inside
+        the timed step), an array over the horizon, or a scalar held. The step's wall time is appended
+        to :attr:`step_ms`.
+        """
+        t0 = time.perf_counter()
         k = self._pade[0].shape[0]
         innovation = measured - self.x_obs[k + 1] - self.d
         self.x_obs = self.x_obs + self._gain[:-1] * innovation
         self.d = self.d + self._gain[-1] * innovation
-        ref = np.broadcast_to(np.asarray(reference, dtype=float), (self.horizon,))
-        ymax = np.inf if self.output_max is None else self.output_max
-        par = np.concatenate([self.x_obs, [self.u_prev, self.d, min(ymax, 1e9)], ref])
-        H, nx = self.horizon, self.nx
+        if callable(reference):
+            ref = np.array([reference(t + s) for s in self.preview_offsets])
+        else:
+            ref = np.array(np.broadcast_to(np.asarray(reference, dtype=float), (self.horizon,)))
+        ymax = 1e9 if self.output_max is None else min(self.output_max, 1e9)
+        H = self.horizon
         if self.solver == "rti":
-            t0 = time.perf_counter()
             U = np.full(H, self.u_prev) if self._warm is None else np.concatenate([self._warm[1:], self._warm[-1:]])
             self._x_plan = self.x_obs.copy()  # the state the plan starts from
-            U = self._solve_rti(self.x_obs, np.asarray(ref, dtype=float), min(ymax, 1e9), U, measured)
+            solved = self._solve_rti(self.x_obs, ref, ymax, U, t0)
+            if solved is None:  # no QP in time or none solved: the previous plan, within the limits
+                self.fallbacks += 1
+                step = self.rate * self.dt
+                U = U.copy()
+                U[0] = min(max(U[0], self.u_prev - step, 0.0), self.u_prev + step, self.p_max)
+            else:
+                U = solved
             self._warm = U
             u = float(U[0])
-            self.solve_ms.append(1e3 * (time.perf_counter() - t0))
-            self.x_obs = np.asarray(self._step_ctrl(self.x_obs, u)).ravel()
-            self.u_prev = u
-            return u
+        else:
+            u = self._control_nlp(ref, ymax)
+        self.x_obs = np.asarray(self._step_ctrl(self.x_obs, u)).ravel()
+        self.u_prev = u
+        self.step_ms.append(1e3 * (time.perf_counter() - t0))
+        return u
+
+    def _control_nlp(self, ref: np.ndarray, ymax: float) -> float:
+        """One solve of the multiple-shooting NLP (``"ipopt"``, ``"sqpmethod"``), warm-started."""
+        H, nx = self.horizon, self.nx
+        par = np.concatenate([self.x_obs, [self.u_prev, self.d, ymax], ref])
         if self._warm is None:
             traj, xx = [], self.x_obs
             for _ in range(H):
                 xx = np.asarray(self._step_pred(xx, self.u_prev)).ravel()
                 traj.append(xx)
-            x0 = np.concatenate([np.full(H, self.u_prev / 1e3), np.zeros(H),
-                                 (np.array(traj) / self._x_scale()).ravel()])
+            x0 = np.concatenate([np.full(H, self.u_prev / 1e3), [0.0], (np.array(traj) / self._x_scale()).ravel()])
             lam = None
         else:
             xw, lam = self._warm  # shifted by one interval, the last repeated
-            Xw = xw[2 * H:].reshape(H, nx)
-            x0 = np.concatenate([xw[1:H], xw[H - 1:H], xw[H + 1:2 * H], xw[2 * H - 1:2 * H],
-                                 np.concatenate([Xw[1:], Xw[-1:]]).ravel()])
-        t0 = time.perf_counter()
+            Xw = xw[H + 1:].reshape(H, nx)
+            x0 = np.concatenate([xw[1:H], xw[H - 1:H], xw[H:H + 1], np.concatenate([Xw[1:], Xw[-1:]]).ravel()])
         kw = dict(x0=x0, p=par, lbx=self._lbx, ubx=self._ubx, lbg=self._lbg, ubg=self._ubg)
         if lam is not None:
             kw["lam_g0"], kw["lam_x0"] = lam
         sol = self._solver(**kw)
-        self.solve_ms.append(1e3 * (time.perf_counter() - t0))
         stats = self._solver.stats()
         self.iterations.append(int(stats.get("iter_count", 0)))
         if not stats["success"]:
             self.failures += 1
         xs = np.asarray(sol["x"]).ravel()
         lam_x = np.asarray(sol["lam_x"]).ravel()
-        lam_x = np.concatenate([lam_x[1:H], lam_x[H - 1:H], lam_x[H + 1:2 * H], lam_x[2 * H - 1:2 * H], lam_x[2 * H:]])
+        lam_x = np.concatenate([lam_x[1:H], lam_x[H - 1:H], lam_x[H:]])
         self._warm = (xs, (np.asarray(sol["lam_g"]).ravel(), lam_x))
-        u = float(np.clip(1e3 * xs[0], 0.0, self.p_max))
-        self.x_obs = np.asarray(self._step_ctrl(self.x_obs, u)).ravel()
-        self.u_prev = u
-        return u
+        return float(np.clip(1e3 * xs[0], 0.0, self.p_max))

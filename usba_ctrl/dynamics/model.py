@@ -105,7 +105,7 @@ class DynamicModel:
         return self.nx - 1
 
 
-def _pade_ss(delay: float, order: int) -> tuple[np.ndarray, np.ndarray, np.ndarray, float]:
+def pade_state_space(delay: float, order: int) -> tuple[np.ndarray, np.ndarray, np.ndarray, float]:
     """State space (A, B, C, D) of the Padé approximation of ``e^{−s·delay}`` (empty for no delay)."""
     if delay <= 0:
         return np.zeros((0, 0)), np.zeros((0, 1)), np.zeros((1, 0)), 1.0
@@ -123,7 +123,7 @@ def _cross(a, b):
 @functools.lru_cache(maxsize=None)
 def build_model(n: int = DEFAULT_N, delay: float = 0.0, pade_order: int = 3) -> DynamicModel:
     """Build ``f(x, u, p)`` for ``n`` segments and a transport delay ``delay`` [s] (Padé, ``pade_order``)."""
-    A, B, C, D = _pade_ss(delay, pade_order)
+    A, B, C, D = pade_state_space(delay, pade_order)
     k = A.shape[0]
     r = ca.SX.sym("r", 2 * n)
     v = ca.SX.sym("v", 2 * n)
