@@ -292,9 +292,9 @@ def test_rti_plan_respects_the_backed_off_limit():
 @pytest.mark.slow
 def test_example_quick_run_backs_its_claims(tmp_path):
     """``examples/mpc_grip.py --quick``: the JSON has the three controllers per task and plant with the issue's
-    keys, the MPC meets the targets on the nominal plant and the soft corner, respects the plant-side
-    constraints everywhere, and the baselines' margins are the design's (GM ≥ 6 dB, Ms ≤ 1.7, PM 60°).
-    Speed is reported, not judged here."""
+    keys, the MPC meets the targets on the nominal plant and the soft corner and fails only where it
+    states why, every controller respects the plant-side constraints, and the baselines' margins are the
+    design's (GM ≥ 6 dB, Ms ≤ 1.7, PM ≥ 60°). Speed is reported, not judged here."""
     proc = subprocess.run([sys.executable, str(EXAMPLE), "--quick", "--no-figures", "--out", str(tmp_path)],
                           capture_output=True, text=True, timeout=600)
     assert proc.returncode in (0, 1), proc.stderr[-2000:]
@@ -318,3 +318,6 @@ def test_example_quick_run_backs_its_claims(tmp_path):
     step = out["tasks"]["grip_force_step"]["plants"]["nominal"]
     assert step["pi"]["limit_overshoot_pct"] > 5.0  # the 1-DOF PI passes the limit on a step; the MPC does not
     assert out["timing"]["steps"] == 2 * 3 * 800
+    # the held-out softer plant (EI −30 %) is beyond the declared ±20 %: a stated exception for tracking only
+    assert out["mpc_failures_outside_stated_exceptions"] == []
+    assert out["stated_exceptions"]["tip_tracking/ei_x0.7"]["failed_in_this_run"]
