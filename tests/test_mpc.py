@@ -183,9 +183,9 @@ def _mismatched_loop(mpc: MPC, plant_model: ReducedModel, reference, steps: int,
 def test_mpc_holds_its_limits_on_a_plant_that_is_not_its_model():
     """A force step to 1.0 under a 1.02 limit, on a plant with 15 % more gain than the model, its mode 10 %
     slower and less damped (ζ 0.25 for 0.3), its pressure lag and delay 10 % longer. The back-off covers a
-    declared ±20 % of the model's largest slope (not the plant's). Checked on the plant's own trajectory: its output never
-    passes the limit by more than 1 %, its chamber pressure stays in ``[0, p_max]``, the applied
-    commands keep the rate limit, and the output settles on the target (offset-free)."""
+    declared ±20 % of the model's largest slope (not the plant's). Checked on the plant's own trajectory:
+    its output never passes the limit by more than 1 %, its chamber pressure stays in ``[0, p_max]``, the
+    applied commands keep the rate limit, and the output settles on the target (offset-free)."""
     model = _toy_model()
     plant = _toy_model(omega=4.5, zeta=0.25, delay=0.11, tau=0.55, gain=1.15)
     slopes = np.diff(model.outputs) / np.diff(model.pressures)

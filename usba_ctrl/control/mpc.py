@@ -11,9 +11,9 @@ steady-state error.
 Each solve is a small NLP over the pressure commands ``U`` (``horizon`` intervals: the first the
 100 Hz control period, the rest ``dt_pred``): tracking cost plus a move penalty, ``0 ≤ U ≤ p_max``,
 a rate limit ``|ΔU| ≤ rate·Δt``, and an output limit (the contact-force limit for fragile objects,
-or "do not pass the target") as a constraint softened by one L1+L2 slack (the largest violation) so that the problem stays
-feasible, backed off by the static map's slope uncertainty (``limit_backoff``,
-:func:`usba_ctrl.control.reduced.map_gain_uncertainty`).
+or "do not pass the target") as a constraint softened by one L1+L2 slack (the largest violation)
+so that the problem stays feasible, backed off by the static map's slope uncertainty
+(``limit_backoff``, :func:`usba_ctrl.control.reduced.map_gain_uncertainty`).
 
 Default solver ``"rti"``: the pressure loop is linear and does not see the output, so the mid-
 interval pressures are affine in ``U`` and the outputs are ``Yx x0 + Yg g(Mx x0 + Mu U)``

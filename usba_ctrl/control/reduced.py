@@ -24,7 +24,6 @@ from dataclasses import dataclass, replace
 
 import casadi as ca
 import numpy as np
-from scipy.linalg import expm
 from scipy.optimize import least_squares
 
 from ..dynamics.analysis import DynamicEquilibrium, MechanicalLinearisation, linearise, static_rest_state
