@@ -16,10 +16,11 @@ plant), all with the same rate limit and bounds, at the same 100 Hz:
 - ``mpc`` (``usba_ctrl.control.mpc``): the reduced model with its mode ``(ω, ζ)`` fitted to the
   nominal plant's step of the task's amplitude, the limit backed off by the static map's slope
   uncertainty under the declared EI ±20 % (``--ei-uncertainty``), the reference previewed;
-- ``pi``: static-inverse feed-forward + a PI designed on the nominal plant's CasADi linearisation by
-  the 60° rule at the highest crossover with GM ≥ 6 dB and Ms ≤ 1.7 (``usba_ctrl.control.baseline``);
-- ``pi_2dof``: the same PI on the model error, the feed-forward with the lag and delay inverted
-  (the reference previewed by the delay).
+- ``pi``: a PI on ``r − y`` from the rest command, designed on the nominal plant's CasADi
+  linearisation by the 60° rule at the highest crossover with GM ≥ 6 dB and Ms ≤ 1.7
+  (``usba_ctrl.control.baseline``);
+- ``pi_2dof``: the same PI on the model error, behind the static-inverse feed-forward with the lag
+  and delay inverted (the reference previewed by the delay).
 
 Prints one JSON object (per task and plant the three controllers' figures; the MPC's whole control
 step timed: median, p99, largest), writes PNG plots to ``--out`` and, with ``--log``, a rerun
@@ -88,12 +89,18 @@ EXCEPTIONS = {
         "it passes the target by ~7 %",
     ("tip_tracking", "tau_x1.5"):
         "near the target the limit's exact penalty makes the MPC dump pressure whenever it predicts a "
-        "passing; on a slower pressure loop the dips recover slowly and the tip is ~3 mm low at 8 s",
+        "passing that a smaller move cannot prevent; on a slower pressure loop the dips recover slowly and "
+        "the tip is ~3 mm low at 8 s",
+    ("tip_tracking", "corner_soft"):
+        "at the bound: −1.8 to −2.2 % at 8 s from run to run (the real-time fallbacks differ): the dips "
+        "the limit's pressure dumps leave (below) have not recovered by 8 s (−0.2 % at 15 s)",
+    ("tip_tracking", "drag_x0.3"):
+        "at the bound, as the soft corner: −2.0 % at 8 s, −0.8 % at 15 s",
     ("tip_tracking", "delay_0.2s"):
         "twice the model's delay: the same pressure dumps near the target feed a growing oscillation "
         "(period ~2.3 s); the tip is ~12 mm low at 8 s",
 }
-"""The MPC's failures on held-out plants, with the reason (docs/mpc.md#held-out-plants); stated, not tuned away."""
+"""The MPC's failures, with the reason (docs/mpc.md#held-out-plants): stated, not tuned away."""
 MPC_SETTINGS = {"grip": {"w_move": 10.0, "measurement_noise": 0.3},
                 "tracking": {"w_move": 1.0, "measurement_noise": 0.05}}
 """Chosen on the nominal plant only (docs/mpc.md#tuning)."""

@@ -11,8 +11,11 @@ loop (the eigenvalues of the linearised loop) is kept: the margins are those of 
 Loops at the control period (:class:`PILoop`): the command passes a rate limit and the bounds
 ``[0, p_max]``; the integrator stops while the command is limited (conditional integration).
 
-- ``kind="pi"``: ``u = P_ff(r(t)) + C(s)·(r − y)`` with ``P_ff`` the static inverse (one degree of
-  freedom; the feed-forward sees the present reference only).
+- ``kind="pi"``: ``u = u_0 + C(s)·(r − y)``, the classic loop (one degree of freedom): the
+  integrator carries the operating point from the rest command ``u_0``. (With a static feed-forward
+  of the present reference, ``P_ff(r(t))``, the same PI passed the grip's limit by 2–14 % on the
+  ramp and 19–37 % on the step, where this passes it by 0–5 % and 0–16 %: the integrator pays back
+  the feed-forward's lag.)
 - ``kind="pi_2dof"``: the feed-forward inverts the delay (the reference previewed ``T`` ahead) and
   the lag, ``u_ff = P_d + τ Ṗ_d`` with ``P_d = P_ff(r(t + T))``, and passes the same rate limit and
   bounds; the loop's reference is the nominal model's response to that feed-forward,
@@ -248,7 +251,8 @@ class PILoop:
         return float(np.interp(target, *self._inv))
 
     def reset(self, pressure: float, measured: float) -> None:
-        """Start at rest at ``pressure`` [Pa]; the integrator holds the static inverse's error there."""
+        """Start at rest at ``pressure`` [Pa] (``"pi"``: the rest command; ``"pi_2dof"``: the integrator
+        holds the static inverse's error there)."""
         A, B = self._pade
         k = A.shape[0]
         x = np.zeros(k + 1)
@@ -258,8 +262,10 @@ class PILoop:
         self._p_hat = x
         self._u_ff = pressure
         self.u_prev = pressure
+        self._u_rest = pressure
         # the command at rest is the feed-forward of the measured output plus the integral's share
-        self._integral = (pressure - self.feedforward(measured)) / self.controller.ki if self.controller.ki else 0.0
+        ff = pressure if self.kind == "pi" else self.feedforward(measured)
+        self._integral = (pressure - ff) / self.controller.ki if self.controller.ki else 0.0
         self.step_ms.clear()
 
     def _limit(self, u: float, u_prev: float) -> float:
@@ -271,7 +277,7 @@ class PILoop:
         t0 = time.perf_counter()
         c = self.controller
         if self.kind == "pi":
-            ff = self.feedforward(reference(t))
+            ff = self._u_rest
             e = reference(t) - measured
         else:
             m = self.model
