@@ -41,7 +41,7 @@ from ..errors import ConvergenceError, NoSolutionError, UsageError
 from ..model.actuator import DEFAULT_ACTUATOR, Actuator
 from ..model.equilibrium import Condition
 from .body import ContactEquilibrium, PathPoint, _runs, advance, check_mu, equilibrium, start_point
-from .objects import Disc, HalfPlane, Object
+from .objects import Disc, HalfPlane
 
 LAYOUTS = ("radial", "opposed")
 PULL_STEP = 2e-3  # m: the largest step of the object in the pull test
