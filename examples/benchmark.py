@@ -448,7 +448,8 @@ def bench_grasp() -> tuple[float, float, float, float]:
 
 WHAT = {  # the README table's third column, one line per key
     "forward_warm_us": "warm elliptic solve, one compiled `fast_newton` call from Python on the start's shape family",
-    "forward_cold_ms": "cold solve of the tip state: PSO start (space-filling swarm, loose tolerance, 6-node quadrature) + compiled Newton, IPOPT where Newton fails",
+    "forward_cold_ms": ("cold solve of the tip state: PSO start (space-filling swarm, loose tolerance, 6-node quadrature) "
+                        "+ compiled Newton, IPOPT where Newton fails"),
     "forward_cold_ipopt_ms": "the same start refined by IPOPT (`solve --cold --refine ipopt`, the paper's path)",
     "cold_wrong_root": "problems where the cold path lands off the loading path's state",
     "forward_error_mm": "worst tip error of the cold and warm answers against DOP853 shooting at rtol 1e-13",
@@ -467,7 +468,8 @@ WHAT = {  # the README table's third column, one line per key
     "inverse_force_ms": "grip-force inverse on a plane whose pressure sweep is cached",
     "inverse_new_plane_ms": "grip-force inverse on a plane seen for the first time",
     "jit_vs_vm_rel": "largest relative difference of the problems' answers (loading path, elliptic, cold) compiled against CasADi's virtual machine",
-    "batch_solves_per_s": "`solve_free_grid` on a 100 × 101 grid (8–14 kPa, 0.3–1 N), whole call: start table, compiled mapped Newton, points left to the path",
+    "batch_solves_per_s": ("`solve_free_grid` on a 100 × 101 grid (8–14 kPa, 0.3–1 N), whole call: start table, "
+                           "compiled mapped Newton, points left to the path"),
     "grasp_inverse_ms": "pressure for a 2 N × 1.5 hold of `sphere:75` by 3 fingers on 100 mm (60 nodes, pull tests included)",
     "grasp_forward_ms": "one frictionless grasp (10 kPa, the same gripper): closing path and pull test",
     "grasp_friction_ms": "one grasp with friction (μ = 0.3, 12 kPa): closing path and pull test",
@@ -475,7 +477,8 @@ WHAT = {  # the README table's third column, one line per key
     "discover_s": "discrepancy workflow on the same log (one hidden effect)",
     "discover_two_effects_s": "discrepancy workflow on a 70-row log with two hidden effects",
     "dynamics_realtime_factor": "10 s of motion of the dynamic model / wall time",
-    "compile_s": "building every compiled function (rod, sensitivities, branch, elliptic warm solves, swarm fitness, contact with a disc, grid solves) into an empty cache",
+    "compile_s": ("building every compiled function (rod, sensitivities, branch, elliptic warm solves, swarm fitness, "
+                  "contact with a disc, grid solves) into an empty cache"),
     "cli_help_s": "`usba-ctrl --help`, whole process",
     "cli_solve_s": "`usba-ctrl solve --pressure-kpa 10`, whole process",
     "demo_s": "`usba-ctrl demo`, whole process",
@@ -503,7 +506,8 @@ def main(argv: list[str] | None = None) -> int:
         with open(args.table, encoding="utf-8") as fh:
             print(markdown_table(json.load(fh)))
         return 0
-    say = (lambda m: print(m, file=sys.stderr, flush=True))
+    def say(m: str) -> None:
+        print(m, file=sys.stderr, flush=True)
     say("command line ...")
     cli_help, cli_solve = bench_cli()
     say("forward solves ...")
@@ -538,7 +542,8 @@ def main(argv: list[str] | None = None) -> int:
             "pso_only_ms", "pso_only_error_mm", "pso_only_wrong_root", "speedup_vs_pso", "speedup_vs_pso_ipopt",
             "shooting_ms", "shooting_wrong_root", "speedup_vs_shooting", "api_solve_free_ms", "api_solve_contact_ms",
             "api_first_solve_s", "api_sweep_100_ms", "inverse_force_ms", "inverse_new_plane_ms", "batch_solves_per_s",
-            "jit_vs_vm_rel", "grasp_inverse_ms", "grasp_forward_ms", "grasp_friction_ms", "identify_s", "discover_s", "discover_two_effects_s", "dynamics_realtime_factor", "compile_s", "cli_help_s", "cli_solve_s", "demo_s",
+            "jit_vs_vm_rel", "grasp_inverse_ms", "grasp_forward_ms", "grasp_friction_ms", "identify_s", "discover_s",
+            "discover_two_effects_s", "dynamics_realtime_factor", "compile_s", "cli_help_s", "cli_solve_s", "demo_s",
             "problems", "forward_cold_per_problem_ms", "pso_only_per_problem_ms", "shooting_per_problem_ms"]
     keys = [k for k in keys if k in res]
     if args.json:

@@ -35,8 +35,8 @@ def _compiled_functions(request: pytest.FixtureRequest, tmp_path_factory: pytest
     os.environ.setdefault("USBA_CTRL_CACHE_DIR", str(folder))
     from usba_ctrl.compiled import numeric
     from usba_ctrl.model.rod import rod_newton_function
-    from usba_ctrl.solvers.sensitivity import sensitivity_columns_function
     from usba_ctrl.solvers.branch import branch_function
+    from usba_ctrl.solvers.sensitivity import sensitivity_columns_function
 
     for contact in (False, True):
         numeric(rod_newton_function, contact)

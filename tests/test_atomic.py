@@ -131,15 +131,15 @@ def test_discover_report_failing_halfway_leaves_the_old_report(tmp_path: Path, m
 class Anything:
     """A stand-in for any result: every attribute, call or item is another one; empty when iterated."""
 
-    def __getattr__(self, name: str) -> "Anything":
+    def __getattr__(self, name: str) -> Anything:
         if name.startswith("__"):
             raise AttributeError(name)
         return Anything()
 
-    def __call__(self, *a, **k) -> "Anything":
+    def __call__(self, *a, **k) -> Anything:
         return Anything()
 
-    def __getitem__(self, key) -> "Anything":
+    def __getitem__(self, key) -> Anything:
         return Anything()
 
     def __iter__(self):
@@ -151,7 +151,7 @@ class Anything:
     def __format__(self, spec: str) -> str:
         return "0"
 
-    def _any(self, *a) -> "Anything":
+    def _any(self, *a) -> Anything:
         return Anything()
 
     __add__ = __radd__ = __sub__ = __rsub__ = __mul__ = __rmul__ = __truediv__ = __rtruediv__ = _any
@@ -168,11 +168,9 @@ def test_demo_report_failing_halfway_leaves_the_old_report(tmp_path: Path, monke
     from usba_ctrl.commands import grasp_output
     from usba_ctrl.contact import grasp as grasp_mod
     from usba_ctrl.experiments import compare as compare_mod
-    from usba_ctrl.experiments import compare_report
+    from usba_ctrl.experiments import compare_report, discover_report, paper_method
     from usba_ctrl.experiments import discover as discover_mod
-    from usba_ctrl.experiments import discover_report
     from usba_ctrl.experiments import identify as identify_mod
-    from usba_ctrl.experiments import paper_method
     from usba_ctrl.solvers import inverse as inverse_mod
 
     for module, name in ((paper_method, "identify_paper"), (identify_mod, "fit"), (inverse_mod, "inverse_force"),

@@ -236,8 +236,8 @@ def test_with_a_hidden_effect_the_proposed_model_gets_it_and_stays_the_most_accu
 
 def test_a_tip_off_the_plane_counts_force_zero(tmp_path: Path) -> None:
     """At 1 kPa no model reaches a plane 80 mm up: each row counts |0 − measured|."""
-    rows = [_row(test="free", pressure_kpa=p, tip_x_mm=x, tip_y_mm=y, length_mm=l, bend_angle_deg=a)
-            for p, x, y, l, a in ((2.0, 391.6, 75.1, 400.5, 21.7), (6.0, 325.2, 217.0, 411.0, 67.4),
+    rows = [_row(test="free", pressure_kpa=p, tip_x_mm=x, tip_y_mm=y, length_mm=length, bend_angle_deg=a)
+            for p, x, y, length, a in ((2.0, 391.6, 75.1, 400.5, 21.7), (6.0, 325.2, 217.0, 411.0, 67.4),
                                   (10.0, 189.7, 304.2, 421.4, 116.1))]
     rows += [_row(test="contact", pressure_kpa=1.0, contact_dy_mm=80.0, force_n=0.05),
              _row(test="contact", pressure_kpa=10.0, contact_dy_mm=80.0, force_n=1.0, contact_angle_deg=40.0)]
@@ -376,8 +376,8 @@ def test_a_row_without_a_solution_is_counted_as_left_out(tmp_path: Path, monkeyp
     import usba_ctrl.experiments.compare as compare_module
     from usba_ctrl.experiments.compare_report import format_table, report_markdown
 
-    rows = [_row(test="free", pressure_kpa=p, tip_x_mm=x, tip_y_mm=y, length_mm=l, bend_angle_deg=a)
-            for p, x, y, l, a in ((2.0, 391.6, 75.1, 400.5, 21.7), (6.0, 325.2, 217.0, 411.0, 67.4),
+    rows = [_row(test="free", pressure_kpa=p, tip_x_mm=x, tip_y_mm=y, length_mm=length, bend_angle_deg=a)
+            for p, x, y, length, a in ((2.0, 391.6, 75.1, 400.5, 21.7), (6.0, 325.2, 217.0, 411.0, 67.4),
                                   (10.0, 189.7, 304.2, 421.4, 116.1))]
     rows += [_row(test="free", pressure_kpa=p, load_n=0.4905, tip_x_mm=x, tip_y_mm=y)
              for p, x, y in ((2.0, 385.0, -110.0), (6.0, 410.0, 30.0), (10.0, 310.0, 230.0))]
@@ -419,8 +419,8 @@ def test_the_proposed_model_carries_every_effect_discovery_named(tmp_path: Path)
 
     from usba_ctrl.experiments.compare_report import effects_note
 
-    rows = [_row(test="free", pressure_kpa=p, tip_x_mm=x, tip_y_mm=y, length_mm=l, bend_angle_deg=a)
-            for p, x, y, l, a in ((2.0, 391.6, 75.1, 400.5, 21.7), (6.0, 325.2, 217.0, 411.0, 67.4),
+    rows = [_row(test="free", pressure_kpa=p, tip_x_mm=x, tip_y_mm=y, length_mm=length, bend_angle_deg=a)
+            for p, x, y, length, a in ((2.0, 391.6, 75.1, 400.5, 21.7), (6.0, 325.2, 217.0, 411.0, 67.4),
                                   (10.0, 189.7, 304.2, 421.4, 116.1))]
     rows += [_row(test="free", pressure_kpa=8.0, load_n=0.49, gravity_dir_deg=-90.0, tip_x_mm=300.0, tip_y_mm=150.0)]
     write_log(tmp_path / "two.csv", rows)

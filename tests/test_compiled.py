@@ -94,9 +94,9 @@ def test_a_failing_compiler_falls_back_with_one_line(fresh, monkeypatch, capsys)
 @needs_cc
 def test_concurrent_processes_share_one_library(fresh, tmp_path):
     """Two processes compiling the same function at once both succeed and leave one library."""
-    code = ("import sys; sys.path.insert(0, %r); import test_compiled as t; from usba_ctrl import compiled as j; "
-            "import numpy as np; f = j.numeric(t.small_factory, 5); print(float(f(np.ones(3))[0][0, 0]))") % str(
-        __import__("pathlib").Path(__file__).parent)
+    here = str(__import__("pathlib").Path(__file__).parent)
+    code = (f"import sys; sys.path.insert(0, {here!r}); import test_compiled as t; from usba_ctrl import compiled as j; "
+            "import numpy as np; f = j.numeric(t.small_factory, 5); print(float(f(np.ones(3))[0][0, 0]))")
     env = {**__import__("os").environ, "XDG_CACHE_HOME": str(tmp_path / "cache")}
     env.pop("USBA_CTRL_CACHE_DIR", None)
     procs = [subprocess.Popen([sys.executable, "-c", code], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=env)

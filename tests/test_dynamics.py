@@ -9,8 +9,7 @@ import numpy as np
 import pytest
 
 from usba_ctrl.dynamics.analysis import equilibrium, natural_frequencies
-from usba_ctrl.dynamics.model import (DEFAULT_N, build_model, dyn_index, dynamic_param_vector, state_from_shape,
-                                      straight_state)
+from usba_ctrl.dynamics.model import DEFAULT_N, build_model, dyn_index, dynamic_param_vector, state_from_shape, straight_state
 from usba_ctrl.dynamics.params import DYN_PARAMS
 from usba_ctrl.dynamics.simulate import energy_integrator, simulate
 from usba_ctrl.errors import UsageError

@@ -10,16 +10,15 @@ import math
 
 import numpy as np
 import pytest
-from scipy.integrate import solve_ivp
-
 from reference import contact_onset as reference_onset
 from reference import problem, reference_loading_path
+from scipy.integrate import solve_ivp
+
 from usba_ctrl.cli import main
 from usba_ctrl.contact import Disc, HalfPlane, parse_object
 from usba_ctrl.errors import UsageError
 from usba_ctrl.model.actuator import DEFAULT_ACTUATOR as ACT
 from usba_ctrl.model.equilibrium import Condition
-
 
 # ---------------------------------------------------------------- objects (quick)
 

@@ -13,15 +13,15 @@ import numpy as np
 import pytest
 
 from usba_ctrl.cli import main
+from usba_ctrl.contact.body import contact_onset
 from usba_ctrl.errors import NoSolutionError, UsageError
 from usba_ctrl.model.actuator import DEFAULT_ACTUATOR as ACT
 from usba_ctrl.model.actuator import Actuator
 from usba_ctrl.model.equilibrium import Condition
-from usba_ctrl.solvers.solve import solve, solve_sweep
-from usba_ctrl.contact.body import contact_onset
 from usba_ctrl.solvers import branch as br
 from usba_ctrl.solvers import inverse as inv
 from usba_ctrl.solvers.pressure_table import pressure_table
+from usba_ctrl.solvers.solve import solve, solve_sweep
 
 TOL_TIP = 1e-9  # m
 TOL_ANGLE = 1e-9  # rad

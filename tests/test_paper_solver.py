@@ -8,9 +8,9 @@ import math
 import pytest
 from reference import reference_loading_path
 
+from usba_ctrl.errors import UsageError
 from usba_ctrl.model.actuator import DEFAULT_ACTUATOR as ACT
 from usba_ctrl.model.equilibrium import Condition
-from usba_ctrl.errors import UsageError
 from usba_ctrl.solvers.paper_solver import pso_start, solve_cold, solve_pso_ipopt
 
 

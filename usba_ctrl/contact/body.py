@@ -25,8 +25,9 @@ a body contact's force to about 1e-5 relative at 60 nodes (docs/grasping.md).
 from __future__ import annotations
 
 import math
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field, replace
-from typing import Any, Callable, Sequence
+from typing import Any
 
 import numpy as np
 

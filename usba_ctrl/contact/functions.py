@@ -26,7 +26,8 @@ import casadi as ca
 import numpy as np
 
 from ..model.rod import K_SIZE, N_PARAMS, _rk4_step, _step_terms
-from .objects import KINDS, N_PARAMS as OBJ_PARAMS, param_slices
+from .objects import KINDS, param_slices
+from .objects import N_PARAMS as OBJ_PARAMS
 
 N_NODES = 120
 
@@ -44,7 +45,7 @@ def per_node(friction: bool) -> int:
 SEARCH_ITERATIONS = 5  # projected Newton steps locating the closest point of a segment to an object
 
 
-@functools.lru_cache(maxsize=None)
+@functools.cache
 def _closest(kind: str) -> ca.Function:
     """``(p0, t0, p1, t1, L, prm, lo) → (τ*, g*, x*, y*)``: the point of a segment closest to an object.
 
@@ -85,7 +86,7 @@ def _closest(kind: str) -> ca.Function:
     return ca.Function(f"closest_{kind}", [p0, t0, p1, t1, L, prm, lo], [t, gq, q[0], q[1]])
 
 
-@functools.lru_cache(maxsize=None)
+@functools.cache
 def _node_step(kinds: tuple[str, ...], friction: bool, sub: int, derivatives: bool = False) -> ca.Function:
     """``([st; n], S, h, k, lam, op, xprev, dop, fr, kc) → ([st; n]⁺, phi, gap, node, points, where)``.
 
@@ -183,7 +184,7 @@ def _fold(kinds: tuple[str, ...], friction: bool, n_nodes: int, sub: int = 1, de
     return (u, c, op, xprev, dop, fr), (r, nodes, gap.T, points, where.T, *extra)
 
 
-@functools.lru_cache(maxsize=None)
+@functools.cache
 def contact_function(kinds: tuple[str, ...], friction: bool = False, n_nodes: int = N_NODES) -> ca.Function:
     """``(u, c, op, xprev, dop, fr) → (r, nodes, gaps, where, P, U, B, H, C0)``; :func:`newton_step`
     takes the Newton step ``−(∂r/∂u)⁻¹·r`` from the last five.
@@ -261,14 +262,14 @@ def core_jacobian(P: np.ndarray, C0: np.ndarray) -> np.ndarray:
     return P[[3, 5, 6], -7:] @ C0
 
 
-@functools.lru_cache(maxsize=None)
+@functools.cache
 def residual_function(kinds: tuple[str, ...], friction: bool = False, n_nodes: int = N_NODES) -> ca.Function:
     """``(u, c, op, xprev, dop, fr) → r`` alone (the line search's merit)."""
     ins, (r, *_) = _fold(kinds, friction, n_nodes)
     return ca.Function("contact_residual", list(ins), [r])
 
 
-@functools.lru_cache(maxsize=None)
+@functools.cache
 def dense_function(kinds: tuple[str, ...], friction: bool = False, n_nodes: int = N_NODES,
                    sub: int = 9) -> ca.Function:
     """``(u, c, op, xprev, dop, fr) → points``: ``N·sub + 1`` rows ``[θ, x, y, μ, s]`` of the rod

@@ -32,8 +32,8 @@ even hold ``W``).
 from __future__ import annotations
 
 import math
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field, replace
-from typing import Callable, Sequence, Union
 
 import numpy as np
 
@@ -78,7 +78,7 @@ class Cylinder:
         _check_round(self)
 
 
-GraspObject = Union[Sphere, Cylinder]
+GraspObject = Sphere | Cylinder
 
 
 def _check_round(obj) -> None:

@@ -9,7 +9,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
-from typing import Any, Union
+from typing import Any
 
 import casadi as ca
 
@@ -115,7 +115,7 @@ class HalfPlane:
         return f"plane:{self.x * 1e3:g},{self.y * 1e3:g},{math.degrees(self.angle):g}"
 
 
-Object = Union[Disc, HalfPlane]
+Object = Disc | HalfPlane
 N_PARAMS = {"disc": 3, "plane": 4}
 KINDS = {"disc": Disc, "plane": HalfPlane}
 

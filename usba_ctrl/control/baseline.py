@@ -138,7 +138,7 @@ def frequency_margins(omega: np.ndarray, loop: np.ndarray) -> Margins:
     L = np.asarray(loop, dtype=complex)
     im, mag = L.imag, np.abs(L)
     gm, wpc = math.inf, math.nan
-    for i in np.nonzero((np.sign(im[:-1]) != np.sign(im[1:])))[0]:
+    for i in np.nonzero(np.sign(im[:-1]) != np.sign(im[1:]))[0]:
         f = im[i] / (im[i] - im[i + 1])
         re = L[i].real + f * (L[i + 1].real - L[i].real)
         if re < 0 and 1.0 / -re < gm:

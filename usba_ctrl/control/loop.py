@@ -580,8 +580,9 @@ def simulate_step(design: LoopDesign, start: float, *, plant_actuator: Actuator 
     buys. ``feedback=False`` runs the feed-forward alone. ``reference_model=True`` feeds the loop
     the nominal model's feed-forward response (:func:`reference_response`) instead of the step:
     no overshoot on the nominal model, feedback only on the model error. ``duration`` defaults to
-    ``max(12 τ + delay, 20/ω_c)``, long enough for the feed-forward's lag to die out (e^{−12}). The simulation is ``control.input_output_response`` (RK45,
-    relative tolerance ``rtol``) on :func:`closed_loop_system`.
+    ``max(12 τ + delay, 20/ω_c)``, long enough for the feed-forward's lag to die out (e^{−12}). The
+    simulation is ``control.input_output_response`` (RK45, relative tolerance ``rtol``) on
+    :func:`closed_loop_system`.
     """
     plant_act = design.actuator if plant_actuator is None else plant_actuator
     tau = plant_act.pressure_tau_or_default

@@ -16,7 +16,7 @@ from ..solvers.solve import solve_condition
 from .model import OUTPUT_NAMES, DynamicModel, state_from_shape
 
 
-@functools.lru_cache(maxsize=None)
+@functools.cache
 def _force_functions(model: DynamicModel) -> ca.Function:
     """``(r, P, p) → (F(r), ∂F/∂r)`` at rest with the chamber at ``P`` (the delay states settled)."""
     n = model.n
@@ -59,7 +59,7 @@ def equilibrium(model: DynamicModel, p: np.ndarray, pressure: float, x0: np.ndar
     r = np.array(x0[:2 * n], dtype=float)
     scale = float(p[4])  # EA
     res = np.inf
-    for it in range(max_iter):
+    for it in range(max_iter):  # noqa: B007 (the count is reported after the loop)
         f, J = fun(r, pressure, p)
         f = np.asarray(f).ravel()
         res = float(np.max(np.abs(f))) / scale

@@ -118,7 +118,7 @@ def write_step_log(path: str | os.PathLike[str], log: StepLog) -> None:
 # ---------------------------------------------------------------- simulation along a log
 
 
-@functools.lru_cache(maxsize=None)
+@functools.cache
 def _tip_trajectory(model: DynamicModel, dt: float, substeps: int, samples: int) -> ca.Function:
     """``(x0, U[1×samples−1], p) → tips[2×samples]``: the tip at every sample, ``substeps`` ROS2 steps apart."""
     step = ros2_step(model, dt / substeps)
@@ -225,7 +225,7 @@ def fit_dynamic(act: Actuator, cond: Condition, log: StepLog, params: tuple[str,
     cost = float(r @ r)
     converged = False
     it = 0
-    for it in range(1, max_iter + 1):
+    for it in range(1, max_iter + 1):  # noqa: B007 (the count is reported after the loop)
         A = J.T @ J
         g = J.T @ r
         while True:

@@ -120,7 +120,7 @@ def _cross(a, b):
     return a[0] * b[1] - a[1] * b[0]
 
 
-@functools.lru_cache(maxsize=None)
+@functools.cache
 def build_model(n: int = DEFAULT_N, delay: float = 0.0, pade_order: int = 3) -> DynamicModel:
     """Build ``f(x, u, p)`` for ``n`` segments and a transport delay ``delay`` [s] (Padé, ``pade_order``)."""
     A, B, C, D = pade_state_space(delay, pade_order)

@@ -55,7 +55,7 @@ def energy_integrator(model: DynamicModel, dt: float, *, rtol: float = 1e-10, at
                          {"reltol": rtol, "abstol": atol, "max_num_steps": 500000})
 
 
-@functools.lru_cache(maxsize=None)
+@functools.cache
 def _jacobian_function(model: DynamicModel) -> ca.Function:
     x = ca.SX.sym("x", model.nx)
     u = ca.SX.sym("u")
@@ -63,7 +63,7 @@ def _jacobian_function(model: DynamicModel) -> ca.Function:
     return ca.Function("usba_dyn_jac", [x, u, p], [model.f(x, u, p), model.jac_w(x, u, p)])
 
 
-@functools.lru_cache(maxsize=None)
+@functools.cache
 def ros2_step(model: DynamicModel, dt: float) -> ca.Function:
     """One ROS2 step ``(x, u, p) → x⁺`` of length ``dt`` [s] (``u`` held over the step)."""
     x = ca.MX.sym("x", model.nx)
@@ -78,7 +78,7 @@ def ros2_step(model: DynamicModel, dt: float) -> ca.Function:
     return ca.Function("usba_ros2", [x, u, p], [xn], ["x", "u", "p"], ["xn"])
 
 
-@functools.lru_cache(maxsize=None)
+@functools.cache
 def fixed_step_simulator(model: DynamicModel, dt: float, steps: int) -> ca.Function:
     """``steps`` ROS2 steps in one call: ``(x0, U[1×steps], p) → X[nx×steps]`` (the state after each step)."""
     step = ros2_step(model, dt)

@@ -1,10 +1,10 @@
 """Actuator parameters: a frozen dataclass in SI, TOML read/write, the embedded default.
 
-The TOML file uses the units in its key names (docs/log-format.md): ``l0_mm``, ``e0_mm``, ``a_in_mm2``,
-``density_kg_m3``, optional ``ei_nm2``, ``ea_n``, ``p_max_kpa``, ``pressure_tau_s``, the section's
-``grip_face_mm`` and ``half_thickness_mm`` (docs/grasping.md) and an ``[effects]`` table (docs/effects.md). Conversion to SI happens here and nowhere else.
+The TOML file uses the units in its key names (docs/log-format.md): ``l0_mm``, ``e0_mm``,
+``a_in_mm2``, ``density_kg_m3``, optional ``ei_nm2``, ``ea_n``, ``p_max_kpa``,
+``pressure_tau_s``, the section's ``grip_face_mm`` and ``half_thickness_mm`` (docs/grasping.md)
+and an ``[effects]`` table (docs/effects.md). Conversion to SI happens here and nowhere else.
 """
-
 from __future__ import annotations
 
 import math
@@ -86,12 +86,12 @@ class Actuator:
         """``pressure_tau`` if set, else 0.5 s."""
         return DEFAULT_PRESSURE_TAU if self.pressure_tau is None else self.pressure_tau
 
-    def with_effect(self, name: str, values: dict[str, float]) -> "Actuator":
+    def with_effect(self, name: str, values: dict[str, float]) -> Actuator:
         """A copy with effect ``name`` switched on at ``values`` (SI, keyed by symbol)."""
         get_effect(name)
         return replace(self, effects={**self.effects, name: dict(values)})
 
-    def without_effects(self) -> "Actuator":
+    def without_effects(self) -> Actuator:
         """A copy with every effect switched off."""
         return replace(self, effects={})
 

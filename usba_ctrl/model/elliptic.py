@@ -131,7 +131,7 @@ def symbolic_state(u, p, contact: bool, base_sign: int, pure_contact: bool = Fal
 
 
 # p = [l0, fp, mp, ei, ea, |F_dead| (unused), fx, fy, dy]
-@functools.lru_cache(maxsize=None)
+@functools.cache
 def elliptic_function(contact: bool, base_sign: int, pure_contact: bool = False, nodes: int = NODES) -> ca.Function:
     """``(u, p) → (r, J, out)``: residual, its Jacobian and ``[S, s, x, y, θ_t, valid, C]``.
 
@@ -147,7 +147,7 @@ def elliptic_function(contact: bool, base_sign: int, pure_contact: bool = False,
     return ca.Function("elliptic", [u, p], [r, ca.jacobian(r, u), out], ["u", "p"], ["r", "J", "out"])
 
 
-@functools.lru_cache(maxsize=None)
+@functools.cache
 def elliptic_curve_function(contact: bool, base_sign: int, pure_contact: bool = False, n: int = N_CURVE) -> ca.Function:
     """``(u, p) → n × 5`` nodes ``[S, s, x, y, θ]`` from base to tip."""
     u = ca.SX.sym("u", 2 if contact else 1)
@@ -203,7 +203,7 @@ class EllipticSolution:
     residual: float
 
 
-@functools.lru_cache(maxsize=None)
+@functools.cache
 def warm_function(contact: bool, base_sign: int, pure: bool = False) -> ca.Function:
     """``(u0, p) → (u, out)``: a whole Newton solve in one CasADi call (``fast_newton``).
 
@@ -225,7 +225,7 @@ def warm_function(contact: bool, base_sign: int, pure: bool = False) -> ca.Funct
     return ca.Function("elliptic_warm", [u0, pp], [us, out(us, pp)])
 
 
-@functools.lru_cache(maxsize=None)
+@functools.cache
 def family_warm_function(contact: bool, base_sign: int, pure: bool, family: str, max_iter: int = 30) -> ca.Function:
     """:func:`warm_function` on one shape family alone (``"a"``: ``C > 0``, ``"b"``: ``C < 0``).
 

@@ -43,7 +43,7 @@ as numpy values (broadcast over the inputs) otherwise.
 from __future__ import annotations
 
 import math
-from functools import lru_cache
+from functools import cache
 from typing import Any
 
 import casadi as ca
@@ -54,7 +54,7 @@ NODES = 40
 _CASADI_TYPES = (ca.SX, ca.MX, ca.DM)
 
 
-@lru_cache(maxsize=None)
+@cache
 def gauss_legendre_panels(nodes: int = NODES, panels: int = 1) -> tuple[np.ndarray, np.ndarray]:
     """Composite Gauss–Legendre rule on ``[0, 1]``.
 

@@ -71,7 +71,7 @@ def _rhs(S: ca.SX, st: ca.SX, k: ca.SX) -> ca.SX:
                       -stretch * (cth * ny - sth * nx), stretch)
 
 
-@functools.lru_cache(maxsize=None)
+@functools.cache
 def _rk4_step() -> ca.Function:
     """One RK4 step ``(st, S, h, k) → st⁺`` (the state first, as ``fold``/``mapaccum`` want it);
     calling it on SX expands it in C++, not Python."""
@@ -88,7 +88,7 @@ def _step_starts(n_steps: int, h) -> ca.DM:
     return ca.DM(np.arange(n_steps)).T * h
 
 
-@functools.lru_cache(maxsize=None)
+@functools.cache
 def rod_function(n_steps: int = N_STEPS) -> ca.Function:
     """``rod(z=[μ0, R], c) → [μ_tip, x_tip, y_tip, θ_tip, length, θ_base]`` (CasADi SX, steps unrolled)."""
     z = ca.SX.sym("z", 2)
@@ -102,7 +102,7 @@ def rod_function(n_steps: int = N_STEPS) -> ca.Function:
     return ca.Function("rod", [z, c], [out], ["z", "c"], ["out"])
 
 
-@functools.lru_cache(maxsize=None)
+@functools.cache
 def rod_curve_function(n_steps: int = N_STEPS) -> ca.Function:
     """``rod_curve(z, c) → (n_steps+1) × 6`` nodes ``[θ, x, y, μ, s, κ]`` from base to tip.
 
@@ -133,7 +133,7 @@ def _step_terms(c: ca.SX, z: ca.SX, n_steps: int) -> tuple[ca.SX, ca.SX, ca.SX]:
     return k, ca.vertcat(th0, 0, 0, z[0], 0), p["l0"] / n_steps
 
 
-@functools.lru_cache(maxsize=None)
+@functools.cache
 def _rk4_sensitivity_step(n_dirs: int) -> ca.Function:
     """One RK4 step carrying the state's derivatives in ``n_dirs`` directions (forward sensitivities).
 
@@ -148,7 +148,7 @@ def _rk4_sensitivity_step(n_dirs: int) -> ca.Function:
     return ca.Function("rod_rk4_sensitivity", [X, S, h, k, dk], [ca.vertcat(nxt, ca.vec(dn))])
 
 
-@functools.lru_cache(maxsize=None)
+@functools.cache
 def rod_tangent_function(contact: bool, columns: tuple[int, ...] = (), n_steps: int = N_STEPS) -> ca.Function:
     """``(u, c) → (out, ∂out/∂[u; c[columns]])``: the rod's outputs and their exact derivatives.
 
@@ -174,7 +174,7 @@ def rod_tangent_function(contact: bool, columns: tuple[int, ...] = (), n_steps: 
     return ca.Function("rod_tangent", [u, c], [out, dout], ["u", "c"], ["out", "dout"])
 
 
-@functools.lru_cache(maxsize=None)
+@functools.cache
 def rod_newton_function(contact: bool, n_steps: int = N_STEPS) -> ca.Function:
     """Residual, its Jacobian, the outputs and their Jacobian in the unknowns, in one call (from
     :func:`rod_tangent_function`).

@@ -67,7 +67,7 @@ class FreeGrid:
     rod_states: int
 
 
-@functools.lru_cache(maxsize=None)
+@functools.cache
 def grid_function(base_sign: int, family: str, n: int, parallel: str) -> ca.Function:
     """``(U0, P) → (U, OUT)``: ``n`` warm elliptic Newton solves of one branch and family
     (:func:`usba_ctrl.model.elliptic.family_warm_function`, mapped).

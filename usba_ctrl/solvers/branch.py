@@ -62,7 +62,7 @@ _TOL_Q = {"tip_x": 1e-13, "tip_y": 1e-13, "tip_angle": 1e-13, "force": 1e-12, "m
 # CasADi functions: one evaluation gives residuals, outputs and their Jacobians in v = [P, u]
 
 
-@functools.lru_cache(maxsize=None)
+@functools.cache
 def branch_function(contact: bool) -> ca.Function:
     """``(v, c, dy) → (r, dr/dv, out, dout/dv)`` with ``v = [P, μ0]`` or ``[P, μ0, R]``.
 
@@ -302,7 +302,7 @@ def scales(act: Actuator, cond: Condition, mode: str) -> tuple[np.ndarray, np.nd
 # the branch: a sweep of the loading path with exact events
 
 
-_CACHE: "OrderedDict[tuple, Branch]" = OrderedDict()
+_CACHE: OrderedDict[tuple, Branch] = OrderedDict()
 _CACHE_SIZE = 32
 
 

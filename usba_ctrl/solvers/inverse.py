@@ -31,8 +31,9 @@ from __future__ import annotations
 
 import functools
 import math
+from collections.abc import Sequence
 from dataclasses import dataclass, replace
-from typing import Any, Sequence
+from typing import Any
 
 import casadi as ca
 import numpy as np
@@ -131,7 +132,7 @@ def _symbols(contact: bool):
     return v, c, dy, out, r
 
 
-@functools.lru_cache(maxsize=None)
+@functools.cache
 def nlp_solver(contact: bool) -> ca.Function:
     """The inverse NLP for one contact state, built once (IPOPT, silent).
 

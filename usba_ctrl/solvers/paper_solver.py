@@ -46,7 +46,7 @@ IPOPT_OPTIONS = {"ipopt.print_level": 0, "print_time": False, "ipopt.sb": "yes",
                  "show_eval_warnings": False}
 
 
-@functools.lru_cache(maxsize=None)
+@functools.cache
 def fitness_function(contact: bool, pure: bool, n: int, nodes: int) -> ca.Function:
     """``(U, p) → 2 × n``: the paper's fitness of ``n`` particles (columns of ``U``) on both branches.
 
@@ -126,7 +126,7 @@ def _grid(lower: list[float], upper: list[float], n: int) -> np.ndarray:
     return np.column_stack([a.ravel(), b.ravel()])[:n]
 
 
-@functools.lru_cache(maxsize=None)
+@functools.cache
 def _ipopt(contact: bool, base_sign: int, pure: bool) -> ca.Function:
     fn = elliptic_function(contact, base_sign, pure)
     u = ca.SX.sym("u", fn.size1_in(0))

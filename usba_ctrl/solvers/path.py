@@ -20,8 +20,9 @@ semismooth Newton as corrector). Their step limits and tolerances are the rows o
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
 from dataclasses import dataclass
-from typing import Any, Callable, Protocol, TypeVar
+from typing import Any, Protocol, TypeVar
 
 TOL_MU = 1e-13  # N·m, the rod's tip moment
 TOL_Y = 1e-13  # m, the tip's height on the contact plane

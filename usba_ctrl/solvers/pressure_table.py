@@ -8,7 +8,7 @@ multi-finger gripper's table is the grasp table, :mod:`usba_ctrl.commands.grasp`
 from __future__ import annotations
 
 import math
-from typing import Sequence
+from collections.abc import Sequence
 
 from ..errors import UsageError
 from ..model.actuator import Actuator

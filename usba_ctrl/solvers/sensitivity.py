@@ -55,7 +55,7 @@ def state_sensitivities(act: Actuator, cond: Condition, unknowns, contact: bool,
     return y.ravel(), jac
 
 
-@functools.lru_cache(maxsize=None)
+@functools.cache
 def sensitivity_columns_function(contact: bool, columns: tuple[str, ...]) -> ca.Function:
     """``(u, c[, dy]) → (y, dy/dc[:, columns])``: outputs :data:`OUTPUTS` and their selected sensitivities.
 

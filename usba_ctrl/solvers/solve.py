@@ -15,8 +15,8 @@ from __future__ import annotations
 
 import math
 from collections import OrderedDict
+from collections.abc import Sequence
 from dataclasses import replace
-from typing import Sequence
 
 import numpy as np
 
@@ -32,9 +32,9 @@ METHODS = ("rod", "elliptic")
 PATH_CACHE_SIZE = 64  # loading paths remembered (actuator and loads)
 PATH_STATES_KEPT = 256  # states remembered per path, the highest pressures
 
-_PATHS: "OrderedDict[tuple, list[PathState]]" = OrderedDict()
+_PATHS: OrderedDict[tuple, list[PathState]] = OrderedDict()
 # zero-pressure states under a tip load alone, per actuator and load direction: {load: state}
-_LOADED: "OrderedDict[tuple, dict[float, PathState]]" = OrderedDict()
+_LOADED: OrderedDict[tuple, dict[float, PathState]] = OrderedDict()
 
 
 def clear_path_cache() -> None:
