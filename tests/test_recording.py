@@ -20,7 +20,8 @@ import pytest
 from usba_ctrl.cli import main
 from usba_ctrl.model.equilibrium import Condition, Equilibrium
 from usba_ctrl.output import recording as rec
-from usba_ctrl.output.recording import write as rec_write
+from usba_ctrl.output.recording import writer as rec_write
+from usba_ctrl.output.recording.blueprint import viewer_draws_y_up
 
 LOG_HEADER_5 = (
     "test,pressure_kpa,load_n,load_dir_deg,gravity_dir_deg,tip_x_mm,tip_y_mm,length_mm,"
@@ -120,7 +121,8 @@ def test_entity_layout_and_timelines(tmp_path: Path) -> None:
     assert "SeriesPoints" in ents["/compare/measured/scalars/free_load0N/length_mm"].archetypes
     plane = ents["/compare/contact_plane/wall"]
     assert plane.archetypes == ("LineStrips2D",) and plane.static_rows == 1 and plane.rows == 0
-    assert ents["/compare"].archetypes == ("Transform3D",)  # the y flip for the 2-D view
+    # the 2-D view's frame, +y up: ViewCoordinates (rerun >= 0.46), else a y flip
+    assert ents["/compare"].archetypes == (("ViewCoordinates",) if viewer_draws_y_up() else ("Transform3D",))
     assert got.timelines == {"pressure_pa": (0, 12300), "row": (0, 11)}  # measured pressures are 0.3 kPa higher
     assert not any(p.startswith("/compare/contact_plane/") and p != "/compare/contact_plane/wall" for p in ents)
 
@@ -444,3 +446,286 @@ def test_default_recording_name_is_held_until_written(tmp_path: Path, monkeypatc
     assert path.is_file() and path.stat().st_size == 0
     atomic._remove_if_empty(path)  # what the exit hook does when the run wrote nothing
     assert not path.exists()
+
+
+# ---------------------------------------------------------------- what the viewer shows (issue 26)
+
+
+def _synthetic_log():
+    from usba_ctrl.experiments.logs import ExperimentLog, LogRow
+
+    rows = [LogRow(i, i + 2, "free", p, tip_x=arc(p)[-1, 0] + 1e-3, tip_y=arc(p)[-1, 1], bend_angle=0.1 * i)
+            for i, p in enumerate((2e3, 4e3, 6e3))]
+    rows += [LogRow(3 + i, 5 + i, "contact", p, contact_dy=0.05, force=0.1 * (i + 1)) for i, p in enumerate((8e3, 10e3))]
+    return ExperimentLog("synthetic.csv", tuple(rows))
+
+
+def _predictions(log, scale: float = 1.0):
+    from types import SimpleNamespace
+
+    out = [SimpleNamespace(row=r, result=_equilibrium(r.pressure * scale) if r.test == "free" else None) for r in log.rows]
+    out[4] = SimpleNamespace(row=log.rows[4], result=_equilibrium(10e3, 0.05, 0.25))
+    return out
+
+
+def _inspect_json(path: Path, capfd: pytest.CaptureFixture[str]) -> dict:
+    capfd.readouterr()
+    assert main(["inspect", str(path), "--json"]) == 0
+    return json.loads(capfd.readouterr().out)
+
+
+def _views(doc: dict, cls: str) -> list[dict]:
+    return [v for v in doc["blueprint"]["views"] if v["class"] == cls]
+
+
+def test_inspect_json_reports_the_blueprint_of_a_sweep_run(tmp_path: Path, capfd: pytest.CaptureFixture[str]) -> None:
+    log = _synthetic_log()
+    summary = rec.RunSummary("discover", {"log": "synthetic.csv"}, {"verdict": "named", "params": {"w_n_per_m": 1.5}})
+    path = rec.log_predictions(tmp_path / "d.rrd", "discover", log, {"base": _predictions(log), "augmented": _predictions(log, 1.1)},
+                               summary=summary)
+    doc = _inspect_json(path, capfd)
+    plots = _views(doc, "TimeSeries")
+    assert plots and all(v["whole_timeline"] for v in plots)  # x range and data range infinite at both ends
+    assert all(v["x_range"] == {"start": "infinite", "end": "infinite"} for v in plots)
+    names = [v["name"] for v in plots]
+    assert names[:3] == ["tip_x_mm", "tip_y_mm", "tip_angle_deg"] and "pressure_kpa" not in names  # no series = timeline
+    for name in ("tip_x_mm", "tip_y_mm", "tip_angle_deg", "force_n"):  # measured beside model, under one name
+        contents = next(v["contents"] for v in plots if v["name"] == name)
+        assert any("/measured/scalars/" in c for c in contents), name
+        assert any("/base/scalars/" in c for c in contents) and any("/augmented/scalars/" in c for c in contents), name
+        assert all(c.endswith("/" + name) for c in contents)
+    assert "bend_angle_deg" not in str(doc["entities"])  # the measured angle goes by the model's name
+    (text,) = _views(doc, "TextDocument")
+    assert text["origin"] == "/discover/summary" and text["active"]
+    assert "## usba-ctrl discover" in doc["summary"] and "| verdict | named |" in doc["summary"]
+    assert "params.w_n_per_m" in doc["summary"] and "Colour key" in doc["summary"] and "synthetic.csv" in doc["summary"]
+    (shapes,) = _views(doc, "2D")
+    assert shapes["origin"] == ("/discover" if viewer_draws_y_up() else "/")
+    assert shapes["time_ranges"]["pressure_pa"] == {"start": "infinite", "end": "cursor"}
+    panel = doc["blueprint"]["time_panel"]
+    assert panel["timeline"] == "pressure_pa" and panel["loop_mode"] == "Off"
+    assert panel["fps"] == pytest.approx((10e3 - 2e3) / 10.0)  # 2 .. 10 kPa in about ten seconds
+    layout = doc["blueprint"]["layout"]
+    assert layout["container"] == "Horizontal" and [c.get("container") for c in layout["contents"]] == ["Vertical", "Tabs"]
+
+
+def test_the_summary_has_a_colour_per_sweep_and_a_shade_per_model(tmp_path: Path) -> None:
+    from rerun.chunk import RrdReader
+
+    from usba_ctrl.output.recording.blueprint import PALETTE, set_styles, shaded
+
+    log = _synthetic_log()
+    path = rec.log_predictions(tmp_path / "c.rrd", "compare", log,
+                               {"proposed": _predictions(log), "pcc": _predictions(log), "cbt": _predictions(log)})
+    got = rec.read_recording(path)
+    sweeps = [c.sweep for c in got.curves if c.model == "proposed"]
+    styles = set_styles([(m, s) for s in sweeps for m in ("proposed", "pcc", "cbt", "measured")])
+    for i, s in enumerate(sweeps):
+        colour = PALETTE[i][1]
+        assert styles[("measured", s)].colour == colour  # measured: the sweep's colour, markers
+        assert styles[("proposed", s)].colour == shaded(colour, -0.35) and styles[("cbt", s)].colour == shaded(colour, 0.3)
+        assert styles[("proposed", s)].line_width < styles[("cbt", s)].line_width
+        assert PALETTE[i][0] in got.summary
+    assert len({styles[("measured", s)].marker for s in sweeps}) == len(sweeps)
+    # the colours are what the recording holds: a shape's static colour is its style's
+    reader = RrdReader(path)
+    want = styles[("pcc", sweeps[0])].colour
+    for chunk in reader.stream(store=reader.recordings()[0]):
+        batch = chunk.to_record_batch()
+        if (batch.schema.metadata or {}).get(b"rerun:entity_path", b"").decode() == f"/compare/pcc/shape/{sweeps[0]}" \
+                and "LineStrips2D:colors" in batch.schema.names:
+            rgba = batch.column("LineStrips2D:colors").to_pylist()[0][0]
+            assert [(rgba >> s) & 0xFF for s in (24, 16, 8)] == list(want)
+            break
+    else:
+        raise AssertionError("no colour on the pcc shape")
+
+
+def test_a_single_state_opens_on_its_summary_and_shows_its_points(tmp_path: Path, capfd: pytest.CaptureFixture[str]) -> None:
+    path = rec.log_equilibria(tmp_path / "s.rrd", "solve", {"model": [_equilibrium(7e3, 0.05, 0.3)]},
+                              summary=rec.RunSummary("solve", {"pressure_kpa": 7.0}, {"force_n": 0.3}))
+    doc = _inspect_json(path, capfd)
+    layout = doc["blueprint"]["layout"]
+    assert layout["container"] == "Horizontal"
+    spatial, tabs = layout["contents"]
+    assert "view" in spatial and tabs["container"] == "Tabs"
+    (text,) = _views(doc, "TextDocument")
+    assert text["tab"] and text["active"] and tabs["active_tab"] == f"view/{text['id']}"  # opens on the summary
+    assert doc["blueprint"]["time_panel"]["timeline"] == "row"
+    assert all(v["whole_timeline"] for v in _views(doc, "TimeSeries"))
+    ents = {e["path"]: e for e in doc["entities"]}
+    assert "SeriesPoints" in ents["/solve/model/scalars/steps/tip_y_mm"]["archetypes"]  # one point, drawn as a point
+    assert doc["contact_planes_dy_mm"] == {"dy50mm": pytest.approx(50.0)}
+    assert "contact plane y = 50 mm" in str(_plane_labels(path))
+
+
+def _plane_labels(path: Path) -> list:
+    from rerun.chunk import RrdReader
+
+    reader = RrdReader(path)
+    out = []
+    for chunk in reader.stream(store=reader.recordings()[0]):
+        batch = chunk.to_record_batch()
+        if "LineStrips2D:labels" in batch.schema.names and b"contact_plane" in (batch.schema.metadata or {}).get(
+                b"rerun:entity_path", b""):
+            out += batch.column("LineStrips2D:labels").to_pylist()
+    return out
+
+
+def test_planes_span_the_reach_of_their_sweep(tmp_path: Path) -> None:
+    log = _synthetic_log()
+    path = rec.log_predictions(tmp_path / "p.rrd", "predict", log, {"model": _predictions(log)})
+    from rerun.chunk import RrdReader
+
+    reader = RrdReader(path)
+    for chunk in reader.stream(store=reader.recordings()[0]):
+        batch = chunk.to_record_batch()
+        if (batch.schema.metadata or {}).get(b"rerun:entity_path", b"") == b"/predict/contact_plane/contact_dy50mm" \
+                and "LineStrips2D:strips" in batch.schema.names:
+            (x0, _), (x1, _) = batch.column("LineStrips2D:strips").to_pylist()[0][0]
+    tips = arc(10e3)[:, 0] * 1e3  # the contact sweep's one solved shape
+    assert x0 == pytest.approx(tips.min(), abs=1e-3) and tips.max() < x1 < 1.2 * tips.max()
+
+
+def test_the_legend_goes_where_the_data_are_not() -> None:
+    from usba_ctrl.output.recording.blueprint import legend_corner, playback_fps
+
+    x = np.linspace(0, 10, 50)
+    rising = np.column_stack([x, x])  # bottom left to top right: the other two corners are free
+    assert legend_corner([rising], (0, 10), ["a"]) in ("RightBottom", "LeftTop")
+    falling = np.column_stack([x, -x])
+    assert legend_corner([falling], (0, 10), ["a"]) in ("LeftBottom", "RightTop")
+    full = [np.column_stack([x, np.full_like(x, y)]) for y in np.linspace(0, 1, 6)]  # lines everywhere
+    assert legend_corner(full, (0, 10), ["a"] * 6) is None  # no corner free: no legend
+    assert legend_corner([rising], (0, 10), ["a"] * 40) is None  # a legend taller than the plot
+    assert playback_fps(0, 30000) == pytest.approx(3000.0) and playback_fps(0, 0) == 1.0
+
+
+def test_drawings_and_series_are_checked(tmp_path: Path) -> None:
+    base = sweep_sets()[0]
+    with pytest.raises(ValueError, match="clashes"):
+        rec.write_recording(tmp_path / "x.rrd", "r", [base], drawings=[rec.Drawing("base/x", "x", strips=[[np.zeros((2, 2))]])])
+    with pytest.raises(ValueError, match="timeline"):
+        rec.Series("resistance_n", "s", "a", "row", [0, 1], [1.0, 2.0])
+    with pytest.raises(ValueError, match="one batch"):
+        rec.Drawing("gripper/x", "x", strips=[[np.zeros((2, 2))], [np.zeros((2, 2))]])
+    with pytest.raises(ValueError, match="at most one row"):
+        rec.write_recording(tmp_path / "x.rrd", "r", [base], also_at={"pull_um": 0})
+    assert not (tmp_path / "x.rrd").exists()
+
+
+def _fake_grasp(pressure: float, r: float = 0.075):
+    """A grasp with the public fields of ``contact.grasp.Grasp`` (no solve): a finger that curls
+    around a sphere on the axis, one contact, and a pull test."""
+    from types import SimpleNamespace
+
+    from usba_ctrl.contact.grasp import Gripper, Sphere
+
+    xy = arc(pressure)
+    contact = SimpleNamespace(x=xy[20, 0], y=xy[20, 1], normal_force=0.1 * pressure / 1e3, tangential_force=0.0)
+    finger = SimpleNamespace(x=xy[:, 0], y=xy[:, 1], tip_angle=pressure * A_IN * E0 / EI * L0, contacts=[contact])
+    pull = [SimpleNamespace(delta=d, resistance=min(d * 200, 0.3 * pressure / 1e3), contacts=1, max_force=0.1)
+            for d in np.linspace(0, 0.03, 31)]
+    return SimpleNamespace(gripper=Gripper(), obj=Sphere(r), pressure=pressure, mu=0.0, weight=0.0, finger=finger,
+                           holding_force=0.3 * pressure / 1e3, max_resistance=0.3 * pressure / 1e3,
+                           max_contact_force=0.1 * pressure / 1e3, pull=tuple(pull))
+
+
+def test_a_grasp_is_drawn_as_a_gripper(tmp_path: Path, capfd: pytest.CaptureFixture[str]) -> None:
+    from usba_ctrl.commands.grasp_output import log_grasps
+
+    path = log_grasps(tmp_path / "g.rrd", [_fake_grasp(12e3)])
+    doc = _inspect_json(path, capfd)
+    ents = {e["path"]: e for e in doc["entities"]}
+    for p in ("/grasp/gripper/axis", "/grasp/gripper/base", "/grasp/gripper/mirrored/sphere_R75mm",
+              "/grasp/object/sphere_R75mm", "/grasp/finger/shape/sphere_R75mm"):
+        assert p in ents, p
+    assert {"LineStrips2D", "Points2D"} <= set(ents["/grasp/object/sphere_R75mm"]["archetypes"])  # an outline, filled
+    assert not any("/object/tip" in p for p in ents)  # the object is not a model with a "tip"
+    assert doc["models"] == ["finger"]
+    back = rec.read_recording(path).curve("finger", "sphere R75mm")
+    np.testing.assert_allclose(back.shapes[0][0], [-0.1, 0.0], atol=1e-6)  # the clamp, 100 mm left of the axis
+    (pull,) = [v for v in _views(doc, "TimeSeries")]
+    assert pull["name"] == "resistance_n" and pull["whole_timeline"]
+    assert ents[pull["contents"][0]]["timelines"] == {"pull_um": [0, 30000]}  # R(δ) on its own timeline
+    assert doc["blueprint"]["time_panel"]["timeline"] == "pull_um"
+    assert ents["/grasp/finger/shape/sphere_R75mm"]["timelines"]["pull_um"] == [0, 0]  # shown on that timeline too
+    assert _views(doc, "TextDocument")[0]["active"]
+
+
+def test_a_grasp_table_has_a_colour_per_size_and_forces_first(tmp_path: Path, capfd: pytest.CaptureFixture[str]) -> None:
+    from usba_ctrl.commands.grasp_output import log_grasps
+    from usba_ctrl.output.recording.blueprint import PALETTE
+
+    grasps = [_fake_grasp(p, r) for r in (0.06, 0.075) for p in (6e3, 12e3)]
+    path = log_grasps(tmp_path / "t.rrd", grasps)
+    doc = _inspect_json(path, capfd)
+    names = [v["name"] for v in _views(doc, "TimeSeries")]
+    assert names[:2] == ["holding_force_n", "max_contact_force_n"] and names.index("tip_angle_deg") > names.index(
+        "resistance_n")
+    assert doc["blueprint"]["time_panel"]["timeline"] == "pressure_pa"
+    assert all(v["whole_timeline"] for v in _views(doc, "TimeSeries"))
+    summary = doc["summary"]
+    assert f"sweep `sphere R60mm` | {PALETTE[0][0]}" in summary and f"sweep `sphere R75mm` | {PALETTE[1][0]}" in summary
+    assert "`pull_um`" in summary  # the key says which timeline the pull test is on
+
+
+@pytest.mark.parametrize("argv, text_mode", [
+    (["solve", "--pressure-kpa", "8"], "wrote recording"),
+    (["predict", str(Path(__file__).resolve().parents[1] / "usba_ctrl" / "data" / "sample_log.csv")], "wrote recording"),
+])
+def test_commands_say_where_they_wrote_the_recording(tmp_path: Path, capfd: pytest.CaptureFixture[str], argv: list[str],
+                                                     text_mode: str) -> None:
+    rrd = tmp_path / "run.rrd"
+    assert main([*argv, "--log", str(rrd), "--json"]) == 0
+    out = json.loads(capfd.readouterr().out)
+    assert out["recording"] == str(rrd) and rrd.is_file()
+    assert main([*argv, "--log", str(tmp_path / "again.rrd")]) == 0
+    assert f"{text_mode} {tmp_path / 'again.rrd'}" in capfd.readouterr().out
+    doc = _inspect_json(rrd, capfd)
+    assert f"## usba-ctrl {argv[0]}" in doc["summary"] and "### Actuator" in doc["summary"]
+    assert all(v["whole_timeline"] for v in _views(doc, "TimeSeries"))
+    assert all(isinstance(v, (str, int, bool)) or round(v, 7) == v for v in doc["properties"].values())  # rounded
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("argv", [
+    ["inverse", "--target-y-mm", "200"],
+    ["identify", "{sample}"],
+    ["discover", "{sample}", "--no-report"],
+    ["compare", "{sample}"],
+    ["grasp", "--pressure-kpa", "12", "--nodes", "30"],
+    ["grasp", "--table", "{tmp}/t.csv", "--radii-mm", "60,75", "--table-step-kpa", "6", "--p-max-kpa", "12", "--nodes", "30"],
+])
+def test_every_command_says_where_and_its_views_span_the_timeline(tmp_path: Path, capfd: pytest.CaptureFixture[str],
+                                                                   argv: list[str]) -> None:
+    sample = str(Path(__file__).resolve().parents[1] / "usba_ctrl" / "data" / "sample_log.csv")
+    argv = [a.replace("{sample}", sample).replace("{tmp}", str(tmp_path)) for a in argv]
+    rrd = tmp_path / "run.rrd"
+    assert main([*argv, "--log", str(rrd), "--json"]) == 0
+    assert json.loads(capfd.readouterr().out)["recording"] == str(rrd)
+    assert main([*argv, "--log", str(tmp_path / "text.rrd")]) == 0
+    assert str(tmp_path / "text.rrd") in capfd.readouterr().out
+    doc = _inspect_json(rrd, capfd)
+    plots = _views(doc, "TimeSeries")
+    assert plots and all(v["whole_timeline"] for v in plots)
+    assert len(_views(doc, "TextDocument")) == 1 and doc["summary"].startswith(f"## usba-ctrl {argv[0]}")
+    if "{sample}" in " ".join(argv) or argv[0] in ("identify", "discover", "compare"):
+        contents = next(v["contents"] for v in plots if v["name"] == "tip_x_mm")
+        assert any("/measured/" in c for c in contents) and any("/measured/" not in c for c in contents)
+
+
+@pytest.mark.slow
+@pytest.mark.skipif(os.environ.get("USBA_CTRL_BROWSER") != "1",
+                    reason="the browser check is opt-in: USBA_CTRL_BROWSER=1 (needs Chromium and Playwright)")
+def test_recordings_in_a_browser(tmp_path: Path) -> None:
+    """examples/view_recordings.py: every command's recording in rerun's web viewer, headless
+    Chromium; no view is empty."""
+    script = Path(__file__).resolve().parents[1] / "examples" / "view_recordings.py"
+    res = subprocess.run([sys.executable, str(script), "--out", str(tmp_path)], capture_output=True, text=True,
+                         timeout=3600, env=os.environ)
+    doc = json.loads(res.stdout)
+    assert res.returncode == 0 and doc["failures"] == [], doc["failures"]
+    assert set(doc["results"]) >= {"solve", "discover", "grasp"}
+    for name, r in doc["results"].items():
+        assert Path(r["layout"]).stat().st_size > 10_000 and r["views"], name

@@ -9,9 +9,12 @@ from .types import (
     SWEEP_KEYS,
     TIMELINES,
     CurveSet,
+    Drawing,
     EntityInfo,
     MeasuredSet,
     RecordingContents,
+    RunSummary,
+    Series,
     entity_part,
 )
 from .write import (
@@ -21,12 +24,12 @@ from .write import (
     log_predictions,
     measured_from_rows,
     sweep_conditions,
-    write_recording,
 )
+from .writer import write_recording
 
 __all__ = [
     "APPLICATION_ID", "EXPORT_HEADER", "MEASURED", "RESERVED", "SWEEP_KEYS", "TIMELINES",
-    "CurveSet", "EntityInfo", "MeasuredSet", "RecordingContents",
+    "CurveSet", "Drawing", "EntityInfo", "MeasuredSet", "RecordingContents", "RunSummary", "Series",
     "actuator_properties", "curves_from_equilibria", "entity_part", "export_csv", "export_rows",
     "log_equilibria", "log_predictions", "measured_from_rows", "read_recording", "sweep_conditions",
     "write_recording",

@@ -28,8 +28,8 @@ def export_rows(contents: RecordingContents) -> list[dict[str, Any]]:
     One row per (model, sweep, row): ordered by row, then measured first, then the models in
     recording order. The log columns (docs/log-format.md) are filled where the recording has them:
     ``pressure_kpa`` from the scalar (else the timeline), ``tip_x_mm``/``tip_y_mm`` from the
-    tips, a scalar named like a column into that column (``bend_angle_deg`` falls back to a
-    model's ``tip_angle_deg`` on free rows), and ``test``, ``load_n``, ``load_dir_deg``,
+    tips, a scalar named like a column into that column (``bend_angle_deg`` from the measured
+    ``tip_angle_deg``, and from a model's on free rows), and ``test``, ``load_n``, ``load_dir_deg``,
     ``gravity_dir_deg``, ``contact_dy_mm`` from the sweep's conditions (``test`` defaults to
     ``contact`` when the set has a ``contact_dy_mm`` or ``force_n`` value, else ``free``).
     Scalars with no log column (``tip_error_mm``, ...) are not exported. Rows of one model,
@@ -55,7 +55,7 @@ def export_rows(contents: RecordingContents) -> list[dict[str, Any]]:
                 row["pressure_kpa"] = float(s.pressure_pa[i]) / 1e3
             if np.all(np.isfinite(s.tips[i])):
                 row["tip_x_mm"], row["tip_y_mm"] = _f32(s.tips[i, 0] * 1e3), _f32(s.tips[i, 1] * 1e3)
-            if row["bend_angle_deg"] is None and s.model != MEASURED and row["test"] == "free":
+            if row["bend_angle_deg"] is None and (s.model == MEASURED or row["test"] == "free"):
                 row["bend_angle_deg"] = sc.get("tip_angle_deg")
             out.append((int(r), order, row))
     out.sort(key=lambda t: (t[0], t[1]))

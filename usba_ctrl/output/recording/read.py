@@ -1,4 +1,5 @@
-"""Reading a recording back: its entities and, where it follows the layout, the sets (SI).
+"""Reading a recording back: its entities and, where it follows the layout, the sets (SI),
+its summary text and its default blueprint (:mod:`.read_blueprint`).
 
 :func:`read_recording` reads a file with ``rerun.chunk.RrdReader`` (rerun-sdk 0.41 has no
 ``rerun.dataframe``) and returns a :class:`~.types.RecordingContents`.
@@ -15,7 +16,8 @@ from typing import Any
 import numpy as np
 
 from ...errors import UsageError
-from .types import MEASURED, CurveSet, EntityInfo, MeasuredSet, RecordingContents, unique
+from .read_blueprint import read_blueprint
+from .types import MEASURED, SUMMARY, CurveSet, EntityInfo, MeasuredSet, RecordingContents, unique
 
 
 def read_recording(path: str | os.PathLike[str]) -> RecordingContents:
@@ -42,10 +44,11 @@ def read_recording(path: str | os.PathLike[str]) -> RecordingContents:
         try:
             reader = RrdReader(p)
             stores = reader.recordings()
-            has_blueprint = bool(reader.blueprints())
+            blueprints = reader.blueprints()
             if not stores:
                 raise UsageError(f"{p} holds no rerun recording")
             chunks = [ch.to_record_batch() for ch in reader.stream(store=stores[0])]
+            blueprint = read_blueprint(reader, blueprints[0]) if blueprints else None
         except (RuntimeError, OSError) as exc:
             raise UsageError(f"{p} is not a readable rerun recording ({' '.join(str(exc).split())})") from None
     notes = tuple(unique([" ".join(str(w.message).split()) for w in caught]))
@@ -114,13 +117,15 @@ def read_recording(path: str | os.PathLike[str]) -> RecordingContents:
     measured: list[MeasuredSet] = []
     planes: dict[str, float] = {}
     sweeps: dict[str, dict[str, Any]] = {}
+    summary = None
     if run is not None:
         _parse_layout(run, list(ents), data, curves, measured, planes, sweeps)
+        text = data.get(f"/{run}/{SUMMARY}", {}).get("TextDocument:text")
+        summary = _first_value(text[-1][2]) if text else None
     return RecordingContents(
         path=p,
         application_id=stores[0].application_id,
         recording_id=stores[0].recording_id,
-        has_blueprint=has_blueprint,
         entities=entities,
         timelines=dict(sorted(timelines.items())),
         properties=properties,
@@ -129,6 +134,8 @@ def read_recording(path: str | os.PathLike[str]) -> RecordingContents:
         measured=tuple(measured),
         planes=planes,
         sweeps=sweeps,
+        summary=summary,
+        blueprint=blueprint,
         notes=notes,
     )
 

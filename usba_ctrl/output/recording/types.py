@@ -5,27 +5,36 @@ millimetres in the actuator frame of docs/frame-and-units.md (base at the origin
 scalars carry the unit their name says. Entity layout (``<model>`` is e.g. ``base``,
 ``augmented``, ``proposed``, ``cbt``, ``pcc``, so a comparison logs models side by side)::
 
-    /<run>                                    Transform3D, static: scale (1, −1, 1), so that the
-                                              viewer's 2-D view (y down) shows +y up
+    /<run>                                    ViewCoordinates (right, up), static: the 2-D view's
+                                              frame, +y up (Transform3D scale (1, −1, 1) for
+                                              viewers before rerun 0.46, see :mod:`.blueprint`)
     /<run>/<model>/shape/<sweep>              LineStrips2D: the neutral axis, one strip per row
     /<run>/<model>/tip/<sweep>                Points2D: the model's tip, one point per row
-    /<run>/<model>/scalars/<sweep>/<name>     Scalars: pressure_kpa (always), force_n,
-                                              tip_angle_deg, length_mm, tip_error_mm, ...
+    /<run>/<model>/scalars/<sweep>/<name>     Scalars: pressure_kpa (always), tip_x_mm, tip_y_mm,
+                                              tip_angle_deg, force_n, length_mm, tip_error_mm, ...
     /<run>/measured/tip/<sweep>               Points2D: the measured tip
-    /<run>/measured/scalars/<sweep>/<name>    Scalars: measured values (force_n, ...)
-    /<run>/contact_plane/<name>               LineStrips2D, static: the plane y = Δy as a segment
+    /<run>/measured/scalars/<sweep>/<name>    Scalars: measured values under the models' names
+                                              (tip_x_mm, tip_y_mm, tip_angle_deg, force_n, ...)
+    /<run>/contact_plane/<name>               LineStrips2D, static: the plane y = Δy over the
+                                              actuator's reach, labelled
     /<run>/sweep/<sweep>                      AnyValues, static: the sweep's conditions in the
                                               log's units (test, load_n, load_dir_deg,
                                               gravity_dir_deg, contact_dy_mm)
+    /<run>/summary                            TextDocument (markdown), static: the run's summary
+                                              and colour key
+    /<run>/<drawing path>                     LineStrips2D / Points2D: further geometry
+                                              (:class:`Drawing`, e.g. a gripper and its object)
+    /<run>/series/<sweep>/<name>/<label>      Scalars on a timeline of their own (:class:`Series`)
     /__properties/usba_ctrl                   AnyValues, static: free-form run properties
 
 Names: ``run``, ``model``, ``sweep`` and plane names are turned into entity-path parts by
 :func:`entity_part` (``free load=0.49N dir=-90°`` → ``free_load0.49N_dir-90deg``); scalar
 names must already be plain (letters, digits, ``_ . -``). ``measured``, ``contact_plane`` and
-``sweep`` are reserved and cannot be model names.
+``sweep`` (and the other names of :data:`RESERVED`) are reserved and cannot be model names.
 
 :class:`CurveSet` (a model's states along a sweep) and :class:`MeasuredSet` (a log's
-measurements) are what is written; :class:`RecordingContents` is what is read back.
+measurements) are what is written, with :class:`Drawing` s, :class:`Series` and a
+:class:`RunSummary`; :class:`RecordingContents` is what is read back.
 """
 
 from __future__ import annotations
@@ -43,7 +52,9 @@ TIMELINES: tuple[str, ...] = ("row", "pressure_pa")
 """The sequence timelines every temporal row is logged on."""
 
 MEASURED = "measured"
-RESERVED: tuple[str, ...] = (MEASURED, "contact_plane", "sweep")
+SUMMARY = "summary"
+SERIES = "series"
+RESERVED: tuple[str, ...] = (MEASURED, "contact_plane", "sweep", SUMMARY, SERIES, "gripper", "object")
 """Second-level names of the layout that are not models."""
 
 SWEEP_KEYS: tuple[str, ...] = ("test", "load_n", "load_dir_deg", "gravity_dir_deg", "contact_dy_mm")
@@ -159,6 +170,130 @@ class MeasuredSet:
         _check_common(self)
 
 
+def _optional_rows(obj: Any, k: int) -> None:
+    """Check ``rows`` and ``pressure_pa`` of a per-row object (both ``None``: static)."""
+    if (obj.rows is None) != (obj.pressure_pa is None):
+        raise ValueError("rows and pressure_pa go together: give both, or neither for static geometry")
+    if obj.rows is None:
+        return
+    rows = _rows_array(obj.rows)
+    pressure = _float_array("pressure_pa", obj.pressure_pa, ())
+    if rows.shape != (k,) or pressure.shape != (k,):
+        raise ValueError(f"rows and pressure_pa must have one value per batch ({k})")
+    if not np.all(np.isfinite(pressure)):
+        raise ValueError("pressure_pa must be finite (it is a timeline)")
+    object.__setattr__(obj, "rows", rows)
+    object.__setattr__(obj, "pressure_pa", pressure)
+
+
+@dataclass(frozen=True, eq=False)
+class Drawing:
+    """Further 2-D geometry of a run, drawn with its sets (e.g. a gripper's axis, the mirrored
+    fingers, the grasped object), at ``/<run>/<path>``.
+
+    Parameters
+    ----------
+    path : the entity path below the run, parts separated by ``/`` (e.g. ``gripper/axis``); its
+        first part must be one of :data:`RESERVED` or not a model's name
+    label : what the viewer shows beside its lines (or at ``label_at``), and the colour key says
+    strips : one list of (n, 2) polylines [m] per batch
+    discs : one (m, 3) array of filled discs (x, y, radius) [m] per batch (or empty)
+    label_at : where the label goes (x, y) [m], instead of beside the lines
+    behind : draw the discs below every line, in a light shade (an object behind the fingers)
+    sweep : the sweep whose colour it takes; ``None``: neutral grey
+    shade : -1 (black) … 0 (the sweep's colour) … 1 (white)
+    rows, pressure_pa : (k,) row indices and pressures [Pa] of the k batches, as in
+        :class:`CurveSet`; both ``None`` for static geometry (one batch)
+    """
+
+    path: str
+    label: str
+    strips: Sequence[Sequence[np.ndarray]] = ()
+    discs: Sequence[np.ndarray] = ()
+    label_at: tuple[float, float] | None = None
+    behind: bool = False
+    sweep: str | None = None
+    shade: float = 0.0
+    rows: np.ndarray | None = None
+    pressure_pa: np.ndarray | None = None
+
+    def __post_init__(self) -> None:
+        k = max(len(self.strips), len(self.discs))
+        if self.label_at is not None:
+            object.__setattr__(self, "label_at", tuple(_float_array("label_at", [self.label_at], (2,))[0]))
+        if self.strips and self.discs and len(self.strips) != len(self.discs):
+            raise ValueError("strips and discs must have one entry per batch each")
+        if self.rows is None and k > 1:
+            raise ValueError("static geometry has one batch: give rows and pressure_pa for more")
+        _optional_rows(self, k)
+        parts = [p for p in str(self.path).split("/") if p]
+        if not parts:
+            raise ValueError("a drawing needs a path below the run")
+        object.__setattr__(self, "path", "/".join(entity_part(p) for p in parts))
+        strips = tuple(tuple(_float_array(f"{self.path} strip", s, (2,)) for s in batch) for batch in self.strips)
+        discs = tuple(_float_array(f"{self.path} discs", d, (3,)) for d in self.discs)
+        object.__setattr__(self, "strips", strips)
+        object.__setattr__(self, "discs", discs)
+        if not -1.0 <= float(self.shade) <= 1.0:
+            raise ValueError(f"shade must be within -1..1, got {self.shade}")
+
+
+@dataclass(frozen=True, eq=False)
+class Series:
+    """A scalar against a timeline of its own (e.g. a pull test's resistance against the object's
+    travel), at ``/<run>/series/<sweep>/<name>/<label>``; one time-series tab per ``name``.
+
+    Parameters
+    ----------
+    name : the quantity, with its unit (``resistance_n``)
+    sweep : the sweep whose colour it takes
+    label : the series' own name within the sweep (e.g. its pressure, ``12kPa``)
+    timeline : the sequence timeline it is on (e.g. ``pull_um``); not one of :data:`TIMELINES`
+    index : (k,) integer positions on ``timeline``
+    values : (k,) values (NaN: none)
+    shade : as in :class:`Drawing`
+    """
+
+    name: str
+    sweep: str
+    label: str
+    timeline: str
+    index: np.ndarray
+    values: np.ndarray
+    shade: float = 0.0
+
+    def __post_init__(self) -> None:
+        if not _SCALAR_NAME.fullmatch(str(self.name)):
+            raise ValueError(f"series name {self.name!r} must be letters, digits, '_', '.', '-'")
+        if self.timeline in TIMELINES or not _SCALAR_NAME.fullmatch(str(self.timeline)):
+            raise ValueError(f"a series' timeline must be a plain name other than {', '.join(TIMELINES)}")
+        index = _rows_array(self.index)
+        values = _float_array("series values", self.values, ())
+        if values.shape != index.shape:
+            raise ValueError(f"series values must have one value per index ({len(index)})")
+        object.__setattr__(self, "index", index)
+        object.__setattr__(self, "values", values)
+        if not -1.0 <= float(self.shade) <= 1.0:
+            raise ValueError(f"shade must be within -1..1, got {self.shade}")
+
+
+@dataclass(frozen=True)
+class RunSummary:
+    """What the recording's summary text says about its run (besides the actuator and the colour
+    key): the command, its arguments and the figures it printed.
+
+    Parameters
+    ----------
+    command : the command's name (``discover``)
+    arguments : argument → value, as the command was given them
+    figures : figure → value, the command's results (a number, text, or one level of nesting)
+    """
+
+    command: str
+    arguments: Mapping[str, Any] = field(default_factory=dict)
+    figures: Mapping[str, Any] = field(default_factory=dict)
+
+
 @dataclass(frozen=True)
 class EntityInfo:
     """What one entity of a recording holds.
@@ -200,13 +335,14 @@ class RecordingContents:
     ``curves``, ``measured``, ``planes`` and ``sweeps`` are empty then. Read-back sets have
     their rows in increasing order and their entity-path names (see :func:`entity_part`);
     ``planes`` maps a plane's name to its Δy [m]; ``sweeps`` maps a sweep to its conditions
-    (log units); ``notes`` are the reader's warnings.
+    (log units); ``summary`` is the run's summary text (markdown, ``None`` if none); ``blueprint``
+    the default blueprint read back (:func:`~.read_blueprint.read_blueprint`, ``None`` if
+    none); ``notes`` are the reader's warnings.
     """
 
     path: Path
     application_id: str
     recording_id: str
-    has_blueprint: bool
     entities: tuple[EntityInfo, ...]
     timelines: dict[str, tuple[int, int]]
     properties: dict[str, Any]
@@ -215,7 +351,14 @@ class RecordingContents:
     measured: tuple[MeasuredSet, ...]
     planes: dict[str, float]
     sweeps: dict[str, dict[str, Any]]
+    summary: str | None = None
+    blueprint: dict[str, Any] | None = None
     notes: tuple[str, ...] = ()
+
+    @property
+    def has_blueprint(self) -> bool:
+        """Whether the file holds a default blueprint."""
+        return self.blueprint is not None
 
     def curve(self, model: str, sweep: str) -> CurveSet:
         """The read-back :class:`CurveSet` of ``model`` on ``sweep`` (names as given on writing)."""
@@ -250,6 +393,8 @@ class RecordingContents:
                 for s in unique([c.sweep for c in self.curves] + [m.sweep for m in self.measured] + list(self.sweeps))
             },
             "contact_planes_dy_mm": {k: v * 1e3 for k, v in self.planes.items()},
+            "summary": self.summary,
+            "blueprint": self.blueprint,
             "entities": [e.public() for e in self.entities],
             "notes": list(self.notes),
         }

@@ -1,38 +1,25 @@
-"""Building a recording's sets and writing them (the layout of :mod:`.types`).
-
-Every temporal row is on two sequence timelines: ``row`` (the row index in the log, or the
-step index of a single solve) and ``pressure_pa`` (the pressure rounded to an integer Pa;
-rerun has no float timelines). A row without a value (a model that failed, a tip not
-measured, a NaN scalar) is logged as an empty batch, so the viewer shows nothing there.
-Style (colours, line widths, series names, :mod:`.blueprint`) is logged statically on the same
-entities. Bulk data goes through ``send_columns``.
-
-A recording is written to a temporary file in the target's directory, checked to read back,
-then moved over the target with :func:`os.replace`: a failure never leaves a half-written
-recording over an existing one.
+"""Building a recording's sets, and the commands' recordings (the layout of :mod:`.types`).
 
 The commands build recordings with :func:`log_predictions` (a log's measurements and each
 model's predictions, sweep by sweep) and :func:`log_equilibria` (solved states, e.g. one
-``solve``); both end in :func:`write_recording` of :class:`CurveSet` s and
+``solve``); both end in :func:`~.writer.write_recording` of :class:`CurveSet` s and
 :class:`MeasuredSet` s, which :func:`curves_from_equilibria` and :func:`measured_from_rows`
-build.
+build. Measured and model values go by the same names (``tip_x_mm``, ``tip_angle_deg``,
+``force_n``, ...), so that each plot holds both.
 """
 
 from __future__ import annotations
 
 import math
 import os
-import uuid
-import warnings
 from collections.abc import Callable, Mapping, Sequence
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
-from ..atomic import write_atomically
-from .blueprint import LINE_RADIUS_UI, PLANE_COLOUR, TIP_RADIUS_UI, default_blueprint, model_colours
-from .types import APPLICATION_ID, RESERVED, SWEEP_KEYS, TIMELINES, CurveSet, MeasuredSet, entity_part
+from .types import CurveSet, MeasuredSet, RunSummary
+from .writer import write_recording
 
 if TYPE_CHECKING:
     from ...model.equilibrium import Condition, Equilibrium
@@ -116,8 +103,9 @@ def curves_from_equilibria(
 def measured_from_rows(sweep: str, rows: Sequence[Any]) -> MeasuredSet:
     """A :class:`MeasuredSet` from log rows (objects with the fields of ``logs.LogRow``, SI).
 
-    Scalars: ``length_mm``, ``bend_angle_deg``, ``force_n``, ``contact_angle_deg`` where any
-    row measured them (``pressure_kpa`` is added on writing).
+    Scalars, under the models' names: ``tip_x_mm``, ``tip_y_mm``, ``tip_angle_deg`` (the log's
+    ``bend_angle_deg``), ``length_mm``, ``force_n``, ``contact_angle_deg``, where any row
+    measured them (``pressure_kpa`` is added on writing).
     """
 
     def col(name: str, scale: Callable[[float], float]) -> np.ndarray:
@@ -125,8 +113,10 @@ def measured_from_rows(sweep: str, rows: Sequence[Any]) -> MeasuredSet:
 
     mm = lambda v: v * 1e3  # noqa: E731
     scalars = {
+        "tip_x_mm": col("tip_x", mm),
+        "tip_y_mm": col("tip_y", mm),
+        "tip_angle_deg": col("bend_angle", math.degrees),
         "length_mm": col("length", mm),
-        "bend_angle_deg": col("bend_angle", math.degrees),
         "force_n": col("force", float),
         "contact_angle_deg": col("contact_angle", math.degrees),
     }
@@ -162,12 +152,14 @@ def log_equilibria(
     sweep: str = "steps",
     act: Any = None,
     properties: Mapping[str, str | float | int | bool] | None = None,
+    summary: RunSummary | None = None,
 ) -> Path:
     """Record solved states, model → states in order (row = step index), e.g. one ``solve``.
 
     Every model's states form one sweep named ``sweep``; a state that is ``None`` or an
     exception (no solution) is left out, its row stays empty. A contact plane of the states'
-    conditions is logged as ``contact_plane/dy<Δy>mm``. Returns the path written.
+    conditions is logged as ``contact_plane/dy<Δy>mm``. ``summary`` goes into the summary
+    text. Returns the path written.
     """
     curves, planes = [], {}
     first = None
@@ -181,7 +173,8 @@ def log_equilibria(
                 planes[f"dy{e.condition.contact_dy * 1e3:g}mm"] = e.condition.contact_dy
     props = {"command": run, **(actuator_properties(act) if act is not None else {}), **dict(properties or {})}
     sweeps = {sweep: sweep_conditions(first)} if first is not None else {}
-    return write_recording(path, run, curves, (), planes, sweeps=sweeps, properties=props, timeline="row")
+    return write_recording(path, run, curves, (), planes, sweeps=sweeps, properties=props, timeline="row",
+                           summary=summary)
 
 
 def log_predictions(
@@ -192,6 +185,7 @@ def log_predictions(
     act: Any = None,
     *,
     properties: Mapping[str, str | float | int | bool] | None = None,
+    summary: RunSummary | None = None,
 ) -> Path:
     """Record a log's measurements and each model's predictions, sweep by sweep.
 
@@ -201,6 +195,7 @@ def log_predictions(
     predictions : model → one prediction per log row (objects with ``row`` and ``result``, an
         ``Equilibrium`` or ``None``, as ``predict.RowPrediction``), any order
     act : the actuator, recorded as run properties
+    summary : the command, its arguments and figures, for the summary text
 
     Per row the models also get ``tip_error_mm`` (distance to the measured tip, free rows)
     and ``force_error_n`` (|model − measured| force, contact rows), the errors of
@@ -237,187 +232,4 @@ def log_predictions(
                                                  pressure_pa=[r.pressure for r in rows], scalars=extra))
     props = {"command": run, "log": str(getattr(log, "path", "")),
              **(actuator_properties(act) if act is not None else {}), **dict(properties or {})}
-    return write_recording(path, run, curves, measured, planes, sweeps=sweeps, properties=props)
-
-
-# ---------------------------------------------------------------- writing
-
-
-def write_recording(
-    path: str | os.PathLike[str],
-    run: str,
-    curves: Sequence[CurveSet] = (),
-    measured: Sequence[MeasuredSet] = (),
-    planes: Mapping[str, float] | None = None,
-    *,
-    sweeps: Mapping[str, Mapping[str, Any]] | None = None,
-    properties: Mapping[str, str | float | int | bool] | None = None,
-    timeline: str = "pressure_pa",
-    plane_x: tuple[float, float] | None = None,
-) -> Path:
-    """Write a rerun recording of ``curves`` (and ``measured``, ``planes``) to ``path``.
-
-    Parameters
-    ----------
-    path : the ``.rrd`` file; its directory is created if needed; an existing file is replaced
-        only once the new recording is complete
-    run : the run's name (the root entity)
-    curves : the models' sets; at most one per (model, sweep)
-    measured : measured sets; at most one per sweep
-    planes : contact planes, name → Δy [m]
-    sweeps : sweep name → its conditions in the log's units (keys :data:`SWEEP_KEYS`, see
-        :func:`sweep_conditions`); logged statically and used by :func:`export_csv`
-    properties : free-form run properties (command, version, stiffness, ...)
-    timeline : the timeline the default blueprint opens on (``pressure_pa`` or ``row``)
-    plane_x : x-extent of the plane segments [m] (default: the data's extent with a margin)
-
-    Returns
-    -------
-    The path written.
-
-    Raises
-    ------
-    ValueError
-        For inconsistent input (nothing is written then); ``OSError`` if the file cannot be
-        written (an existing file is left untouched).
-    """
-    import rerun as rr
-
-    if timeline not in TIMELINES:
-        raise ValueError(f"timeline must be one of {', '.join(TIMELINES)}, got {timeline!r}")
-    planes = dict(planes or {})
-    sweeps = {str(k): dict(v) for k, v in (sweeps or {}).items()}
-    run_p = entity_part(run)
-    names = _NameMap()
-    sets: list[tuple[str, str, CurveSet | MeasuredSet]] = []
-    seen: set[tuple[str, str]] = set()
-    for s in list(curves) + list(measured):
-        if not isinstance(s, (CurveSet, MeasuredSet)):
-            raise ValueError(f"expected CurveSet or MeasuredSet, got {type(s).__name__}")
-        model_p = entity_part(s.model)
-        if isinstance(s, CurveSet) and model_p in RESERVED:
-            raise ValueError(f"{s.model!r} is reserved and cannot be a model name")
-        key = (model_p, names.part(s.sweep))
-        if key in seen:
-            raise ValueError(f"two sets for model {s.model!r} on sweep {s.sweep!r}")
-        seen.add(key)
-        sets.append((*key, s))
-    for name, info in sweeps.items():
-        unknown = set(info) - set(SWEEP_KEYS)
-        if unknown:
-            raise ValueError(f"unknown sweep condition {sorted(unknown)[0]!r}; expected {', '.join(SWEEP_KEYS)}")
-        names.part(name)
-    plane_parts = _NameMap()
-    for name, dy in planes.items():
-        if not isinstance(dy, (int, float)) or not math.isfinite(dy):
-            raise ValueError(f"contact plane {name!r} must have a finite Δy, got {dy!r}")
-        plane_parts.part(name)
-    bounds = _bounds_mm(sets, planes)
-    if plane_x is not None:
-        x0, x1 = (plane_x[0] * 1e3, plane_x[1] * 1e3)
-    else:
-        pad = 0.05 * max(bounds[1] - bounds[0], 1.0)
-        x0, x1 = bounds[0] - pad, bounds[1] + pad
-    colours = model_colours([m for m, _, _ in sets])
-
-    def write(tmp: Path) -> None:
-        rec = rr.RecordingStream(APPLICATION_ID, recording_id=str(uuid.uuid4()), make_default=False, make_thread_default=False)
-        rec.save(str(tmp), default_blueprint=default_blueprint(run_p, sets, bounds, (x0, x1), timeline))
-        try:
-            rec.send_recording_name(run_p)
-            if properties:
-                rec.send_property("usba_ctrl", rr.AnyValues(**{str(k): v for k, v in properties.items()}))
-            rec.log(f"/{run_p}", rr.Transform3D(scale=[1.0, -1.0, 1.0]), static=True)
-            for name, info in sweeps.items():
-                values = {k: v for k, v in info.items() if v is not None}
-                if values:
-                    rec.log(f"/{run_p}/sweep/{names.part(name)}", rr.AnyValues(**values), static=True)
-            for name, dy in planes.items():
-                rec.log(
-                    f"/{run_p}/contact_plane/{plane_parts.part(name)}",
-                    rr.LineStrips2D([[[x0, dy * 1e3], [x1, dy * 1e3]]], colors=[PLANE_COLOUR], radii=[-LINE_RADIUS_UI]),
-                    static=True,
-                )
-            for model_p, sweep_p, s in sets:
-                _log_set(rec, rr, f"/{run_p}/{model_p}", sweep_p, s, colours[model_p])
-            rec.flush()
-        finally:
-            rec.disconnect()
-
-    return write_atomically(Path(path), write, check=_check_readable, make_dirs=True)
-
-
-def _log_set(rec: Any, rr: Any, base: str, sweep_p: str, s: CurveSet | MeasuredSet, colour: tuple[int, int, int]) -> None:
-    k = len(s.rows)
-    if k == 0:
-        return
-    indexes = [
-        rr.TimeColumn("row", sequence=s.rows),
-        rr.TimeColumn("pressure_pa", sequence=np.rint(s.pressure_pa).astype(np.int64)),
-    ]
-    label = f"{s.model} {sweep_p}"
-    if isinstance(s, CurveSet):
-        path = f"{base}/shape/{sweep_p}"
-        keep = [len(sh) > 0 for sh in s.shapes]
-        strips = [sh * 1e3 for sh, ok in zip(s.shapes, keep) if ok]
-        rec.log(path, rr.LineStrips2D.from_fields(colors=[colour], radii=[-LINE_RADIUS_UI]), static=True)
-        rec.send_columns(path, indexes=indexes, columns=rr.LineStrips2D.columns(strips=strips).partition([int(x) for x in keep]))
-    path = f"{base}/tip/{sweep_p}"
-    keep = np.all(np.isfinite(s.tips), axis=1)
-    rec.log(path, rr.Points2D.from_fields(colors=[colour], radii=[-TIP_RADIUS_UI]), static=True)
-    rec.send_columns(path, indexes=indexes, columns=rr.Points2D.columns(positions=s.tips[keep] * 1e3).partition(keep.astype(int)))
-    scalars = dict(s.scalars)
-    scalars.setdefault("pressure_kpa", s.pressure_pa / 1e3)
-    for name, values in scalars.items():
-        path = f"{base}/scalars/{sweep_p}/{name}"
-        keep = np.isfinite(values)
-        if isinstance(s, MeasuredSet):
-            style = rr.SeriesPoints(colors=[colour], names=[label], markers=["circle"], marker_sizes=[3.0])
-        else:
-            style = rr.SeriesLines(colors=[colour], names=[label])
-        rec.log(path, style, static=True)
-        rec.send_columns(path, indexes=indexes, columns=rr.Scalars.columns(scalars=values[keep]).partition(keep.astype(int)))
-
-
-class _NameMap:
-    """Raw names → distinct entity-path parts (a clash gets ``_2``, ``_3``, ...)."""
-
-    def __init__(self) -> None:
-        self._map: dict[str, str] = {}
-
-    def part(self, raw: str) -> str:
-        raw = str(raw)
-        if raw not in self._map:
-            part, n = entity_part(raw), 1
-            taken = set(self._map.values())
-            candidate = part
-            while candidate in taken:
-                n += 1
-                candidate = f"{part}_{n}"
-            self._map[raw] = candidate
-        return self._map[raw]
-
-
-def _bounds_mm(sets: Sequence[tuple[str, str, CurveSet | MeasuredSet]], planes: Mapping[str, float]) -> tuple[float, float, float, float]:
-    pts = [np.zeros((1, 2))]
-    for _, _, s in sets:
-        pts.append(s.tips[np.all(np.isfinite(s.tips), axis=1)])
-        if isinstance(s, CurveSet):
-            pts.extend(sh for sh in s.shapes if len(sh))
-    xy = np.concatenate(pts) * 1e3
-    xy = xy[np.all(np.isfinite(xy), axis=1)]
-    ys = list(xy[:, 1]) + [dy * 1e3 for dy in planes.values()]
-    return float(xy[:, 0].min()), float(xy[:, 0].max()), float(min(ys)), float(max(ys))
-
-
-def _check_readable(tmp: Path) -> None:
-    with warnings.catch_warnings():
-        warnings.simplefilter("ignore")
-        from rerun.chunk import RrdReader
-
-        try:
-            ok = bool(RrdReader(tmp).recordings())
-        except (RuntimeError, ValueError) as exc:
-            raise OSError(f"the recording written to {tmp} does not read back ({exc})") from None
-        if not ok:
-            raise OSError(f"the recording written to {tmp} holds no recording")
+    return write_recording(path, run, curves, measured, planes, sweeps=sweeps, properties=props, summary=summary)
