@@ -18,6 +18,7 @@ from ..errors import UsageError
 
 if TYPE_CHECKING:
     from ..model.actuator import Actuator
+    from ..output.recording import RunSummary
 
 # The choices of --method and --effect, spelled here so that the parser needs no CasADi; they are
 # usba_ctrl.solvers.solve.METHODS and usba_ctrl.model.effects.EFFECT_NAMES (a test holds them equal).
@@ -95,6 +96,17 @@ def log_path(args: argparse.Namespace, command: str) -> Path | None:
         stamp = time.strftime("%Y%m%d-%H%M%S", time.localtime(ns // 1_000_000_000))
         return create_new_file("logs", f"{command}-{stamp}-{ns // 1000 % 1_000_000:06d}", ".rrd")
     return Path(args.record)
+
+
+def run_summary(args: argparse.Namespace, figures: dict[str, Any] | None = None) -> RunSummary:
+    """What a recording says about its run: the command, its arguments as parsed (those with a
+    value: not ``None``, ``False`` or empty), and ``figures`` (the command's results, e.g. from
+    the object ``--json`` prints)."""
+    from ..output.recording import RunSummary
+
+    arguments = {k: v for k, v in vars(args).items()
+                 if k not in ("command", "record", "json") and not k.startswith("_") and v not in (None, False, [])}
+    return RunSummary(command=args.command, arguments=arguments, figures=dict(figures or {}))
 
 
 def actuator_from_args(args: argparse.Namespace) -> Actuator:

@@ -14,10 +14,14 @@ from .common import (
     emit_json,
     log_path,
     progress,
+    run_summary,
 )
 
 if TYPE_CHECKING:
     from ..experiments.compare import ComparisonResult
+
+_FIGURES = ("ei_nm2", "ea_n", "tip_error_mm", "force_error_n", "angle_error_deg")
+"""A model's figures in the recording's summary."""
 
 HELP = "compare the proposed model with classical beam theory (CBT) and constant curvature (PCC) on a log"
 
@@ -62,14 +66,19 @@ def run(args: argparse.Namespace) -> int:
             raise UsageError(f"cannot write the report into {report_dir}: {exc.strerror or exc}") from None
         progress(f"wrote {', '.join(str(p) for p in written)}", args.json)
     path = log_path(args, "compare")
+    out = summary(result)
     if path is not None:
+        figures: dict[str, Any] = {"proposed_effects": out["proposed_effects"] or "none"}
+        figures.update({name: {k: m[k] for k in _FIGURES if k in m} for name, m in out["models"].items()})
         try:
-            written_rrd = write_comparison_recording(result, path)
+            written_rrd = write_comparison_recording(result, path, summary=run_summary(args, figures))
         except OSError as exc:
             raise UsageError(f"cannot write the recording {path}: {exc.strerror or exc}") from None
-        progress(f"wrote {written_rrd}", args.json)
+        out["recording"] = str(written_rrd)
     if args.json:
-        emit_json(summary(result))
+        emit_json(out)
         return 0
     print(format_table(result))
+    if path is not None:
+        print(f"wrote recording {path}")
     return 0

@@ -9,7 +9,7 @@ from importlib import resources
 from pathlib import Path
 from typing import TYPE_CHECKING
 
-from .common import emit_json, positive_float, progress
+from .common import emit_json, positive_float, progress, run_summary
 
 if TYPE_CHECKING:
     from ..contact.grasp import GraspPressure
@@ -197,10 +197,14 @@ def run(args: argparse.Namespace) -> int:
         save_actuator(d.augmented, tmp / "actuator_augmented.toml", comment=f"usba-ctrl demo: effect {d.effect}")
         write_text_atomic(tmp / "discover.md", discovery_report(d, log, figures))
         if args.record:
+            from ..experiments.discover import discovery_json
             from ..output.recording import log_predictions
+            from .discover import FIGURES
 
+            found = discovery_json(d)
             log_predictions(relocate(args.record, report, tmp), "demo", log,
-                            {"base": d.predictions_before, "augmented": d.predictions_after}, d.augmented)
+                            {"base": d.predictions_before, "augmented": d.predictions_after}, d.augmented,
+                            summary=run_summary(args, {k: found[k] for k in FIGURES if k in found}))
         out = summary(DemoResult(log_path=log_path, log=log, paper=paper, full=full, inverse=inv, grasp=held,
                                  discovery=d, comparison=cmp, bare=bare, report=report,
                                  recording=args.record or None, elapsed=time.perf_counter() - t0))

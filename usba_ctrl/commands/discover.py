@@ -20,10 +20,15 @@ from .common import (
     positive_float,
     positive_int,
     progress,
+    run_summary,
 )
 
 if TYPE_CHECKING:
     from ..experiments.discover import Discovery
+
+FIGURES = ("verdict", "effect", "params", "ei_nm2", "ea_n", "error_before_mm", "error_after_mm",
+           "force_error_before_n", "force_error_after_n")
+"""The figures of ``discover --json`` that its recording's summary shows (those it prints)."""
 
 HELP = ("find where model and log disagree, name the missing effects (or say the log is unexplained), "
         "add them and show the gap shrink")
@@ -112,12 +117,15 @@ def run(args: argparse.Namespace) -> int:
             save_actuator(d.augmented, out, comment=f"identified by usba-ctrl discover from {args.log}; effects: {effects}{mark}")
             write_text_atomic(tmp / "discover.md", discovery_report(d, log, written, step_figures))
     path = log_path(args, "discover")
+    out = summary(d)
     if path is not None:
         from ..output.recording import log_predictions
 
-        log_predictions(path, "discover", log, {"base": d.predictions_before, "augmented": d.predictions_after}, d.augmented)
+        figures = {k: out[k] for k in FIGURES if k in out}
+        log_predictions(path, "discover", log, {"base": d.predictions_before, "augmented": d.predictions_after}, d.augmented,
+                        summary=run_summary(args, figures))
+        out["recording"] = str(path)
     if args.json:
-        out = summary(d)
         if report_dir is not None:
             out["report"] = str(report_dir / "discover.md")
         emit_json(out)
@@ -135,4 +143,6 @@ def run(args: argparse.Namespace) -> int:
         print(f"mean force error {d.force_before.text(1.0, '.4f', 'N')} -> {d.force_after.text(1.0, '.4f', 'N')}")
     if report_dir is not None:
         print(f"report: {report_dir / 'discover.md'}")
+    if path is not None:
+        print(f"recording: {path}")
     return 0

@@ -23,6 +23,7 @@ from .common import (
     nonnegative_float,
     positive_float,
     progress,
+    run_summary,
 )
 
 if TYPE_CHECKING:
@@ -146,7 +147,7 @@ def run(args: argparse.Namespace) -> int:
     if path is not None:
         from .grasp_output import log_grasps
 
-        log_grasps(path, [g])
+        log_grasps(path, [g], summary=run_summary(args, {k: v for k, v in out.items() if k != "fingers"}))
         out["recording"] = str(path)
     if args.plot:
         from ..output.plots import save_figure
@@ -214,16 +215,17 @@ def _table(args: argparse.Namespace, gripper: Gripper, obj: GraspObject, p_max: 
                                progress=lambda m: progress(m, args.json))
     write_text_atomic(args.table, table_csv(rows))
     path = log_path(args, "grasp")
-    if path is not None:
-        from .grasp_output import log_grasps
-
-        log_grasps(path, grasps)
     out = {"table": str(args.table), "rows": len(rows), "columns": list(rows[0]) if rows else [],
            "radii_mm": [r * 1e3 for r in radii], "pressures_kpa": [p / 1e3 for p in pressures]}
     if path is not None:
+        from .grasp_output import log_grasps
+
+        log_grasps(path, grasps, summary=run_summary(args, {k: v for k, v in out.items() if k != "columns"}))
         out["recording"] = str(path)
     if args.json:
         emit_json(out)
     else:
         print(f"wrote {len(rows)} rows to {args.table} ({len(radii)} sizes × {len(pressures)} pressures)")
+        if path is not None:
+            print(f"wrote recording {path}")
     return 0

@@ -19,6 +19,8 @@ from ..output.tables import rows_csv
 if TYPE_CHECKING:  # pragma: no cover
     from matplotlib.figure import Figure
 
+    from ..output.recording import RunSummary
+
 
 def grasp_table(gripper: Gripper, objects: Sequence[GraspObject], pressures: Sequence[float], *, mu: float = 0.0,
                 weight: float = 0.0, n_nodes: int = GRASP_NODES, progress: Callable[[str], None] | None = None
@@ -56,38 +58,77 @@ def _circle(xc: float, yc: float, r: float, n: int = 97) -> np.ndarray:
     return np.column_stack([xc + r * np.cos(t), yc + r * np.sin(t)])
 
 
-def log_grasps(path: str | os.PathLike[str], grasps: Sequence[Grasp]) -> Path:
-    """A rerun recording: a finger's shape, the object (as its section in the finger's frame)
-    and the contact and holding forces, on the pressure timeline (one sweep per object size)."""
-    from ..output.recording import CurveSet, actuator_properties, write_recording
+def _section(x: np.ndarray, y: np.ndarray, b: float, side: float) -> np.ndarray:
+    """Points of a finger's frame (x down the axis, y towards it, clamp at ``b`` from it) in the
+    gripper's section: across the axis (the finger on ``side`` −1, its mirror on +1), height
+    (the base plane at 0, down negative) [m]."""
+    return np.column_stack([side * (b - np.asarray(y, dtype=float)), -np.asarray(x, dtype=float)])
 
-    curves = []
-    by_size: dict[float, list[Grasp]] = {}
+
+def log_grasps(path: str | os.PathLike[str], grasps: Sequence[Grasp], *, summary: RunSummary | None = None) -> Path:
+    """A rerun recording of grasps, drawn as the gripper's section through one finger's plane:
+    the finger, its mirror across the axis (the opposite finger, or the others rotated into the
+    plane), the axis and base plane, the contacts, and the object as a filled disc; one sweep per
+    object size (one colour each), a row per pressure. The pull test's resistance against the
+    object's travel is a plot on its own timeline, ``pull_um``.
+
+    A table (several pressures) also records the holding and contact forces and the finger's tip
+    angle against pressure; a single grasp opens on ``pull_um``, its figures in the summary
+    text (``summary``).
+    """
+    from ..output.recording import CurveSet, Drawing, Series, actuator_properties, write_recording
+
+    by_size: dict[tuple[str, float], list[Grasp]] = {}
     for g in grasps:
-        by_size.setdefault(g.obj.r, []).append(g)
-    for r, gs in by_size.items():
-        sweep = f"{gs[0].obj.kind}_r{r * 1e3:g}mm"
+        by_size.setdefault((g.obj.kind, g.obj.r), []).append(g)
+    single = len(grasps) == 1
+    g0 = grasps[0]
+    b = g0.gripper.base_radius
+    opposite = g0.gripper.layout == "opposed" or g0.gripper.fingers % 2 == 0
+    mirror_label = "the opposite finger" if opposite else "the other fingers, rotated into this plane"
+    curves, drawings, series = [], [], []
+    depths = [0.0]
+    for (kind, r), gs in by_size.items():
+        sweep = f"{kind} R{r * 1e3:g}mm"
         rows = np.arange(len(gs))
         pressure = np.array([g.pressure for g in gs])
-        finger_shapes = [np.column_stack([g.finger.x, g.finger.y]) for g in gs]
-        tips = np.array([[g.finger.tip_x, g.finger.tip_y] for g in gs])
-        scalars = {
+        fingers = [_section(g.finger.x, g.finger.y, b, -1.0) for g in gs]
+        tips = np.array([f[-1] for f in fingers])
+        scalars = {} if single else {
             "holding_force_n": np.array([g.holding_force for g in gs]),
             "max_contact_force_n": np.array([g.max_contact_force for g in gs]),
             "normal_force_n": np.array([sum(ct.normal_force for ct in g.finger.contacts) for g in gs]),
             "tangential_force_n": np.array([sum(ct.tangential_force for ct in g.finger.contacts) for g in gs]),
             "tip_angle_deg": np.array([math.degrees(g.finger.tip_angle) for g in gs]),
         }
-        curves.append(CurveSet("finger", sweep, rows, pressure, finger_shapes, tips, scalars))
-        obj_shapes = [_circle(centre_depth(g.obj), g.gripper.base_radius, g.obj.r) for g in gs]
-        centres = np.array([[centre_depth(g.obj), g.gripper.base_radius] for g in gs])
-        curves.append(CurveSet("object", sweep, rows, pressure, obj_shapes, centres,
-                               {"radius_mm": np.full(len(gs), r * 1e3)}))
-    g0 = grasps[0]
+        curves.append(CurveSet("finger", sweep, rows, pressure, fingers, tips, scalars))
+        drawings.append(Drawing(f"gripper/mirrored/{sweep}", mirror_label, strips=[[_section(g.finger.x, g.finger.y, b, 1.0)]
+                                for g in gs], sweep=sweep, rows=rows, pressure_pa=pressure))
+        contacts = [np.array([[side * (b - ct.y), -ct.x, 0.003] for ct in g.finger.contacts for side in (-1.0, 1.0)])
+                    .reshape(-1, 3) for g in gs]
+        drawings.append(Drawing(f"gripper/contacts/{sweep}", "contacts", discs=contacts, sweep=sweep, shade=-0.7,
+                                rows=rows, pressure_pa=pressure))
+        d0 = centre_depth(gs[0].obj)
+        drawings.append(Drawing(f"object/{sweep}", f"{kind}, R {r * 1e3:g} mm", strips=[[_circle(0.0, -d0, r)]],
+                                discs=[np.array([[0.0, -d0, r]])], label_at=(0.0, -d0), behind=True, sweep=sweep))
+        depths += [d0 + r] + [float(np.max(g.finger.x)) for g in gs]
+        for i, g in enumerate(gs):
+            um = np.rint(np.array([p.delta for p in g.pull]) * 1e6).astype(np.int64)
+            keep = np.r_[um[1:] != um[:-1], True] if len(um) else np.zeros(0, dtype=bool)  # the last of equal steps
+            shade = 0.0 if len(gs) == 1 else 0.45 - 0.9 * i / (len(gs) - 1)  # darker with pressure
+            series.append(Series("resistance_n", sweep, f"{g.pressure / 1e3:g}kPa", "pull_um", um[keep],
+                                 np.array([p.resistance for p in g.pull])[keep], shade=shade))
+    low = -max(depths) - 0.02
+    drawings.append(Drawing("gripper/axis", "gripper axis", strips=[[np.array([[0.0, 0.02], [0.0, low]])]],
+                            label_at=(0.0, low)))
+    drawings.append(Drawing("gripper/base", f"base plane, clamps at ±{b * 1e3:g} mm",
+                            strips=[[np.array([[-b - 0.02, 0.0], [b + 0.02, 0.0]])]], label_at=(-b, 0.012)))
     props = {"command": "grasp", "fingers": g0.gripper.fingers, "layout": g0.gripper.layout,
-             "base_radius_mm": g0.gripper.base_radius * 1e3, "mu": g0.mu, "object_weight_n": g0.weight,
+             "base_radius_mm": b * 1e3, "mu": g0.mu, "object_weight_n": g0.weight,
              **actuator_properties(g0.gripper.actuator)}
-    return write_recording(path, "grasp", curves, (), {}, properties=props)
+    return write_recording(path, "grasp", curves, (), {}, properties=props, drawings=drawings, series=series,
+                           summary=summary, timeline="pull_um" if single else "pressure_pa",
+                           also_at={"pull_um": 0} if single else None)
 
 
 def grasp_figure(g: Grasp) -> "Figure":

@@ -18,6 +18,7 @@ from .common import (
     nonnegative_float,
     positive_float,
     progress,
+    run_summary,
 )
 
 if TYPE_CHECKING:
@@ -221,7 +222,9 @@ def run(args: argparse.Namespace) -> int:
     if path is not None:
         from ..output.recording import log_predictions
 
-        log_predictions(path, "identify", log, {"identified": (full or paper).predictions}, fitted)
+        figures = {k: v for k, v in result.items() if k not in ("sweeps", "rows", "plots")}
+        log_predictions(path, "identify", log, {"identified": (full or paper).predictions}, fitted,
+                        summary=run_summary(args, figures))
         result["recording"] = str(path)
     if args.out:
         save_actuator(fitted, args.out, comment)  # atomic: a failure is a one-line UsageError, nothing replaced
@@ -232,4 +235,6 @@ def run(args: argparse.Namespace) -> int:
         print(report)
         if args.out:
             print(f"identified actuator written to {args.out}")
+        if path is not None:
+            print(f"wrote recording {path}")
     return 0

@@ -11,7 +11,8 @@ from .common import emit_json, progress
 if TYPE_CHECKING:
     from ..output.recording import RecordingContents
 
-HELP = "report the entities, archetypes, row counts and timeline ranges of a rerun recording (.rrd)"
+HELP = ("report the entities, archetypes, row counts and timeline ranges of a rerun recording (.rrd), "
+        "and the views of its blueprint")
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
@@ -78,6 +79,13 @@ def format_report(c: RecordingContents) -> str:
         lines.append("contact planes: " + ", ".join(f"{k} (dy {v * 1e3:g} mm)" for k, v in c.planes.items()))
     for note in c.notes:
         lines.append(f"note: {note}")
+    if c.blueprint is not None:
+        panel = c.blueprint["time_panel"]
+        lines.append(f"blueprint: opens on {panel['timeline']} at {panel['fps']} steps/s; views:")
+        for v in c.blueprint["views"]:
+            span = {True: ", whole timeline", False: ", part of the timeline", None: ""}[v["whole_timeline"]]
+            where = f" (tab of {v['container']})" if v["tab"] else ""
+            lines.append(f"  {v['class']} {v['name']!r} at {v['origin']}{span}{where}")
     lines.append("")
     tl = list(c.timelines)
     head = ["entity", "archetypes", "rows", "static", *tl]

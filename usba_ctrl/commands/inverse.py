@@ -24,6 +24,7 @@ from .common import (
     log_path,
     nonnegative_float,
     positive_float,
+    run_summary,
 )
 from .solve import add_condition_options, condition_from_args
 
@@ -101,6 +102,8 @@ def run(args: argparse.Namespace) -> int:
     kw = dict(load=cond.load, load_dir=cond.load_dir, gravity_dir=cond.gravity_dir,
               p_max=None if args.p_max_kpa is None else args.p_max_kpa * 1e3)
     if kind is None:
+        if args.record is not None:
+            raise UsageError("--log records one inverse solve: it does not go with --table")
         return _table(args, act, cond, kw)
     if kind == "tip_y":
         res = inverse_tip_y(act, args.target_y_mm * 1e-3, **kw)
@@ -111,14 +114,18 @@ def run(args: argparse.Namespace) -> int:
     else:
         res = inverse_force(act, args.target_force_n, cond.contact_dy, **kw)
     path = log_path(args, "inverse")
+    out = summary(res)
     if path is not None:
         from ..output.recording import log_equilibria
 
-        log_equilibria(path, "inverse", {"model": [res.achieved]})
+        log_equilibria(path, "inverse", {"model": [res.achieved]}, act=act, summary=run_summary(args, summary(res)))
+        out["recording"] = str(path)
     if args.json:
-        emit_json(summary(res))
+        emit_json(out)
     else:
         _print(res, args)
+        if path is not None:
+            print(f"  wrote recording {path}")
     return 0
 
 

@@ -15,6 +15,7 @@ from .common import (
     emit_json,
     log_path,
     progress,
+    run_summary,
 )
 
 if TYPE_CHECKING:
@@ -50,12 +51,15 @@ def run(args: argparse.Namespace) -> int:
     if args.out:
         write_log(args.out, prediction_rows(preds))
     path = log_path(args, "predict")
+    out = summary(preds)
     if path is not None:
         from ..output.recording import log_predictions
 
-        log_predictions(path, "predict", log, {"model": preds}, act)
+        figures = {k: v for k, v in out.items() if k != "rows"}
+        log_predictions(path, "predict", log, {"model": preds}, act, summary=run_summary(args, figures))
+        out["recording"] = str(path)
     if args.json:
-        emit_json(summary(preds))
+        emit_json(out)
         return 0
     print(f"{'row':>4} {'test':7} {'P kPa':>7} {'tip x mm':>9} {'tip y mm':>9} {'angle deg':>9} {'force N':>8}  shape")
     for p in preds:
@@ -72,4 +76,6 @@ def run(args: argparse.Namespace) -> int:
         print(f"mean tip error over free rows with a measured tip: {te.text(1e3, '.3f', 'mm')}")
     if fe.rows or fe.left_out:
         print(f"mean contact-force error: {fe.text(1.0, '.4f', 'N')}")
+    if path is not None:
+        print(f"wrote recording {path}")
     return 0

@@ -16,6 +16,7 @@ from .common import (
     finite_float,
     log_path,
     nonnegative_float,
+    run_summary,
 )
 
 if TYPE_CHECKING:
@@ -120,14 +121,18 @@ def run(args: argparse.Namespace) -> int:
     else:
         eq = solve_condition(act, cond, method=args.method)
     path = log_path(args, "solve")
+    out = summary(eq, shape=args.shape)
     if path is not None:
         from ..output.recording import log_equilibria
 
-        log_equilibria(path, "solve", {"model": [eq]})
+        log_equilibria(path, "solve", {"model": [eq]}, act=act, summary=run_summary(args, summary(eq)))
+        out["recording"] = str(path)
     if args.json:
-        emit_json(summary(eq, shape=args.shape))
+        emit_json(out)
     else:
         print_result(eq, act)
+        if path is not None:
+            print(f"  wrote recording {path}")
     return 0
 
 

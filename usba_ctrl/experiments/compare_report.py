@@ -22,6 +22,7 @@ if TYPE_CHECKING:  # pragma: no cover
     from matplotlib.axes import Axes
     from matplotlib.figure import Figure
 
+    from ..output.recording import RunSummary
     from .logs import Sweep
 
 __all__ = ["format_table", "lowest", "effects_note", "report_markdown", "write_report",
@@ -225,9 +226,11 @@ def write_report(result: ComparisonResult, directory: str | os.PathLike[str]) ->
 # --------------------------------------------------------------------------------------------
 
 
-def write_comparison_recording(result: ComparisonResult, path: str | os.PathLike[str], run: str = "compare") -> Path:
+def write_comparison_recording(result: ComparisonResult, path: str | os.PathLike[str], run: str = "compare", *,
+                               summary: RunSummary | None = None) -> Path:
     """A rerun recording of every model's shapes side by side (``/<run>/<model>/...``), with the
-    measured values and the contact planes: one ``CurveSet`` per (model, sweep)."""
+    measured values and the contact planes: one ``CurveSet`` per (model, sweep); ``summary``
+    goes into its summary text."""
     from ..output.recording import (
         CurveSet,
         MeasuredSet,
@@ -271,7 +274,7 @@ def write_comparison_recording(result: ComparisonResult, path: str | os.PathLike
         for key, fig, f in (("tip_error_mm", mc.overall.tip, 1e3), ("force_error_n", mc.overall.force, 1.0)):
             if math.isfinite(fig.value):
                 props.update({f"{name}_{k}": v for k, v in fig.public(key, f).items()})
-    return write_recording(path, run, curves, measured, planes, sweeps=sweeps, properties=props)
+    return write_recording(path, run, curves, measured, planes, sweeps=sweeps, properties=props, summary=summary)
 
 
 # ---------------------------------------------------------------- compare (paper Figs. 13 and 18)
