@@ -386,7 +386,9 @@ def test_cli_grasp_json_keys(capsys, tmp_path):
     from usba_ctrl.output.recording import read_recording
 
     rec = read_recording(tmp_path / "g.rrd")
-    assert {c.model for c in rec.curves} == {"finger", "object"}
+    assert {c.model for c in rec.curves} == {"finger"}  # the object is drawn as an object, not a model
+    assert any(e.path.startswith("/grasp/object/") for e in rec.entities)
+    assert d["recording"] == str(tmp_path / "g.rrd")
 
 
 @pytest.mark.slow

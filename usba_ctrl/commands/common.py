@@ -105,7 +105,8 @@ def run_summary(args: argparse.Namespace, figures: dict[str, Any] | None = None)
     from ..output.recording import RunSummary
 
     arguments = {k: v for k, v in vars(args).items()
-                 if k not in ("command", "record", "json") and not k.startswith("_") and v not in (None, False, [])}
+                 if k not in ("command", "record", "json") and not k.startswith("_")
+                 and v is not None and v is not False and v != []}
     return RunSummary(command=args.command, arguments=arguments, figures=dict(figures or {}))
 
 

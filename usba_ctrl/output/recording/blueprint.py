@@ -18,8 +18,9 @@ The default blueprint (:func:`default_blueprint`):
   view beside tabs that open on the summary.
 
 Every time-series view spans the whole timeline (its x range and its data range are infinite
-at both ends), with its legend in the corner its data leave emptiest; the time panel plays the
-recording through in about :data:`PLAYBACK_S` seconds. The rerun 0.46 blueprint has no time
+at both ends), with its legend in a corner its data leave empty (none if no corner is free:
+the summary's colour key tells the series apart); the time panel plays the recording through in
+about :data:`PLAYBACK_S` seconds. The rerun 0.46 blueprint has no time
 cursor and no play state (0.41 had ``play_state``, which is set to ``following`` there): a
 viewer opens a file at the start of the timeline and plays it through, and stops at its end.
 """
@@ -298,7 +299,7 @@ def default_blueprint(layout: Layout) -> Any:
         right = [rrb.Tabs(*tabs, active_tab=0, name="summary and plots")] if tabs else []
         root = rrb.Horizontal(spatial, *right, column_shares=[1, 1][: 1 + len(right)])
     else:
-        left = rrb.Vertical(spatial, *text, row_shares=[3, 1]) if text else spatial
+        left = rrb.Vertical(spatial, *text, row_shares=[5, 2]) if text else spatial
         right = [rrb.Tabs(*plots, active_tab=0, name="plots")] if plots else []
         root = rrb.Horizontal(left, *right, column_shares=[3, 2][: 1 + len(right)])
     panel_kw: dict[str, Any] = {}

@@ -15,6 +15,7 @@ _CORNERS = {1: "LeftTop", 2: "RightTop", 3: "LeftBottom", 4: "RightBottom"}
 _CONTAINERS = {1: "Tabs", 2: "Horizontal", 3: "Vertical", 4: "Grid"}
 _PANELS = {1: "Hidden", 2: "Collapsed", 3: "Expanded"}
 _LOOPS = {1: "Off", 2: "Selection", 3: "All"}
+_PLAY = {1: "Paused", 2: "Playing", 3: "Following"}
 
 
 def read_blueprint(reader: Any, store: Any) -> dict[str, Any]:
@@ -50,7 +51,7 @@ def read_blueprint(reader: Any, store: Any) -> dict[str, Any]:
         "fps": _first(panel.get("TimePanelBlueprint:fps")),
         "playback_speed": _first(panel.get("TimePanelBlueprint:playback_speed")),
         "loop_mode": _LOOPS.get(_first(panel.get("TimePanelBlueprint:loop_mode"))),
-        "play_state": _first(panel.get("TimePanelBlueprint:play_state")),
+        "play_state": _PLAY.get(_first(panel.get("TimePanelBlueprint:play_state"))),
         "state": _PANELS.get(_first(panel.get("TimePanelBlueprint:state"))),
     }
     panels = {name: _PANELS.get(_first(ents.get(f"/{name}", {}).get("PanelBlueprint:state")))

@@ -195,7 +195,8 @@ class Drawing:
     ----------
     path : the entity path below the run, parts separated by ``/`` (e.g. ``gripper/axis``); its
         first part must be one of :data:`RESERVED` or not a model's name
-    label : what the viewer shows beside its lines (or at ``label_at``), and the colour key says
+    label : what the viewer shows beside its lines (static geometry, or one row) or at
+        ``label_at``, on hovering (geometry on many rows), and what the colour key says
     strips : one list of (n, 2) polylines [m] per batch
     discs : one (m, 3) array of filled discs (x, y, radius) [m] per batch (or empty)
     label_at : where the label goes (x, y) [m], instead of beside the lines

@@ -301,11 +301,12 @@ def _key_entries(sets: Sequence[tuple[str, str, CurveSet | MeasuredSet]], drawin
         if d.label in labels:
             continue
         labels.add(d.label)
+        how = "labelled" if d.label_at is not None or (d.strips and _one_batch(d)) else "named on hovering"
         if d.sweep is None:
-            out.append(KeyEntry(d.label, "grey", NEUTRAL, "labelled"))
+            out.append(KeyEntry(d.label, "grey", NEUTRAL, how))
         else:
             tone = "" if d.shade == 0 else " (darker)" if d.shade < 0 else " (lighter)"
-            out.append(KeyEntry(d.label, f"the sweep's colour{tone}", None, "labelled"))
+            out.append(KeyEntry(d.label, f"the sweep's colour{tone}", None, how))
     if planes:
         out.append(KeyEntry("contact planes", "grey", PLANE_COLOUR, "labelled lines over the actuator's reach"))
     return out
@@ -374,9 +375,9 @@ def _series_style(rr: Any, style: Style, label: str, *, points: bool, line: bool
 
 def _log_drawing(rec: Any, rr: Any, path: str, d: Drawing, colour: tuple[int, int, int], also: Mapping[str, int]) -> None:
     beside = d.label_at is None
-    if d.strips:
-        rec.log(path, rr.LineStrips2D.from_fields(colors=[colour], radii=[-1.0], labels=[d.label], show_labels=beside),
-                static=True)
+    if d.strips:  # a label on every row of a sweep would crowd the view: those show on hover only
+        rec.log(path, rr.LineStrips2D.from_fields(colors=[colour], radii=[-1.0], labels=[d.label],
+                                                  show_labels=beside and _one_batch(d)), static=True)
     if d.discs:  # rerun draws 2-D points above lines unless told otherwise
         fill = shaded(colour, DISC_SHADE) if d.behind else colour
         rec.log(path, rr.Points2D.from_fields(colors=[fill], labels=[d.label], show_labels=False,
@@ -400,6 +401,10 @@ def _log_drawing(rec: Any, rr: Any, path: str, d: Drawing, colour: tuple[int, in
         disc = np.concatenate([np.asarray(b).reshape(-1, 3) for b in d.discs]) * 1e3
         columns = rr.Points2D.columns(positions=disc[:, :2], radii=disc[:, 2])
         rec.send_columns(path, indexes=indexes, columns=columns.partition([len(b) for b in d.discs]))
+
+
+def _one_batch(d: Drawing) -> bool:
+    return d.rows is None or len(d.rows) <= 1
 
 
 def _log_series(rec: Any, rr: Any, path: str, s: Series, colour: tuple[int, int, int]) -> None:
