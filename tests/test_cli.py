@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import argparse
 import json
 import math
 import subprocess
@@ -268,10 +269,10 @@ def test_every_float_option_is_finite_checked():
     for name, a in found:
         assert a.type is not float, f"{name} {a.option_strings[0]} takes any float (nan, inf)"
         for text in ("nan", "inf", "-inf", "NaN"):
-            with pytest.raises(Exception):
+            with pytest.raises((argparse.ArgumentTypeError, ValueError)):
                 a.type(text)
         if a.type is common.positive_float:
-            with pytest.raises(Exception):
+            with pytest.raises((argparse.ArgumentTypeError, ValueError)):
                 a.type("0")
 
 

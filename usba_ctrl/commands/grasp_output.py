@@ -8,8 +8,9 @@ from __future__ import annotations
 
 import math
 import os
+from collections.abc import Callable, Sequence
 from pathlib import Path
-from typing import TYPE_CHECKING, Callable, Sequence
+from typing import TYPE_CHECKING
 
 import numpy as np
 
@@ -131,7 +132,7 @@ def log_grasps(path: str | os.PathLike[str], grasps: Sequence[Grasp], *, summary
                            also_at={"pull_um": 0} if single else None)
 
 
-def grasp_figure(g: Grasp) -> "Figure":
+def grasp_figure(g: Grasp) -> Figure:
     """The grasp in the plane through the axis and a finger (the opposite finger mirrored, as a
     radial gripper's section shows it), and the pull test: the fingers' axial force on the object
     against its travel, with the weight and the holding force."""

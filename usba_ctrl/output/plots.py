@@ -17,8 +17,9 @@ touches no matplotlib cache.
 from __future__ import annotations
 
 import os
+from collections.abc import Sequence
 from pathlib import Path
-from typing import TYPE_CHECKING, Sequence
+from typing import TYPE_CHECKING
 
 import numpy as np
 
@@ -34,7 +35,7 @@ if TYPE_CHECKING:  # pragma: no cover
     from ..experiments.predict import RowPrediction
 
 
-def new_figure(ncols: int = 1, nrows: int = 1, size: tuple[float, float] | None = None) -> tuple["Figure", list["Axes"]]:
+def new_figure(ncols: int = 1, nrows: int = 1, size: tuple[float, float] | None = None) -> tuple[Figure, list[Axes]]:
     """A figure with ``nrows × ncols`` axes (flattened list)."""
     from matplotlib.figure import Figure
 
@@ -43,12 +44,12 @@ def new_figure(ncols: int = 1, nrows: int = 1, size: tuple[float, float] | None 
     return fig, [ax for row in axes for ax in row]
 
 
-def save_figure(fig: "Figure", path: str | os.PathLike[str], dpi: int = 120) -> Path:
+def save_figure(fig: Figure, path: str | os.PathLike[str], dpi: int = 120) -> Path:
     """Write ``fig`` as PNG to ``path`` atomically (a failure leaves an existing file untouched)."""
     return write_atomically(path, lambda tmp: fig.savefig(tmp, dpi=dpi, format="png"))
 
 
-def finish_axes(ax: "Axes", xlabel: str, ylabel: str, title: str | None = None, *,
+def finish_axes(ax: Axes, xlabel: str, ylabel: str, title: str | None = None, *,
                  legend_size: str | float | None = None, title_size: float | None = None) -> None:
     """Labels, optional title, the light grid and the legend every figure here uses."""
     ax.set_xlabel(xlabel)
@@ -59,7 +60,7 @@ def finish_axes(ax: "Axes", xlabel: str, ylabel: str, title: str | None = None, 
     ax.legend(**({} if legend_size is None else {"fontsize": legend_size}))
 
 
-def fit_line_axes(ax: "Axes", x: np.ndarray, y: np.ndarray, lines: Sequence[tuple[str, float]],
+def fit_line_axes(ax: Axes, x: np.ndarray, y: np.ndarray, lines: Sequence[tuple[str, float]],
                   xlabel: str, ylabel: str, title: str | None = None, points_label: str = "measured") -> None:
     """Points ``(x, y)`` and straight lines ``y = slope·x`` over their range, one per ``(label, slope)``."""
     ax.plot(x, y, "o", color="tab:red", label=points_label)
@@ -69,7 +70,7 @@ def fit_line_axes(ax: "Axes", x: np.ndarray, y: np.ndarray, lines: Sequence[tupl
     finish_axes(ax, xlabel, ylabel, title)
 
 
-def endpoints_axes(ax: "Axes", groups: Sequence[tuple[str, np.ndarray, np.ndarray]], title: str | None = None) -> None:
+def endpoints_axes(ax: Axes, groups: Sequence[tuple[str, np.ndarray, np.ndarray]], title: str | None = None) -> None:
     """Per group ``(label, measured_xy, model_xy)`` (N×2 arrays, mm): measured dots, model crosses and lines."""
     for k, (label, meas, model) in enumerate(groups):
         color = f"C{k % 10}"
@@ -81,7 +82,7 @@ def endpoints_axes(ax: "Axes", groups: Sequence[tuple[str, np.ndarray, np.ndarra
     finish_axes(ax, "x [mm]", "y [mm]", title, legend_size="small")
 
 
-def series_axes(ax: "Axes", groups: Sequence[tuple[str, np.ndarray, np.ndarray, np.ndarray]],
+def series_axes(ax: Axes, groups: Sequence[tuple[str, np.ndarray, np.ndarray, np.ndarray]],
                 xlabel: str, ylabel: str, title: str | None = None) -> None:
     """Per group ``(label, x, measured, model)``: measured dots and the model's line against ``x``."""
     for k, (label, x, meas, model) in enumerate(groups):
@@ -93,7 +94,7 @@ def series_axes(ax: "Axes", groups: Sequence[tuple[str, np.ndarray, np.ndarray, 
 
 def identification_figure(p_kpa: np.ndarray, curvature: np.ndarray, strain: np.ndarray,
                           curvature_lines: Sequence[tuple[str, float]],
-                          strain_lines: Sequence[tuple[str, float]]) -> "Figure":
+                          strain_lines: Sequence[tuple[str, float]]) -> Figure:
     """Paper Fig. 7c–d: curvature [1/m] and strain against pressure [kPa], with fitted lines (slopes per kPa)."""
     fig, (a, b) = new_figure(2)
     fit_line_axes(a, p_kpa, strain, strain_lines, "pressure [kPa]", "strain ε", "strain against pressure")
@@ -102,7 +103,7 @@ def identification_figure(p_kpa: np.ndarray, curvature: np.ndarray, strain: np.n
     return fig
 
 
-def _tip_groups(log: "ExperimentLog", preds: Sequence["RowPrediction"]) -> list[tuple[str, np.ndarray, np.ndarray]]:
+def _tip_groups(log: ExperimentLog, preds: Sequence[RowPrediction]) -> list[tuple[str, np.ndarray, np.ndarray]]:
     by_index = {p.row.index: p for p in preds}
     groups = []
     for sweep in log.sweeps():
@@ -116,14 +117,14 @@ def _tip_groups(log: "ExperimentLog", preds: Sequence["RowPrediction"]) -> list[
     return groups
 
 
-def endpoints_figure(log: "ExperimentLog", preds: Sequence["RowPrediction"], title: str | None = None) -> "Figure":
+def endpoints_figure(log: ExperimentLog, preds: Sequence[RowPrediction], title: str | None = None) -> Figure:
     """Paper Fig. 7b: measured and model endpoints of every free sweep with a measured tip."""
     fig, (ax,) = new_figure(1, size=(7.0, 6.0))
     endpoints_axes(ax, _tip_groups(log, preds), title)
     return fig
 
 
-def contact_figure(log: "ExperimentLog", preds: Sequence["RowPrediction"]) -> "Figure | None":
+def contact_figure(log: ExperimentLog, preds: Sequence[RowPrediction]) -> Figure | None:
     """Contact force and contact angle against pressure (measured and model), or ``None`` without contact rows."""
     by_index = {p.row.index: p for p in preds}
     forces, angles = [], []
@@ -151,7 +152,7 @@ def contact_figure(log: "ExperimentLog", preds: Sequence["RowPrediction"]) -> "F
     return fig
 
 
-def residuals_figure(d: "Discovery", log: "ExperimentLog") -> "Figure":
+def residuals_figure(d: Discovery, log: ExperimentLog) -> Figure:
     """Normalized residuals (measured − model, in effective σ) against pressure per sweep, base vs augmented."""
     sweeps = [s.label for s in log.sweeps()]
     effects = ", ".join(d.effects)
@@ -162,7 +163,7 @@ def residuals_figure(d: "Discovery", log: "ExperimentLog") -> "Figure":
     return fig
 
 
-def _residual_panel(ax: "Axes", fit: "FitResult", sweeps: Sequence[str], title: str) -> None:
+def _residual_panel(ax: Axes, fit: FitResult, sweeps: Sequence[str], title: str) -> None:
     """One fit's normalized residuals against pressure, a colour per sweep, with the ±2σ band."""
     for k, sweep in enumerate(sweeps):
         res = [r for r in fit.residuals if r.sweep == sweep]
@@ -174,8 +175,8 @@ def _residual_panel(ax: "Axes", fit: "FitResult", sweeps: Sequence[str], title: 
                 legend_size="x-small")
 
 
-def step_residuals_figure(before: "FitResult", after: "FitResult", title: str,
-                          outlier_rows: Sequence[int] = ()) -> "Figure":
+def step_residuals_figure(before: FitResult, after: FitResult, title: str,
+                          outlier_rows: Sequence[int] = ()) -> Figure:
     """Normalized residuals against pressure per sweep before and after one selection step (two panels)."""
     fig, axes = new_figure(2, 1, size=(12.0, 4.5))
     sweeps = list(dict.fromkeys(r.sweep for r in (*before.residuals, *after.residuals)))
@@ -187,7 +188,7 @@ def step_residuals_figure(before: "FitResult", after: "FitResult", title: str,
     return fig
 
 
-def tip_paths_figure(log: "ExperimentLog", models: Sequence[tuple[str, Sequence["RowPrediction"]]]) -> "Figure | None":
+def tip_paths_figure(log: ExperimentLog, models: Sequence[tuple[str, Sequence[RowPrediction]]]) -> Figure | None:
     """Tip paths of the free loaded sweeps: measured points and each model's path (mm)."""
     sweeps = [s for s in log.sweeps() if any(r.test == "free" and r.has_tip for r in s.rows)]
     if not sweeps:
