@@ -200,7 +200,7 @@ def run(args: argparse.Namespace) -> int:
         save_actuator(d.augmented, tmp / "actuator_augmented.toml", comment=f"usba-ctrl demo: effect {d.effect}")
         write_text_atomic(tmp / "discover.md", discovery_report(d, log, figures))
         if args.record:
-            from ..experiments.discover import discovery_json
+            from ..experiments.discover_report import discovery_json
             from ..output.recording import log_predictions
             from .discover import FIGURES
 
