@@ -228,7 +228,7 @@ def _truth(seed: int, effects: dict[str, float]):
     return act
 
 
-@functools.lru_cache(maxsize=None)
+@functools.cache
 def _hidden(case: str):
     seed, effects = HIDDEN[case]
     truth = _truth(seed, effects)
@@ -237,7 +237,7 @@ def _hidden(case: str):
     return truth, log, discover(START, log)
 
 
-@functools.lru_cache(maxsize=None)
+@functools.cache
 def _up_down():
     """Free sweeps up and then down in pressure; on the way down the EI is 0.8 times the way up's."""
     truth = random_actuator(38)
@@ -245,7 +245,7 @@ def _up_down():
     return truth, syn, discover(START, syn.experiment_log())
 
 
-@functools.lru_cache(maxsize=None)
+@functools.cache
 def _outlier_case():
     truth = random_actuator(37)
     syn = with_outliers(make_log(truth, plan=PLAN, seed=1037), 3, seed=1, size_mm=60.0)

@@ -195,7 +195,8 @@ def run(args: argparse.Namespace) -> int:
     log = read_log(args.log)
     sigmas = Sigmas(position=args.sigma_pos_mm * 1e-3, angle=math.radians(args.sigma_angle_deg),
                     force=args.sigma_force_n, gauge=args.gauge_kpa * 1e3)
-    say = (lambda msg: progress(msg, args.json))
+    def say(msg: str) -> None:
+        progress(msg, args.json)
     paper = full = None
     if args.method == "paper":
         paper = identify_paper(act, log)

@@ -152,8 +152,8 @@ def _print(res: InverseResult, args: argparse.Namespace) -> None:
 
 
 def _table(args: argparse.Namespace, act, cond, kw) -> int:
-    from ..output.atomic import write_text_atomic
     from ..contact.body import contact_onset
+    from ..output.atomic import write_text_atomic
     from ..solvers.pressure_table import pressure_table, table_csv
 
     p_max = act.p_max_or_default if kw["p_max"] is None else kw["p_max"]

@@ -1,1 +1,2 @@
-"""Working with experiments: logs, synthetic logs with a known truth, identification, prediction, discovery, and the comparison with the baselines (CBT, PCC)."""
+"""Working with experiments: logs, synthetic logs with a known truth, identification, prediction,
+discovery, and the comparison with the baselines (CBT, PCC)."""

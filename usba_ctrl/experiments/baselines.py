@@ -31,9 +31,9 @@ References
 from __future__ import annotations
 
 import math
+from collections.abc import Callable, Mapping
 from dataclasses import dataclass, replace
 from types import MappingProxyType
-from typing import Callable, Mapping
 
 import numpy as np
 from scipy.optimize import brentq

@@ -44,9 +44,10 @@ recording are in :mod:`usba_ctrl.experiments.compare_report`.
 from __future__ import annotations
 
 import math
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field, replace
 from types import MappingProxyType
-from typing import TYPE_CHECKING, Any, Callable, Mapping, Sequence
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 from scipy.optimize import least_squares
@@ -451,7 +452,7 @@ class ComparisonResult:
     identification_rows: int
     proposed_effects: Mapping[str, Mapping[str, float]] = field(default_factory=lambda: MappingProxyType({}))
     effects_source: str = "none"
-    discovery: "Discovery | None" = None
+    discovery: Discovery | None = None
 
     def public(self) -> dict[str, Any]:
         """As ``compare --json`` prints it."""
@@ -526,7 +527,7 @@ def compare_models(
     fix_ea: float | None = None,
     progress: Callable[[str], None] | None = None,
     discover_effects: bool = True,
-    discovery: "Discovery | None" = None,
+    discovery: Discovery | None = None,
 ) -> ComparisonResult:
     """Identify each model's stiffness from the log's zero-load sweep and run it on the whole log.
 
@@ -583,7 +584,7 @@ def compare_models(
                             source if effects else "none", found)
 
 
-def _discover(act: Actuator, log: ExperimentLog, say: Callable[[str], None]) -> "Discovery | None":
+def _discover(act: Actuator, log: ExperimentLog, say: Callable[[str], None]) -> Discovery | None:
     """The discrepancy workflow on ``log``, or ``None`` (said why) where the log cannot support it."""
     from .discover import discover
 

@@ -6,8 +6,9 @@ from __future__ import annotations
 
 import math
 import os
+from collections.abc import Sequence
 from pathlib import Path
-from typing import TYPE_CHECKING, Any, Sequence
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
@@ -290,7 +291,7 @@ def _model_label(result: ComparisonResult, name: str) -> str:
     return name
 
 
-def _comparison_axes(n_panels: int) -> tuple["Figure", list["Axes"]]:
+def _comparison_axes(n_panels: int) -> tuple[Figure, list[Axes]]:
     ncols = min(n_panels, 3)
     nrows = -(-n_panels // ncols)
     fig, axes = new_figure(ncols, nrows, size=(4.6 * ncols, 4.0 * nrows))
@@ -299,14 +300,14 @@ def _comparison_axes(n_panels: int) -> tuple["Figure", list["Axes"]]:
     return fig, axes[:n_panels]
 
 
-def _endpoint_sweeps(result: ComparisonResult) -> list[tuple[str, "Sweep"]]:
+def _endpoint_sweeps(result: ComparisonResult) -> list[tuple[str, Sweep]]:
     """The free sweeps with a measured tip: the loaded ones (all free ones if none is loaded)."""
     free = [(label, sw) for label, sw in result.sweeps() if sw.test == "free" and any(r.has_tip for r in sw.rows)]
     loaded = [(label, sw) for label, sw in free if sw.rows[0].load > 0 or sw.rows[0].gravity_dir is not None]
     return loaded or free
 
 
-def comparison_endpoints_figure(result: ComparisonResult) -> "Figure | None":
+def comparison_endpoints_figure(result: ComparisonResult) -> Figure | None:
     """Fig. 13: each model's end points against the measured ones per free loaded sweep, and the
     tip error against pressure; ``None`` without such sweeps."""
     from .predict import tip_distances
@@ -340,7 +341,7 @@ def comparison_endpoints_figure(result: ComparisonResult) -> "Figure | None":
     return fig
 
 
-def comparison_forces_figure(result: ComparisonResult) -> "Figure | None":
+def comparison_forces_figure(result: ComparisonResult) -> Figure | None:
     """Fig. 18: contact force against pressure per model and measured, a panel per contact sweep
     (a model off the plane is drawn at 0 N, as it is scored); ``None`` without contact rows."""
     sweeps = [(label, sw) for label, sw in result.sweeps()

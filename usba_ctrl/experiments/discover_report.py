@@ -10,7 +10,7 @@ markdown report ``discover.md``. Each is a pure function of a
 from __future__ import annotations
 
 import math
-from typing import Sequence
+from collections.abc import Sequence
 
 from ..model.effects import get_effect, to_public
 from .discover import MAX_P, MIN_DELTA_BIC, Candidate, Discovery, Step, aic_bic

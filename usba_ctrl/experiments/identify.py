@@ -30,8 +30,9 @@ from __future__ import annotations
 
 import math
 import time
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field, replace
-from typing import Callable, NamedTuple, Sequence
+from typing import NamedTuple
 
 import numpy as np
 from scipy import optimize, stats
@@ -494,8 +495,8 @@ def _start_coordinates(act: Actuator, log: ExperimentLog, free_effects: tuple[st
     return np.clip(t, lo + 1e-9 * (hi - lo), hi - 1e-9 * (hi - lo)), (lo, hi)
 
 
-def _drop_unsolvable(model: "_Model", rows: list[FitRow], t: np.ndarray, notes: list[str],
-                     log: ExperimentLog) -> tuple[list[FitRow], "_Model"]:
+def _drop_unsolvable(model: _Model, rows: list[FitRow], t: np.ndarray, notes: list[str],
+                     log: ExperimentLog) -> tuple[list[FitRow], _Model]:
     """Leave out the rows without a solution at the start (noted); all of them is an error."""
     bad = [fr for fr, ev in zip(rows, model.evaluate(t)) if ev is None]
     if not bad:
@@ -520,7 +521,7 @@ class _Pass(NamedTuple):
     settled: bool = False
 
 
-def _reweighted_passes(model: "_Model", rows: list[FitRow], t: np.ndarray, bounds, max_outer: int,
+def _reweighted_passes(model: _Model, rows: list[FitRow], t: np.ndarray, bounds, max_outer: int,
                        max_nfev: int, notes: list[str], say: Callable[[str], None]) -> _Pass:
     """Least squares under fixed effective-variance weights, reweighted until the estimate settles.
 
@@ -574,7 +575,7 @@ def _reweighted_passes(model: "_Model", rows: list[FitRow], t: np.ndarray, bound
     return best._replace(n_outer=len(passes))
 
 
-def _result_at(model: "_Model", rows: list[FitRow], best: _Pass, bounds, log: ExperimentLog, sigmas: Sigmas,
+def _result_at(model: _Model, rows: list[FitRow], best: _Pass, bounds, log: ExperimentLog, sigmas: Sigmas,
                notes: list[str]) -> FitResult:
     """Intervals, scores and predictions at the optimum, with the weights taken there."""
     params, t, weights = model.params, best.t, best.weights

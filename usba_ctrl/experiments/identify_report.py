@@ -8,7 +8,8 @@ a :class:`usba_ctrl.experiments.paper_method.PaperResult`; :func:`error_figures`
 from __future__ import annotations
 
 import math
-from typing import TYPE_CHECKING, Sequence
+from collections.abc import Sequence
+from typing import TYPE_CHECKING
 
 from ..model.effects import get_effect
 from .logs import ExperimentLog

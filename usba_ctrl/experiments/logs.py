@@ -409,7 +409,7 @@ def _quoted_field(text: str, line: int) -> int:
 def _check_header(cells: list[str], name: str, line: int) -> None:
     if tuple(cells) == HEADER:
         return
-    i = next((k for k in range(max(len(cells), len(HEADER))) if k >= len(cells) or k >= len(HEADER) or cells[k] != HEADER[k]))
+    i = next(k for k in range(max(len(cells), len(HEADER))) if k >= len(cells) or k >= len(HEADER) or cells[k] != HEADER[k])
     missing = [c for c in HEADER if c not in cells]
     unexpected = [c for c in cells if c not in HEADER]
     duplicated = sorted({c for c in cells if c in HEADER and cells.count(c) > 1}, key=HEADER.index)

@@ -17,8 +17,8 @@ clipping at 0 shifts it) and each row's prediction carries the gauge's mean effe
 from __future__ import annotations
 
 import math
+from collections.abc import Sequence
 from dataclasses import dataclass, replace
-from typing import Sequence
 
 import numpy as np
 

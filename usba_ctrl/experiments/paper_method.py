@@ -33,7 +33,7 @@ class LinearFit:
     residual_std: float
 
     @classmethod
-    def through_origin(cls, x: np.ndarray, y: np.ndarray) -> "LinearFit":
+    def through_origin(cls, x: np.ndarray, y: np.ndarray) -> LinearFit:
         """Fit ``y = k·x``; the slope's interval from the scatter about the line (Student t)."""
         sxx = float(x @ x)
         k = float(x @ y) / sxx

@@ -3,8 +3,8 @@
 from __future__ import annotations
 
 import math
+from collections.abc import Sequence
 from dataclasses import dataclass
-from typing import Sequence
 
 import numpy as np
 
@@ -77,7 +77,7 @@ class ErrorFigure:
     left_out: int
 
     @classmethod
-    def of(cls, errors: Sequence[float]) -> "ErrorFigure":
+    def of(cls, errors: Sequence[float]) -> ErrorFigure:
         """From one error per eligible row, NaN where the model could not compute it."""
         e = np.asarray(errors, dtype=float)
         ok = np.isfinite(e)

@@ -18,8 +18,9 @@ coordinates scaled by the range (:class:`EffectParam`).
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
 from dataclasses import dataclass, replace
-from typing import Any, Callable
+from typing import Any
 
 import casadi as ca
 
