@@ -95,12 +95,17 @@ def _package_contact(disc: tuple[float, float, float], pressure: float, n_nodes:
 
 
 def _package_grasp(case: GraspCase, pressure: float, n_nodes: int | None) -> dict:
+    from dataclasses import replace
+
     from usba_ctrl.grasp import Gripper, Sphere, grasp
+    from usba_ctrl.model.actuator import DEFAULT_ACTUATOR
 
     t0 = time.perf_counter()
     kw = {} if n_nodes is None else {"n_nodes": n_nodes}
-    g = grasp(pressure, Gripper(fingers=case.fingers, base_radius=case.base_radius), Sphere(case.radius, case.depth),
-              **kw)
+    # the reference's finger: a line (no gripping-face offset) among fingers that pass each other
+    line = replace(DEFAULT_ACTUATOR, grip_face=0.0, half_thickness=0.0)
+    gripper = Gripper(fingers=case.fingers, base_radius=case.base_radius, actuator=line, finger_contact=False)
+    g = grasp(pressure, gripper, Sphere(case.radius, case.depth), **kw)
     return {"n_nodes": int(g.finger.lam.shape[0]), "holding_force": g.holding_force,
             "seconds": time.perf_counter() - t0}
 

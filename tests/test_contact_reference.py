@@ -203,7 +203,13 @@ def test_package_holding_force_agrees_where_the_tip_holds_the_object():
         expect = fingers * ((mp**2 - (mp + st.base_moment) ** 2) / (2 * ei) + c.force * c.tangency)
         assert sample.resistance == pytest.approx(expect, abs=1e-9 * hold.holding_force)
     assert 0.05 < hold.delta < 0.12
-    g = grasp(p, Gripper(fingers=fingers, base_radius=b), Sphere(r, depth))
+    from dataclasses import replace
+
+    from usba_ctrl.model.actuator import DEFAULT_ACTUATOR
+
+    # the reference's finger is a line (no gripping-face offset) among fingers that pass each other
+    line = replace(DEFAULT_ACTUATOR, grip_face=0.0, half_thickness=0.0)
+    g = grasp(p, Gripper(fingers=fingers, base_radius=b, actuator=line, finger_contact=False), Sphere(r, depth))
     assert [c.kind for c in g.finger.contacts] == ["tip"]
     assert g.holding_force == pytest.approx(hold.holding_force, rel=1e-4)
     assert g.holding_force <= hold.holding_force * (1 + 1e-8)
