@@ -230,7 +230,7 @@ def follow(act: Actuator, cond: Condition, state: PathState, target: float,
 
     def cross(a: PathState, b: PathState, event: str) -> PathState:
         return _switch(a, b, event, lambda lo, hi, ev: _onset(act, cond, lo, hi, ev),
-                       lambda at, mode: begin(at, mode, b), _lost)
+                       lambda at, mode: begin(at, mode, b))
 
     limits = LIMITS["forward"]
     end, _ = march(state, target, limits, correct, failed, position=_pressure,
@@ -243,10 +243,6 @@ def follow(act: Actuator, cond: Condition, state: PathState, target: float,
 
 def _pressure(s: PathState) -> float:
     return s.pressure
-
-
-def _lost(a: PathState, b: PathState) -> PathState:
-    raise ConvergenceError(f"lost the loading path between {a.pressure / 1e3:.6g} and {b.pressure / 1e3:.6g} kPa")
 
 
 def _predict(path: list[PathState], p_next: float):

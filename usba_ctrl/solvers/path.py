@@ -53,11 +53,6 @@ class Limits:
     grid: bool = False
     reset_after_jump: bool = False
 
-    def scaled(self, factor: float) -> Limits:
-        """The same limits for a parameter ``factor`` times as fine (a path over ``t ∈ [0, 1]``)."""
-        return Limits(self.max_step * factor, self.min_step * factor, self.floor * factor, self.fast,
-                      self.max_newton, self.cut, self.grid, self.reset_after_jump)
-
 
 # The one table of step limits [Pa]: the public solve's forward path (folds located to 10 Pa; the
 # paper's gauge reads to ±250 Pa), the inverse's branch sweep (samples every 2 kPa, folds located
@@ -84,10 +79,11 @@ STOP: Any = _Stop()
 class State(Protocol):
     """What the engine reads of a state: how many Newton iterations it took."""
 
-    iterations: int
+    @property
+    def iterations(self) -> int: ...
 
 
-S = TypeVar("S")
+S = TypeVar("S", bound=State)
 
 
 def predicted_residual(norms: list[float]) -> float | None:
@@ -178,7 +174,7 @@ def march(
         if jumped and limits.reset_after_jump:
             h = limits.max_step
             continue
-        if nxt.iterations <= limits.fast:  # type: ignore[attr-defined]
+        if nxt.iterations <= limits.fast:
             h = min(2 * h, limits.max_step)
         if not jumped and limit_step is not None:
             h = limit_step(prev, nxt, h)
@@ -205,12 +201,15 @@ def _event(contact_dy: float | None, a: Any, b: Any) -> str | None:
 
 
 def _switch(a: S, b: S, event: str, locate: Callable[[S, S, str], S | None],
-            begin: Callable[[S, str], S], lost: Callable[[S, S], S]) -> S:
+            begin: Callable[[S, str], S], lost: Callable[[S, S], S] | None = None) -> S:
     """The event between ``a`` and ``b`` located (``locate``: the state at it, in ``a``'s mode)
     and the path begun in the other mode there (``begin(state, mode)``); where it cannot be
-    located, ``lost(a, b)`` says how the path goes on (or raises)."""
+    located (``locate`` returns ``None``), ``lost(a, b)`` says how the path goes on. Without
+    ``lost`` the locator raises instead."""
     at = locate(a, b, event)
     if at is None:
+        if lost is None:
+            raise RuntimeError(f"the {event} event's locator returned no state and the path has no fallback")
         return lost(a, b)
     return begin(at, "contact" if event == "touch" else "free")
 
