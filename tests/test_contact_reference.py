@@ -7,7 +7,8 @@ force, solved by tests/reference.py's own shooting, and the pure-pressure arc be
 first integral of the rod equations (``m²/2EI + n·t`` is constant where ``n`` is), which gives the
 frictionless pull force in closed form, and a disc so large that it is the plane of
 tests/reference.py. Body-contact errors of the package are measured by
-examples/contact_accuracy.py, not asserted here.
+examples/contact_accuracy.py; here the package's holding force and grasp inverse are held to the
+closed form where a body contact holds the object.
 """
 
 from __future__ import annotations
@@ -213,3 +214,45 @@ def test_package_holding_force_agrees_where_the_tip_holds_the_object():
     assert [c.kind for c in g.finger.contacts] == ["tip"]
     assert g.holding_force == pytest.approx(hold.holding_force, rel=1e-4)
     assert g.holding_force <= hold.holding_force * (1 + 1e-8)
+
+
+def _line_gripper(fingers: int = 3, base_radius: float = 0.1):
+    """The reference's finger: a line (no gripping-face offset) among fingers that pass each other."""
+    from dataclasses import replace
+
+    from usba_ctrl.grasp import Gripper
+
+    line = replace(DEFAULT_ACTUATOR, grip_face=0.0, half_thickness=0.0)
+    return Gripper(fingers=fingers, base_radius=base_radius, actuator=line, finger_contact=False)
+
+
+@pytest.mark.parametrize("pressure", [9e3, 13e3])
+def test_package_pull_where_the_body_holds_is_smooth_and_peaks_at_the_closed_form(pressure):
+    """3 line fingers on 100 mm around a 75 mm sphere (pressures the repository's other cases do not
+    use): a body contact holds it, so the exact holding force is ``N·M_p²/2EI`` (the first integral,
+    see above). The package's refined maximum is within 0.5 % of it (about 1e-5 is expected at 60
+    nodes), and its pull has no saw-tooth: no sample other than the peak stands above both
+    neighbours by more than 0.1 % of the peak."""
+    from usba_ctrl.grasp import Sphere, grasp
+
+    g = grasp(pressure, _line_gripper(), Sphere(0.075))
+    bound = 3 * _mp(PAPER_ROD, pressure) ** 2 / (2 * PAPER_ROD.ei)
+    assert g.held_by == "body"
+    assert g.holding_force == pytest.approx(bound, rel=5e-3)
+    assert abs(g.holding_force / bound - 1) < 1e-4  # what contact between the nodes gives
+    r = [q.resistance for q in g.pull]
+    peak = max(range(len(r)), key=r.__getitem__)
+    teeth = [i for i in range(1, len(r) - 1) if i != peak and r[i] - max(r[i - 1], r[i + 1]) > 1e-3 * r[peak]]
+    assert not teeth
+
+
+def test_grasp_inverse_pressure_is_never_below_the_exact_one():
+    """The pressure for a 2 N × 1.5 hold by the line fingers above: exactly where ``N·M_p²/2EI``
+    reaches 3 N (a body contact holds there). The inverse's answer holds the target, so it is at
+    or above that pressure, and within 0.5 % of it."""
+    from usba_ctrl.grasp import Sphere, grasp_pressure
+
+    res = grasp_pressure(2.0, _line_gripper(), Sphere(0.075), safety=1.5)
+    exact = math.sqrt(2 * PAPER_ROD.ei * 3.0 / 3) / (PAPER_ROD.a_in * PAPER_ROD.e0)
+    assert res.grasp.held_by == "body"
+    assert exact <= res.grasp.pressure <= exact * 1.005

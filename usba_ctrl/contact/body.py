@@ -218,7 +218,7 @@ def _newton(st: _Setting, u0, c, op, xprev, op_prev, line_search: bool):
         history.append(merit)
         if it >= 6 and merit > 1e-2 * history[-5]:
             return None  # not converging: let the caller shorten the step
-        du = _newton_step(D, r)
+        du = _newton_step(D, r, _held(st, u, r))
         if du is None:
             return None
         t = 1.0
@@ -248,11 +248,31 @@ def _tolerances(st: _Setting, c: np.ndarray, op: np.ndarray) -> np.ndarray:
     return np.concatenate([[TOL_MU, TOL_F, TOL_F], np.tile(per_obj, st.n_nodes)])
 
 
-def _newton_step(derivatives, r: np.ndarray) -> np.ndarray | None:
+def _newton_step(derivatives, r: np.ndarray, hold: np.ndarray | None = None) -> np.ndarray | None:
     """``J⁻¹·(−r)`` from the contact function's derivatives (:func:`contact.functions.newton_step`:
     the rows of nodes on their ``λ`` branch give ``Δλ_j = −r_j`` directly; only the free end and
-    the contact rows are assembled and solved)."""
-    return cf.newton_step(r, *derivatives)
+    the contact rows are assembled and solved); the rows ``hold`` keep their forces."""
+    if hold is None:
+        return cf.newton_step(r, *derivatives)
+    r = r.copy()
+    r[3:][hold] = 0.0
+    return cf.newton_step(r, *derivatives, hold=hold)
+
+
+def _held(st: _Setting, u: np.ndarray, r: np.ndarray) -> np.ndarray:
+    """The contact rows a Newton step leaves without force: of each run of neighbouring segments
+    that touch no object in ``u`` but are inside it, all but the deepest. Made active at once,
+    such a run asks for forces of alternating sign that put every one of its points on the
+    object (a tip swung into a wall, a body that wraps the object moved rigidly into it); the
+    next iterations make contact where the corrected shape still enters the object."""
+    m, K = st.m, len(st.kinds)
+    lam_n, phi_n = u[3::m].reshape(-1, K), r[3::m].reshape(-1, K)
+    fresh = (lam_n <= 0) & (phi_n < 0)
+    hold = fresh.copy()
+    for k in range(K):
+        for run in _runs(np.nonzero(fresh[:, k])[0]):
+            hold[run[int(np.argmin(phi_n[run, k]))], k] = False
+    return np.repeat(hold.ravel(), m)
 
 
 def _active(st: _Setting, u: np.ndarray) -> frozenset[int]:
@@ -328,7 +348,8 @@ def start_point(act: Actuator, cond: Condition, objects: tuple[Object, ...], *, 
 def advance(act: Actuator, cond: Condition, objects: tuple[Object, ...], point: PathPoint, pressure: float,
             op_target: np.ndarray | None = None, *, mu: float | Sequence[float] = 0.0, n_nodes: int = N_NODES,
             max_step: float = LIMITS["contact"].max_step, max_move: float = MAX_MOVE,
-            on_step: Callable[[PathPoint], bool] | None = None, snap: bool = True) -> PathPoint:
+            on_step: Callable[[PathPoint], bool] | None = None, snap: bool = True,
+            min_move: float = 0.0) -> PathPoint:
     """Follow the path from ``point`` to ``pressure`` [Pa] with the objects moved (linearly, along
     the way) to the parameters ``op_target`` (default: where they are), on the loading-path
     engine (:func:`usba_ctrl.solvers.path.march`, limits ``LIMITS["contact"]``).
@@ -337,7 +358,8 @@ def advance(act: Actuator, cond: Condition, objects: tuple[Object, ...], point: 
     A step may change the contact set by one segment at most (a contact made, released or moved to
     the neighbouring segment as it slides) and its solution must stay near the prediction. Where no step of the smallest size
     converges (a fold) the state snaps (:func:`_snap`, with ``snap``), and the point records the
-    pressure in ``snaps``. ``on_step`` sees every accepted state and may stop the path there by
+    pressure in ``snaps``; the smallest step is a thousandth of the largest, or ``min_move`` m of
+    travel if that is longer. ``on_step`` sees every accepted state and may stop the path there by
     returning ``True``. Raises :class:`ConvergenceError` when there is nothing to snap to.
     """
     st = _setting(objects, mu, n_nodes)
@@ -348,7 +370,7 @@ def advance(act: Actuator, cond: Condition, objects: tuple[Object, ...], point: 
     if span == 0.0:
         return point
     dt_max = 1.0 / span  # the largest step in the path parameter t ∈ [0, 1]
-    dt_min = dt_max * LIMITS["contact"].min_step / max_step
+    dt_min = min(max(dt_max * LIMITS["contact"].min_step / max_step, min_move / travel if travel else 0.0), dt_max)
     limits = replace(LIMITS["contact"], max_step=dt_max, min_step=dt_min, floor=dt_min)
 
     def at(tt: float) -> tuple[float, np.ndarray]:

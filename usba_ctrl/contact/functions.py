@@ -42,7 +42,7 @@ def per_node(friction: bool) -> int:
     return 2 if friction else 1
 
 
-SEARCH_ITERATIONS = 5  # projected Newton steps locating the closest point of a segment to an object
+SEARCH_ITERATIONS = 3  # projected Newton steps locating the closest point of a segment to an object
 
 
 @functools.cache
@@ -58,6 +58,7 @@ def _closest(kind: str) -> ca.Function:
     """
     p0, t0, p1, t1 = ca.SX.sym("p0", 2), ca.SX.sym("t0", 2), ca.SX.sym("p1", 2), ca.SX.sym("t1", 2)
     L, prm, tau, lo = ca.SX.sym("L"), ca.SX.sym("prm", OBJ_PARAMS[kind]), ca.SX.sym("tau"), ca.SX.sym("lo")
+    last = ca.SX.sym("last")
 
     def point(t):
         t2, t3 = t * t, t * t * t
@@ -83,7 +84,13 @@ def _closest(kind: str) -> ca.Function:
         t = ca.fmin(ca.fmax(t - d1 / ca.fmax(d2, 1e-3 * ca.fabs(d1) + 1e-12), lo), 1)
     q = point(t)
     gq = KINDS[kind].gap_normal(prm, q[0], q[1])[0]
-    return ca.Function(f"closest_{kind}", [p0, t0, p1, t1, L, prm, lo], [t, gq, q[0], q[1]])
+    # A segment whose closest point is held at its end, with the gap still falling beyond it,
+    # leaves that point to its neighbour: its gap is raised by the slope there. Else two segments
+    # claim one point near their shared node and the split of its force is undetermined.
+    d1 = step(t, p0, t0, p1, t1, L, prm)[0]
+    claim = gq + ca.if_else(ca.logic_and(t >= 1, ca.logic_not(last)), ca.fmax(-d1, 0), 0) \
+        + ca.if_else(ca.logic_and(t <= lo, lo < 1), ca.fmax(d1, 0), 0)
+    return ca.Function(f"closest_{kind}", [p0, t0, p1, t1, L, prm, lo, last], [t, gq, q[0], q[1], claim])
 
 
 @functools.cache
@@ -121,17 +128,18 @@ def _node_step(kinds: tuple[str, ...], friction: bool, sub: int, derivatives: bo
     seg = st[4] - st0[4]
     phis, gaps, where, moment = [], [], [], 0
     for kk, (kind, prm) in enumerate(zip(kinds, param_slices(kinds))):
-        tau, g, cx, cy = _closest(kind)(p0, t0, p1, t1, seg, op[prm], ca.if_else(S > 0, 0, 1))
+        tau, g, cx, cy, gc = _closest(kind)(p0, t0, p1, t1, seg, op[prm], ca.if_else(S > 0, 0, 1),
+                                            S + h >= l0 * (1 - 1e-9))
         _, nx, ny = KINDS[kind].gap_normal(op[prm], cx, cy)
         ln = lam[m * kk]
         gaps.append(g)
         where += [tau, cx, cy]
-        phis.append(ca.fmin(ln, kc * g))
+        phis.append(ca.fmin(ln, kc * gc))
         force = ln * ca.vertcat(nx, ny)
         if friction:
             lt = lam[m * kk + 1]
             slip = (st[1] - xprev[0] - dop[2 * kk]) * -ny + (st[2] - xprev[1] - dop[2 * kk + 1]) * nx
-            bound = fr[kk] * ca.fmax(ln - kc * g, 0)  # Alart–Curnier: the augmented normal force
+            bound = fr[kk] * ca.fmax(ln - kc * gc, 0)  # Alart–Curnier: the augmented normal force
             phis.append(lt - ca.fmin(ca.fmax(lt - fr[K] * slip, -bound), bound))
             force = force + lt * ca.vertcat(-ny, nx)
         n = n - force
@@ -201,7 +209,7 @@ def contact_function(kinds: tuple[str, ...], friction: bool = False, n_nodes: in
 
 
 def newton_step(r: np.ndarray, P: np.ndarray, U: np.ndarray, B: np.ndarray, H: np.ndarray,
-                C0: np.ndarray) -> np.ndarray | None:
+                C0: np.ndarray, hold: np.ndarray | None = None) -> np.ndarray | None:
     """``−J⁻¹·r`` with ``J = ∂r/∂u``, by the chain rule along the rod, never assembled whole.
 
     With ``T_j`` the transition of the state ``[st; n]`` from the clamp to the start of node ``j``
@@ -213,7 +221,8 @@ def newton_step(r: np.ndarray, P: np.ndarray, U: np.ndarray, B: np.ndarray, H: n
     complementarity function, away from every object) gives its step directly; only the rows of
     the free end and of the nodes in contact, usually a handful of the ``3 + N·m``, are assembled
     and solved, by least squares where two segments claim one point (a contact at their shared
-    node splits its force between them in any proportion). ``None`` where ``J`` is not finite.
+    node splits its force between them in any proportion). The contact rows ``hold`` (a mask over
+    the ``N·m`` of them) keep their forces: their step is ``−r``. ``None`` where ``J`` is not finite.
     """
     n_nodes = U.shape[1] // 7
     mk = B.shape[1] // n_nodes
@@ -231,6 +240,8 @@ def newton_step(r: np.ndarray, P: np.ndarray, U: np.ndarray, B: np.ndarray, H: n
         Hrows = H.reshape(mk, n_nodes, mk).transpose(1, 0, 2).reshape(M, mk)  # row q: node q // mk
         comp = np.arange(M) % mk
         unit = (~np.any(Ubig != 0, axis=1)) & (Hrows[np.arange(M), comp] == 1.0) & (np.count_nonzero(Hrows, axis=1) == 1)
+        if hold is not None:
+            unit = unit | hold
         solve_q = np.nonzero(~unit)[0]
         rows = np.concatenate([[0, 1, 2], 3 + solve_q])
         Jk = np.zeros((rows.size, n))

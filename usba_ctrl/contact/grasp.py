@@ -36,6 +36,7 @@ from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field, replace
 
 import numpy as np
+from scipy.optimize import minimize_scalar
 
 from ..errors import ConvergenceError, NoSolutionError, UsageError
 from ..model.actuator import DEFAULT_ACTUATOR, Actuator
@@ -45,11 +46,12 @@ from .objects import Disc, HalfPlane
 
 LAYOUTS = ("radial", "opposed")
 PULL_STEP = 2e-3  # m: the largest step of the object in the pull test
-# Nodes per finger in a grasp. The holding force converges at first order in the node spacing
-# (docs/grasping.md: 1.93 / 1.87 / 1.80 N at 40 / 60 / 120 nodes on the demo's grasp at 8 kPa);
-# 60 keeps an inverse to a few seconds, and every function takes n_nodes to refine.
+PEAK_TOL = 2e-5  # m: the pull's largest resistance is located to this travel
+# Nodes per finger in a grasp: with contact between the nodes the holding force is within 1e-5 of
+# the exact one at 60 (docs/grasping.md); every function takes n_nodes to refine.
 GRASP_NODES = 60  # = the CLI's --nodes default
-PRESSURE_STEP = 2e3  # Pa: the inverse's coarse pressure grid
+PRESSURE_STEP = 2e3  # Pa: the inverse's first pressure, and its step while nothing holds
+HOLD_TOL = 1e-3  # the inverse's answer holds at most this fraction above its target
 
 
 @dataclass(frozen=True)
@@ -308,15 +310,18 @@ def grasp_path(gripper: Gripper, obj: GraspObject, pressures: Sequence[float], *
 
 
 def pull_test(gripper: Gripper, obj: GraspObject, pressure: float, point: PathPoint, *, mu: float = 0.0,
-              weight: float = 0.0, step: float = PULL_STEP, max_travel: float | None = None
+              weight: float = 0.0, step: float = PULL_STEP, max_travel: float | None = None, refine: bool = True
               ) -> tuple[list[PullPoint], bool, str | None]:
     """Pull the object down the axis from the grasp ``point`` until it is free.
 
-    While nothing touches, the fingers do not move: the object is carried straight to its first
-    contact. Returns the pull points, whether the object escaped (past every finger, or released
-    by a snap once the fingers no longer carry its weight ``weight``), and a note if the path
-    ended otherwise (a snap while the fingers still carry the object, which the quasi-static path
-    cannot follow, or the travel limit, by default the finger's length plus the object's diameter).
+    While nothing touches, the fingers do not move: the object is carried straight to its next
+    contact, and it is free once no node of the finger lies below it. The pull goes in steps of
+    at most ``step``; with ``refine`` its largest resistance is then located to :data:`PEAK_TOL`
+    (:func:`_refine_peak`). Returns the pull points (in order of travel), whether the object
+    escaped (past every finger, or released by a snap once the fingers no longer carry its weight
+    ``weight``), and a note if the path ended otherwise (a snap while the fingers still carry the
+    object that cannot be followed, or the travel limit, by default the finger's length plus the
+    object's diameter).
     """
     act = gripper.actuator
     cond = _condition(pressure)
@@ -324,48 +329,106 @@ def pull_test(gripper: Gripper, obj: GraspObject, pressure: float, point: PathPo
     n_nodes = point.xy.shape[1]
     d0 = centre_depth(obj)
     limit = max_travel if max_travel is not None else act.l0 + 2 * obj.r
-    eq = equilibrium(act, cond, objs, point, mu=finger_mu(mu))
     pts = [PullPoint(0.0, *_axial_force(gripper, point))]
-    if not any(ct.obj == 0 for ct in eq.contacts):  # the fingers may touch each other or the palm
-        ahead = _travel_to_touch(eq, d0, gripper.base_radius, objs[0].r)
-        if ahead is None or ahead >= limit:
-            return pts, True, None  # nothing of the finger lies below the object
+    states = [point]
+
+    def to_touch(p: PathPoint) -> PathPoint | None:
+        """The state carried (fingers unmoved) to half a step before the object's next contact;
+        ``None`` if nothing of the finger lies below the object."""
+        ahead = _travel_to_touch(p.xy, p.op[0], gripper.base_radius, objs[0].r)
+        if ahead is None or p.op[0] - d0 + ahead >= limit:
+            return None
         jump = max(0.0, ahead - 0.5 * step)
-        if jump > 0:
-            op = point.op.copy()
-            op[0] = d0 + jump
-            point = PathPoint(point.u, point.pressure, op, point.xy, point.iterations, point.residual)
-            pts.append(PullPoint(jump, 0.0, 0))
+        if jump == 0.0:
+            return p
+        op = p.op.copy()
+        op[0] += jump
+        return PathPoint(p.u, p.pressure, op, p.xy, p.iterations, p.residual)
+
+    if pts[0].contacts == 0:  # the fingers may touch each other or the palm
+        nxt = to_touch(point)
+        if nxt is None:
+            return pts, True, None  # nothing of the finger lies below the object
+        if nxt is not point:
+            point = nxt
+            pts.append(PullPoint(float(point.op[0] - d0), 0.0, 0))
+            states.append(point)
+
+    free = [False]
 
     def record(p: PathPoint) -> bool:
-        force, touching, worst, at_tip = _axial_force(gripper, p)
-        pts.append(PullPoint(float(p.op[0] - d0), force, touching, worst, at_tip))
-        # free once the object's top is past every node of the finger
-        return not touching and p.op[0] - objs[0].r > float(np.max(p.xy[0]))
+        pts.append(PullPoint(float(p.op[0] - d0), *_axial_force(gripper, p)))
+        states.append(p)
+        if pts[-1].contacts == 0 and any(q.contacts for q in pts):
+            free[0] = _travel_to_touch(p.xy, p.op[0], gripper.base_radius, objs[0].r) is None
+        return free[0]
 
     target = point.op.copy()
     target[0] = d0 + limit
-    try:
-        end = advance(act, cond, objs, point, pressure, target, mu=finger_mu(mu), n_nodes=n_nodes, max_move=step,
-                      on_step=record)
-    except ConvergenceError:
-        if pts[-1].resistance < weight and pts[-1].resistance < max(q.resistance for q in pts):
-            return pts, True, None  # the fingers snap off an object they no longer hold: released
-        return pts, False, (f"the grasp snaps {pts[-1].delta * 1e3:.3g} mm into the pull while the fingers carry "
-                            f"{pts[-1].resistance:.3g} N (not followed beyond)")
-    if end.op[0] - d0 >= limit * (1 - 1e-12):
-        return pts, False, f"the object is still held after {limit * 1e3:.4g} mm of travel"
-    return pts, True, None
+    note = None
+    for snap in (False, True):  # a fold is a release where the fingers no longer carry the weight
+        try:
+            end = advance(act, cond, objs, states[-1], pressure, target, mu=finger_mu(mu), n_nodes=n_nodes,
+                          max_move=step, min_move=PEAK_TOL, on_step=record, snap=snap)
+        except ConvergenceError:
+            last = pts[-1].resistance
+            if last < weight and last < max(q.resistance for q in pts):
+                free[0] = True  # the fingers snap off an object they no longer hold: released
+            elif snap:
+                note = (f"the grasp snaps {pts[-1].delta * 1e3:.3g} mm into the pull while the fingers carry "
+                        f"{last:.3g} N (not followed beyond)")
+            else:
+                continue
+        else:
+            if not free[0] and end.op[0] - d0 >= limit * (1 - 1e-12):
+                note = f"the object is still held after {limit * 1e3:.4g} mm of travel"
+        break
+    if refine:
+        pts = _refine_peak(gripper, obj, pressure, pts, states, mu, step)
+    return pts, note is None, note
 
 
-def _travel_to_touch(eq: ContactEquilibrium, d0: float, b: float, r: float) -> float | None:
-    """How far the object moves down the axis before its lower surface meets a node of the free
-    finger (``None`` if no node lies under it)."""
-    x, y = eq.x[1:], eq.y[1:]
+def _refine_peak(gripper: Gripper, obj: GraspObject, pressure: float, pts: list[PullPoint],
+                 states: list[PathPoint], mu: float, step: float) -> list[PullPoint]:
+    """The pull points with the largest resistance located between its sampled neighbours to
+    :data:`PEAK_TOL` (a bounded Brent search on the travel; each trial continues the pull from
+    the nearest state before it), the trials inserted in order of travel."""
+    i = max(range(len(pts)), key=lambda k: pts[k].resistance)
+    if pts[i].contacts == 0:
+        return pts
+    lo, hi = pts[max(i - 1, 0)].delta, pts[min(i + 1, len(pts) - 1)].delta
+    if hi - lo <= PEAK_TOL:
+        return pts
+    act, objs, d0 = gripper.actuator, finger_objects(gripper, obj), centre_depth(obj)
+    cache = {pts[k].delta: states[k] for k in range(len(pts))}
+    found: dict[float, PullPoint] = {}
+
+    def minus_r(delta: float) -> float:
+        below = max(d for d in cache if d <= delta)
+        start = cache[below]
+        target = start.op.copy()
+        target[0] = d0 + delta
+        try:
+            p = advance(act, _condition(pressure), objs, start, pressure, target, mu=finger_mu(mu),
+                        n_nodes=start.xy.shape[1], max_move=step, snap=False)
+        except ConvergenceError:
+            return math.inf  # past a fold: no state follows
+        cache[delta] = p
+        found[delta] = PullPoint(delta, *_axial_force(gripper, p))
+        return -found[delta].resistance
+
+    minimize_scalar(minus_r, bounds=(lo, hi), method="bounded", options={"xatol": PEAK_TOL})
+    return sorted([*pts, *found.values()], key=lambda q: q.delta)
+
+
+def _travel_to_touch(xy: np.ndarray, x0: float, b: float, r: float) -> float | None:
+    """How far the object (its centre at ``x0`` down the axis) moves before its lower surface
+    meets a node ``xy`` of the unmoved finger (``None`` if no node lies under it)."""
+    x, y = xy
     under = np.abs(y - b) < r
     if not np.any(under):
         return None
-    surface = d0 + np.sqrt(r * r - (y[under] - b) ** 2)
+    surface = x0 + np.sqrt(r * r - (y[under] - b) ** 2)
     ahead = x[under] - surface
     ahead = ahead[ahead >= 0]
     return float(np.min(ahead)) if ahead.size else None
@@ -432,11 +495,17 @@ def grasp_pressure(target_hold: float, gripper: Gripper = Gripper(), obj: GraspO
     """The smallest pressure [Pa] whose holding force is at least ``target_hold · safety`` [N], with
     no contact force above ``max_contact`` [N].
 
-    The fingers' loading path is followed up to ``p_max`` (the actuator's, by default) on a
-    :data:`PRESSURE_STEP` grid; the first bracket where the holding force reaches the target is
-    narrowed to ``tol`` Pa by regula falsi (Illinois). Raises :class:`ContactLimitError` when the contact limit comes first
-    (with the pressure where it is reached and the holding force there) and
-    :class:`NoSolutionError` when no pressure up to ``p_max`` holds the target.
+    The holding force ``H`` grows about as the square of the pressure, so the search aims at the
+    target along ``√H``: from a first grasp at :data:`PRESSURE_STEP` (and on by that step while
+    nothing holds), each next pressure is where the line through the last two grasps (or the law
+    ``H ∝ p²`` from one) reaches the target, up to ``p_max`` (the actuator's, by default). The
+    first pressure that holds closes a bracket, narrowed by regula falsi (Illinois) on ``√H`` until
+    it holds at most :data:`HOLD_TOL` above the target or the bracket is ``tol`` Pa wide. Every
+    grasp continues the fingers' closing path from the highest pressure below it. The search
+    assumes ``H`` rises with the pressure between the grasps it evaluates. Raises
+    :class:`ContactLimitError` when the contact limit comes first (with the pressure where it is
+    reached and the holding force there) and :class:`NoSolutionError` when no pressure up to
+    ``p_max`` holds the target.
     """
     check(gripper, obj, mu, weight)
     for name, v in (("target hold", target_hold), ("safety factor", safety)):
@@ -447,67 +516,85 @@ def grasp_pressure(target_hold: float, gripper: Gripper = Gripper(), obj: GraspO
     act = gripper.actuator
     p_top = p_max if p_max is not None else act.p_max_or_default
     target = target_hold * safety
+    aim = math.sqrt(target * (1 + HOLD_TOL / 2))
     say = progress or (lambda _m: None)
     objs = finger_objects(gripper, obj)
-    point = start_point(act, _condition(0.0), objs, mu=finger_mu(mu), n_nodes=n_nodes)
+    closing = {0.0: start_point(act, _condition(0.0), objs, mu=finger_mu(mu), n_nodes=n_nodes)}
     evaluated: list[Grasp] = []
 
-    def at(p: float, start: PathPoint) -> tuple[Grasp, PathPoint]:
-        nxt = advance(act, _condition(p), objs, start, p, mu=finger_mu(mu), n_nodes=n_nodes)
-        g = grasp_from_point(gripper, obj, p, nxt, mu, weight)
+    def at(p: float) -> Grasp:
+        below = max(q for q in closing if q <= p)
+        closing[p] = advance(act, _condition(p), objs, closing[below], p, mu=finger_mu(mu), n_nodes=n_nodes)
+        g = grasp_from_point(gripper, obj, p, closing[p], mu, weight)
         evaluated.append(g)
         say(f"{p / 1e3:.5g} kPa: holding {g.holding_force:.4g} N (target {target:.4g} N), "
             f"largest contact {g.max_contact_force:.4g} N")
-        return g, nxt
+        return g
 
     def too_hard(g: Grasp) -> float:  # the contact force carrying the object's weight, past the limit
         return g.max_contact_force - max_contact if max_contact is not None else -1.0
 
-    def crossing(excess, lo: tuple[float, PathPoint, float], hi: tuple[float, PathPoint, float, Grasp]):
-        """The first pressure in ``(lo, hi]`` where ``excess`` turns ≥ 0: regula falsi, Illinois."""
-        (pa, sa, fa), (pb, _, fb, best) = lo, hi  # each trial starts from the state below it
+    def root(a: tuple[float, float], b: tuple[float, float]) -> float:
+        """Where the line through ``(p, f)`` of ``a`` and ``b`` reaches 0."""
+        (pa, fa), (pb, fb) = a, b
+        return pb - fb * (pb - pa) / (fb - fa) if fb != fa else 0.5 * (pa + pb)
+
+    def crossing(value, met, lo: tuple[float, float], hi: tuple[float, float, Grasp], done) -> Grasp:
+        """The first pressure in ``(lo, hi]`` where ``met(grasp)`` holds, by regula falsi (Illinois)
+        on ``value`` (< 0 below, a root just past the crossing); ``done(grasp)`` ends it early."""
+        (pa, fa), (pb, fb, best) = lo, hi
         side = 0
-        while pb - pa > tol:
-            frac = min(0.9, max(0.1, fa / (fa - fb))) if fb != fa else 0.5
-            pm = pa + frac * (pb - pa)
-            gm, sm = at(pm, sa)
-            fm = excess(gm)
-            if fm >= 0:
+        while pb - pa > tol and not done(best):
+            pm = min(max(root((pa, fa), (pb, fb)), pa + 0.01 * (pb - pa)), pb - 0.01 * (pb - pa))
+            gm = at(pm)
+            fm = value(gm)
+            if met(gm):
                 pb, fb, best = pm, fm, gm
                 fa, side = (fa / 2 if side == -1 else fa), -1
             else:
-                pa, sa, fa = pm, sm, fm
+                pa, fa = pm, fm
                 fb, side = (fb / 2 if side == 1 else fb), 1
-        return best, (pa, sa)
+        return best
 
-    prev = None  # the last grid grasp below both crossings
-    p = 0.0
-    while p < p_top:
-        p_next = min(p + PRESSURE_STEP, p_top)
-        g, nxt = at(p_next, point)
+    lows: list[tuple[float, Grasp]] = []  # the grasps below both crossings, by pressure
+    p = min(PRESSURE_STEP, p_top)
+    while True:
+        g = at(p)
         holds, over = g.holding_force >= target, too_hard(g) > 0
         if holds or over:
-            if holds:
-                lo = (p, point, prev.holding_force - target if prev else -target)
-                best, _ = crossing(lambda e: e.holding_force - target, lo, (p_next, nxt, g.holding_force - target, g))
-                loaded = best.contact_force_at(weight + target)
-                if max_contact is None or (too_hard(best) <= 0 and loaded <= max_contact):
-                    return GraspPressure(best, target, tuple(evaluated))
-                if too_hard(best) <= 0:
-                    raise ContactLimitError(
-                        f"holding {target:.4g} N ({target_hold:.4g} N × {safety:g}) at {best.pressure / 1e3:.4g} kPa "
-                        f"takes a contact force of {loaded:.4g} N, over the limit {max_contact:.4g} N; "
-                        f"the grasp holds {best.holding_force:.4g} N there")
-            lo = (p, point, too_hard(prev) if prev else -(max_contact or 0.0))
-            best, (pa, _) = crossing(too_hard, lo, (p_next, nxt, too_hard(g), g))
+            break
+        lows.append((p, g))
+        if p >= p_top:
+            best = max(evaluated, key=lambda e: e.holding_force)
+            raise NoSolutionError(f"no pressure up to {p_top / 1e3:.4g} kPa holds {target:.4g} N; at most "
+                                  f"{best.holding_force:.4g} N, at {best.pressure / 1e3:.4g} kPa")
+        rising = [(q, math.sqrt(e.holding_force)) for q, e in lows if e.holding_force > 0]
+        if len(rising) >= 2 and rising[-1][1] > rising[-2][1]:
+            guess = root((rising[-2][0], rising[-2][1] - aim), (rising[-1][0], rising[-1][1] - aim))
+        elif rising:
+            guess = p * aim / rising[-1][1]  # H ∝ p²
+        else:
+            guess = p + PRESSURE_STEP
+        p = min(max(guess, p + tol), p_top)
+    lo_p, lo_g = lows[-1] if lows else (0.0, None)
+    if holds:
+        best = crossing(lambda e: math.sqrt(e.holding_force) - aim, lambda e: e.holding_force >= target,
+                        (lo_p, (math.sqrt(lo_g.holding_force) if lo_g else 0.0) - aim),
+                        (p, math.sqrt(g.holding_force) - aim, g), lambda e: e.holding_force <= target * (1 + HOLD_TOL))
+        loaded = best.contact_force_at(weight + target)
+        if max_contact is None or (too_hard(best) <= 0 and loaded <= max_contact):
+            return GraspPressure(best, target, tuple(evaluated))
+        if too_hard(best) <= 0:
             raise ContactLimitError(
-                f"the contact-force limit {max_contact:.4g} N is reached at {best.pressure / 1e3:.4g} kPa before "
-                f"the hold asked ({target:.4g} N = {target_hold:.4g} N × {safety:g}); the grasp holds "
-                f"{best.holding_force:.4g} N there")
-        p, point, prev = p_next, nxt, g
-    best = max(evaluated, key=lambda e: e.holding_force) if evaluated else None
-    got = f"; at most {best.holding_force:.4g} N, at {best.pressure / 1e3:.4g} kPa" if best else ""
-    raise NoSolutionError(f"no pressure up to {p_top / 1e3:.4g} kPa holds {target:.4g} N{got}")
+                f"holding {target:.4g} N ({target_hold:.4g} N × {safety:g}) at {best.pressure / 1e3:.4g} kPa "
+                f"takes a contact force of {loaded:.4g} N, over the limit {max_contact:.4g} N; "
+                f"the grasp holds {best.holding_force:.4g} N there")
+    best = crossing(too_hard, lambda e: too_hard(e) > 0, (lo_p, too_hard(lo_g) if lo_g else -(max_contact or 0.0)),
+                    (p, too_hard(g), g), lambda e: False)
+    raise ContactLimitError(
+        f"the contact-force limit {max_contact:.4g} N is reached at {best.pressure / 1e3:.4g} kPa before "
+        f"the hold asked ({target:.4g} N = {target_hold:.4g} N × {safety:g}); the grasp holds "
+        f"{best.holding_force:.4g} N there")
 
 
 def with_friction_and_without(g: Grasp) -> tuple[float, float]:
