@@ -38,6 +38,7 @@ from ..model.equilibrium import Condition, state_summary
 from ..model.rod import param_vector
 from ..solvers.branch import branch, check_p_max
 from ..solvers.path import LIMITS, TOL_F, TOL_MU, march
+from ..solvers.path import extrapolate as extrapolate_path
 from . import functions as cf
 from .functions import N_NODES
 from .objects import Disc, HalfPlane, Object, param_slices
@@ -252,11 +253,11 @@ def _newton_step(derivatives, r: np.ndarray, hold: np.ndarray | None = None) -> 
     """``J⁻¹·(−r)`` from the contact function's derivatives (:func:`contact.functions.newton_step`:
     the rows of nodes on their ``λ`` branch give ``Δλ_j = −r_j`` directly; only the free end and
     the contact rows are assembled and solved); the rows ``hold`` keep their forces."""
-    if hold is None:
-        return cf.newton_step(r, *derivatives)
-    r = r.copy()
-    r[3:][hold] = 0.0
-    return cf.newton_step(r, *derivatives, hold=hold)
+    P, U, B, H, C0 = derivatives
+    if hold is not None:
+        r = r.copy()
+        r[3:][hold] = 0.0
+    return cf.newton_step(r, P, U, B, H, C0, hold=hold)
 
 
 def _held(st: _Setting, u: np.ndarray, r: np.ndarray) -> np.ndarray:
@@ -380,8 +381,10 @@ def advance(act: Actuator, cond: Condition, objects: tuple[Object, ...], point: 
         p_next, op_next = at(t_next)
         prev = trail[-2] if len(trail) > 1 else None
         extrapolate = prev is not None and _active(st, prev.point.u) == _active(st, cur.point.u)
-        guess = (cur.point.u + (cur.point.u - prev.point.u) * (t_next - cur.t) / (cur.t - prev.t)
-                 if prev is not None and extrapolate else cur.point.u)
+        guess = cur.point.u
+        if prev is not None and extrapolate:  # through the states since the contact set last changed
+            same = [a for a in trail[-3:] if _active(st, a.point.u) == _active(st, cur.point.u)]
+            guess = np.array(extrapolate_path([(a.t, tuple(a.point.u)) for a in same], t_next))
         c = param_vector(act, cond, p_next)
         # a shorter step is cheaper than a line search: that is kept for the smallest steps
         sol = newton(st, guess, c, op_next, cur.point.xy, cur.point.op, line_search=small)

@@ -11,7 +11,9 @@ Unknowns ``u = [μ0, n0x, n0y, λ...]``: per node ``j`` and object ``k`` the nor
 and, with friction, the tangential force ``λt_jk`` (along ``τ = (−νy, νx)``), node after node.
 Residuals: the free end ``μ(l0) = 0``, ``n(l0) = F_tip``, then per node and object
 
-* ``φn = min(λn, k_c·g)`` (no penetration, push only, force only where touching);
+* ``φn = min(λn, k_c·g)`` (no penetration, push only, force only where touching), with ``g``
+  raised by ``|∂g/∂τ|`` where the segment's closest point is held at an end beyond which the gap
+  still falls (that point is its neighbour's: :func:`_closest`);
 * with friction, ``φt = λt − clamp(λt − k_t·Δt, −b, b)`` with ``b = μ·max(λn − k_c·g, 0)``
   (``μ·λn`` at a contact, 0 off it), ``Δt`` the node's slip along
   ``τ`` relative to the object since the previous state of the path: zero while sticking, and on
@@ -47,14 +49,16 @@ SEARCH_ITERATIONS = 3  # projected Newton steps locating the closest point of a 
 
 @functools.cache
 def _closest(kind: str) -> ca.Function:
-    """``(p0, t0, p1, t1, L, prm, lo) → (τ*, g*, x*, y*)``: the point of a segment closest to an object.
+    """``(p0, t0, p1, t1, L, prm, lo, last) → (τ*, g*, x*, y*, claim)``: the point of a segment closest to an object.
 
     The segment is the cubic Hermite curve through the node positions ``p0, p1`` with the unit
     tangents ``t0, t1`` and length ``L`` (fourth-order accurate for the RK4 rod); ``τ* ∈ [0, 1]``
     minimises the object's gap along it (projected Newton, the curvature clipped
     positive, from the best of five points along it), ``g*`` is the gap there and ``(x*, y*)`` the point. The search is over
     ``[lo, 1]``: the first segment's starts at its end node (the clamp's own point, on the palm,
-    is held by the clamp).
+    is held by the clamp). ``claim`` is the gap the complementarity uses: ``g*`` raised by the
+    slope where ``τ*`` is held at an end with the gap still falling beyond it (not the tip's end:
+    ``last`` marks the tip's segment), so that a point at a shared node has one owner.
     """
     p0, t0, p1, t1 = ca.SX.sym("p0", 2), ca.SX.sym("t0", 2), ca.SX.sym("p1", 2), ca.SX.sym("t1", 2)
     L, prm, tau, lo = ca.SX.sym("L"), ca.SX.sym("prm", OBJ_PARAMS[kind]), ca.SX.sym("tau"), ca.SX.sym("lo")
