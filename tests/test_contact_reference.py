@@ -189,8 +189,8 @@ def test_package_holding_force_agrees_where_the_tip_holds_the_object():
     """3 fingers on a 300 mm radius around a 60 mm sphere 110 mm deep, 12 kPa: the tip touches it
     on the way up and holds it through the whole pull (the reference's pull samples are all tip
     contacts, and obey the first integral with the tip's ``λν·t``). The package's pull test
-    takes the best of its 2 mm steps, which misses a smooth maximum by at most ``R''·(1 mm)²/2``
-    (7e-5 here): within 1e-4 of the exact maximum, and never above it."""
+    locates its maximum between its samples (each an equilibrium): within 1e-4 of the exact
+    maximum, and not above it beyond the discretisation's 1e-8."""
     from usba_ctrl.grasp import Gripper, Sphere, grasp
 
     p, fingers, b, r, depth = 12e3, 3, 0.3, 0.06, 0.11

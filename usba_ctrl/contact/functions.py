@@ -53,8 +53,9 @@ def _closest(kind: str) -> ca.Function:
 
     The segment is the cubic Hermite curve through the node positions ``p0, p1`` with the unit
     tangents ``t0, t1`` and length ``L`` (fourth-order accurate for the RK4 rod); ``τ* ∈ [0, 1]``
-    minimises the object's gap along it (projected Newton, the curvature clipped
-    positive, from the best of five points along it), ``g*`` is the gap there and ``(x*, y*)`` the point. The search is over
+    minimises the object's gap along it (for a plane exactly, the gap being a cubic in ``τ``; for a
+    disc by projected Newton, the curvature clipped positive, from the best of five points along
+    it), ``g*`` is the gap there and ``(x*, y*)`` the point. The search is over
     ``[lo, 1]``: the first segment's starts at its end node (the clamp's own point, on the palm,
     is held by the clamp). ``claim`` is the gap the complementarity uses: ``g*`` raised by the
     slope where ``τ*`` is held at an end with the gap still falling beyond it (not the tip's end:
@@ -75,15 +76,25 @@ def _closest(kind: str) -> ca.Function:
     g2 = ca.jacobian(g1, tau)
     step = ca.Function("gap_step", [tau, p0, t0, p1, t1, L, prm], [g1, g2])
     gap = ca.Function("gap", [tau, p0, t0, p1, t1, L, prm], [g])
-    # start from the best of five points of the segment, then refine
+    if kind == "plane":  # the gap is a cubic in τ: its least value on [lo, 1] is at an end or a root of g'
+        nv = prm[2:4]
+        a = ca.dot(nv, 2 * p0 + L * t0 - 2 * p1 + L * t1)
+        b = ca.dot(nv, -3 * p0 - 2 * L * t0 + 3 * p1 - L * t1)
+        c = L * ca.dot(nv, t0)
+        root = ca.sqrt(ca.fmax(b * b - 3 * a * c, 1e-300))
+        q = -(b + ca.if_else(b >= 0, root, -root))  # g' = 3aτ² + 2bτ + c has the roots q/3a and c/q
+        q = ca.if_else(ca.fabs(q) > 1e-18, q, 1e-18)
+        candidates = [1, q / (3 * ca.if_else(ca.fabs(a) > 1e-18, a, 1e-18)), c / q]
+    else:  # from the best of five points of the segment, refined by projected Newton
+        candidates = [lo + frac * (1 - lo) for frac in (0.25, 0.5, 0.75, 1.0)]
     t = lo
     best = gap(lo, p0, t0, p1, t1, L, prm)
-    for frac in (0.25, 0.5, 0.75, 1.0):
-        cand = lo + frac * (1 - lo)
+    for cand in candidates:
+        cand = ca.fmin(ca.fmax(cand, lo), 1)
         gc = gap(cand, p0, t0, p1, t1, L, prm)
         t = ca.if_else(gc < best, cand, t)
         best = ca.fmin(gc, best)
-    for _ in range(SEARCH_ITERATIONS):
+    for _ in range(SEARCH_ITERATIONS if kind != "plane" else 0):
         d1, d2 = step(t, p0, t0, p1, t1, L, prm)
         t = ca.fmin(ca.fmax(t - d1 / ca.fmax(d2, 1e-3 * ca.fabs(d1) + 1e-12), lo), 1)
     q = point(t)

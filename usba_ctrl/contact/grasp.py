@@ -45,7 +45,8 @@ from .body import ContactEquilibrium, PathPoint, _runs, advance, check_mu, equil
 from .objects import Disc, HalfPlane
 
 LAYOUTS = ("radial", "opposed")
-PULL_STEP = 2e-3  # m: the largest step of the object in the pull test
+PULL_STEP = 2e-3  # m: the largest step of the object in the pull test with friction (its slip's resolution)
+PULL_STEP_FRICTIONLESS = 6e-3  # m: without friction the state does not depend on the path, only on δ
 PEAK_TOL = 2e-5  # m: the pull's largest resistance is located to this travel
 # Nodes per finger in a grasp: with contact between the nodes the holding force is within 1e-5 of
 # the exact one at 60 (docs/grasping.md); every function takes n_nodes to refine.
@@ -310,13 +311,14 @@ def grasp_path(gripper: Gripper, obj: GraspObject, pressures: Sequence[float], *
 
 
 def pull_test(gripper: Gripper, obj: GraspObject, pressure: float, point: PathPoint, *, mu: float = 0.0,
-              weight: float = 0.0, step: float = PULL_STEP, max_travel: float | None = None, refine: bool = True
+              weight: float = 0.0, step: float | None = None, max_travel: float | None = None, refine: bool = True
               ) -> tuple[list[PullPoint], bool, str | None]:
     """Pull the object down the axis from the grasp ``point`` until it is free.
 
     While nothing touches, the fingers do not move: the object is carried straight to its next
     contact, and it is free once no node of the finger lies below it. The pull goes in steps of
-    at most ``step``; with ``refine`` its largest resistance is then located to :data:`PEAK_TOL`
+    at most ``step`` (:data:`PULL_STEP` with friction, :data:`PULL_STEP_FRICTIONLESS` without); with
+    ``refine`` its largest resistance is then located to :data:`PEAK_TOL`
     (:func:`_refine_peak`). Returns the pull points (in order of travel), whether the object
     escaped (past every finger, or released by a snap once the fingers no longer carry its weight
     ``weight``), and a note if the path ended otherwise (a snap while the fingers still carry the
@@ -329,6 +331,7 @@ def pull_test(gripper: Gripper, obj: GraspObject, pressure: float, point: PathPo
     n_nodes = point.xy.shape[1]
     d0 = centre_depth(obj)
     limit = max_travel if max_travel is not None else act.l0 + 2 * obj.r
+    step = step if step is not None else (PULL_STEP if mu > 0 else PULL_STEP_FRICTIONLESS)
     pts = [PullPoint(0.0, *_axial_force(gripper, point))]
     states = [point]
 
