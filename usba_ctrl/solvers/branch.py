@@ -34,7 +34,7 @@ from ..errors import ConvergenceError, NoSolutionError, UsageError
 from ..model.actuator import Actuator
 from ..model.equilibrium import Condition
 from ..model.rod import N_PARAMS, PARAM_NAMES, moment_scale, param_vector, rod_tangent_function
-from .continuation import PathState, apply_loads, check_plane, follow, snap
+from .continuation import PathState, follow, rest_state, snap
 from .path import (
     LIMITS,
     MAX_TURN,
@@ -164,7 +164,10 @@ class Branch:
 
     @property
     def onset(self) -> float | None:
-        """The contact-onset pressure [Pa] (first ``touch``), or ``None``."""
+        """The contact-onset pressure [Pa] (first ``touch``; 0 where the tip rests on the plane at
+        zero pressure), or ``None``."""
+        if self.pieces[0][0].mode == "contact":
+            return self.pieces[0][0].pressure
         for piece, end in zip(self.pieces, self.ends):
             if end == "touch":
                 return piece[-1].pressure
@@ -331,9 +334,8 @@ def branch(act: Actuator, cond: Condition, p_max: float, step: float = SWEEP_STE
 
 def _sweep(act: Actuator, cond: Condition, c: np.ndarray, p_max: float, step: float) -> Branch:
     dy = cond.contact_dy if cond.contact_dy is not None else 0.0
-    start = apply_loads(act, cond)
-    check_plane(cond, start)
-    s = newton_at("free", 0.0, start.u, c, dy)
+    start = rest_state(act, cond)
+    s = newton_at(start.mode, 0.0, start.u, c, dy)
     if s is None:
         raise ConvergenceError("could not solve the loaded state at zero pressure")
     b = Branch(act, cond, c, dy, p_max, [[s]], [])

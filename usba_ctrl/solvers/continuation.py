@@ -1,6 +1,7 @@
 """The loading path (docs/solvers.md) on the rod formulation: Newton, continuation, contact events, folds.
 
-A state is followed quasi-statically: the dead loads are applied at zero pressure, then the
+A state is followed quasi-statically: the dead loads are applied at zero pressure (with the
+contact plane in place: a tip they carry onto it rests there, :func:`rest_state`), then the
 pressure moves to its target in adaptive steps, each Newton solve starting from the previous
 state. Two events switch the unknowns: a free tip rising through the contact plane (contact
 starts with ``R = 0``) and a contact reaction falling through zero (lift-off). Where a fold ends
@@ -144,6 +145,14 @@ def apply_loads(act: Actuator, cond: Condition, start: tuple[float, PathState] |
     buckles (snaps) to the nearest stable state one full step on. ``start``, ``(scale, state)``:
     the ramp's state at ``scale`` of the loads, known already (not buckled), to go on from.
     """
+    return _load_ramp(act, cond, start)[0]
+
+
+def _load_ramp(act: Actuator, cond: Condition, start: tuple[float, PathState] | None = None,
+               plane: float | None = None) -> tuple[PathState, tuple[float, PathState] | None]:
+    """:func:`apply_loads`, ``(state, before)``. With ``plane``, the ramp stops at its first state
+    whose tip reaches ``y = plane``; ``before``, ``(scale, state)``, is the ramp's state before it
+    (``None`` if the ramp ends below the plane)."""
     alpha = (cond.load * act.l0**2 + _w(act, cond) * act.l0**3) / act.ei
     n = max(1, int(math.ceil(alpha / 0.5)))
     if start is None:
@@ -162,13 +171,20 @@ def apply_loads(act: Actuator, cond: Condition, start: tuple[float, PathState] |
         if nxt is None and step > 1e-3 / n:
             step /= 4
             continue
+        jump = nxt is None
         if nxt is None:  # the straight-ahead state is lost: buckle, a full step on
             nxt_scale = min(1.0, scale + 1.0 / n)
             nxt, buckled = _buckle(act, cond, state, nxt_scale), True
             ramp = []
+        if plane is not None and nxt.out[2] >= plane:
+            if jump:
+                raise ConvergenceError(
+                    f"the rod buckles onto the contact plane y = {plane * 1e3:.4g} mm while the dead loads "
+                    f"are applied at zero pressure ({nxt_scale:.0%} of them): not followed")
+            return nxt, (scale, state)
         state, scale, step = nxt, nxt_scale, 1.0 / n
         ramp = [*ramp[-2:], (scale, state.u)]
-    return replace(state, snapped=buckled)
+    return replace(state, snapped=buckled), None
 
 
 def _buckle(act: Actuator, cond: Condition, state: PathState, load_scale: float) -> PathState:
@@ -318,13 +334,106 @@ def free_roots(act: Actuator, cond: Condition, pressure: float, n_grid: int = 16
     return roots
 
 
-def check_plane(cond: Condition, state: PathState) -> None:
-    """The contact plane must lie above the loaded tip at zero pressure."""
-    if cond.contact_dy is not None and state.out[2] >= cond.contact_dy:
+def check_plane(cond: Condition, free: PathState) -> None:
+    """A tip the dead loads carry onto the plane (``free``: the free state at zero pressure at or
+    above it) can rest there only if the plane lies above the clamp (``y > 0``): it pushes the tip
+    towards ``−y``, and a plane through or below the base would cut through the clamp."""
+    dy = cond.contact_dy
+    if dy is not None and not dy > 0 and free.out[2] >= dy:
         raise UsageError(
-            f"the contact plane y = {cond.contact_dy * 1e3:.4g} mm is not above the tip at zero pressure "
-            f"(y = {state.out[2] * 1e3:.4g} mm)"
-        )
+            f"the contact plane y = {dy * 1e3:.4g} mm is not above the clamp (y = 0): the loaded tip "
+            f"(y = {free.out[2] * 1e3:.4g} mm at zero pressure) cannot rest on it")
+
+
+@dataclass(frozen=True)
+class _RampState:
+    """A state of the zero-pressure load ramp on the plane, at ``scale`` of the dead loads."""
+
+    scale: float
+    state: PathState
+
+    @property
+    def iterations(self) -> int:
+        return self.state.iterations
+
+
+def _scale(r: _RampState) -> float:
+    return r.scale
+
+
+def rest_state(act: Actuator, cond: Condition, free: PathState | None = None) -> PathState:
+    """The state at zero pressure with the dead loads ramped on and the contact plane in place.
+
+    ``free``: the free ramp's end (:func:`apply_loads`), if known. Where it lies below the plane
+    (or there is none) it is the state. Where the loads carry the tip onto the plane (a buoyant
+    finger under a plane above it, a sinking one mounted over a plane below it), the ramp is
+    followed again with the plane in place on the loading-path engine (limits ``LIMITS["ramp"]``,
+    the load scale as parameter): the touch is located, the tip rests on the plane with the
+    reaction as an unknown, and a lift-off on the way is an event too. Refuses a plane the tip
+    would rest on that is not above the clamp (:func:`check_plane`).
+    """
+    if free is None:
+        free = apply_loads(act, cond)
+    check_plane(cond, free)
+    dy = cond.contact_dy
+    if dy is None or free.out[2] < dy:
+        return free
+    after, before = _load_ramp(act, cond, plane=dy)
+    if before is None:
+        return after
+    start = _RampState(*before)
+
+    def correct(r: _RampState, trail: list[_RampState], x: float, smallest: bool) -> tuple[_RampState | None, str]:
+        s = r.state
+        guess = extrapolate([(t.scale, t.state.u) for t in trail if t.state.mode == s.mode], x)
+        nxt = newton(s.mode, guess, _c(act, cond, 0.0, x))
+        if nxt is not None and s.mode == "free" and nxt.jac <= 0 < s.jac:
+            return None, "fold"
+        if nxt is not None and abs(nxt.out[3] - s.out[3]) > MAX_TURN:
+            return None, "turn"
+        return (None, "newton") if nxt is None else (_RampState(x, nxt), "")
+
+    def failed(r: _RampState, trail, prev, x: float, why: str, smallest: bool) -> _RampState | None:
+        if not smallest:
+            return None
+        raise ConvergenceError(
+            f"the {r.state.mode} state is lost at {r.scale:.4g} of the dead loads on the plane "
+            f"y = {dy * 1e3:.4g} mm at zero pressure ({why})")
+
+    def begin(at: _RampState, mode: str) -> _RampState:
+        u = (at.state.u[0], 0.0) if mode == "contact" else (at.state.u[0],)
+        new = newton(mode, u, _c(act, cond, 0.0, at.scale))
+        if new is None:
+            raise ConvergenceError(f"could not switch to the {mode} state at {at.scale:.4g} of the dead loads")
+        return _RampState(at.scale, new)
+
+    def cross(a: _RampState, b: _RampState, event: str) -> _RampState:
+        return _switch(a, b, event, lambda lo, hi, ev: _ramp_onset(act, cond, lo, hi, ev), begin)
+
+    end, _ = march(start, 1.0, LIMITS["ramp"], correct, failed, position=_scale,
+                   step=min(LIMITS["ramp"].max_step, 1.0 - start.scale),
+                   event=lambda a, b: _event(dy, a.state, b.state), cross=cross)
+    return end.state
+
+
+def _ramp_onset(act: Actuator, cond: Condition, a: _RampState, b: _RampState, event: str) -> _RampState:
+    """The touch or lift-off between ``a`` and ``b`` on the load ramp, in ``a``'s mode
+    (:func:`usba_ctrl.solvers.path.locate` on the load scale)."""
+    dy = cond.contact_dy or 0.0
+
+    def g(r: _RampState) -> float:
+        return r.state.out[2] - dy if event == "touch" else r.state.u[1]
+
+    def solve_at(lo: _RampState, hi: _RampState, x: float) -> _RampState | None:
+        t = (x - lo.scale) / (hi.scale - lo.scale)
+        for guess in (lo.state.u, tuple(p + t * (q - p) for p, q in zip(lo.state.u, hi.state.u))):
+            s = newton(lo.state.mode, guess, _c(act, cond, 0.0, x))
+            if s is not None and not (lo.state.mode == "free" and s.jac <= 0 < lo.state.jac):
+                return _RampState(x, s)
+        return None
+
+    return locate(g, a, b, _scale, solve_at, "contact onset" if event == "touch" else "lift-off",
+                  unit=(1.0, "of the dead loads at zero pressure"))
 
 
 def loading_path(act: Actuator, cond: Condition, start: PathState | None = None,
@@ -338,8 +447,7 @@ def loading_path(act: Actuator, cond: Condition, start: PathState | None = None,
         history = ()
     buckled = False
     if start is None:
-        start, history = apply_loads(act, cond), ()
-        check_plane(cond, start)
+        start, history = rest_state(act, cond), ()
         buckled = start.snapped
     state = follow(act, cond, start, cond.pressure, history)
     if buckled:

@@ -9,8 +9,10 @@ in the other mode there (:func:`_switch`). Where no step of the smallest size co
 a lost contact state) the user's failure hook decides: snap to the stable state ahead, end the
 path, or raise.
 
-Three paths use it, each supplying its corrector (predictor and Newton) and hooks:
+Four paths use it, each supplying its corrector (predictor and Newton) and hooks:
 :func:`usba_ctrl.solvers.continuation.follow` (the public solve's rod states),
+:func:`usba_ctrl.solvers.continuation.rest_state` (the dead loads ramped onto a contact plane at
+zero pressure, the load scale as parameter),
 :func:`usba_ctrl.solvers.branch.branch` (the inverse model's sweep, with pressure derivatives and
 exactly located folds) and :func:`usba_ctrl.contact.body.advance` (contact along the body, its
 semismooth Newton as corrector). Their step limits and tolerances are the rows of
@@ -57,12 +59,14 @@ class Limits:
 # The one table of step limits [Pa]: the public solve's forward path (folds located to 10 Pa; the
 # paper's gauge reads to ±250 Pa), the inverse's branch sweep (samples every 2 kPa, folds located
 # exactly from a 0.5 Pa step), contact along the body (semismooth Newton; 1 mm of object travel
-# counts as a full step, :data:`usba_ctrl.contact.body.MAX_MOVE`).
+# counts as a full step, :data:`usba_ctrl.contact.body.MAX_MOVE`); the zero-pressure load ramp
+# onto a contact plane [fraction of the dead loads] (the rod's Newton, whose limit is the forward row's).
 LIMITS = {
     "forward": Limits(max_step=2000.0, min_step=10.0, floor=10.0, fast=4, max_newton=12),
     "branch": Limits(max_step=2000.0, min_step=0.5, floor=0.25, fast=3, max_newton=30, grid=True,
                      reset_after_jump=True),
     "contact": Limits(max_step=1000.0, min_step=1.0, floor=1.0, fast=4, max_newton=20),
+    "ramp": Limits(max_step=0.125, min_step=1e-4, floor=1e-4, fast=4, max_newton=12),
 }
 
 
@@ -215,11 +219,13 @@ def _switch(a: S, b: S, event: str, locate: Callable[[S, S, str], S | None],
 
 
 def locate(g: Callable[[S], float], lo: S, hi: S, position: Callable[[S], float],
-           solve_at: Callable[[S, S, float], S | None], what: str, tol: float = 1e-14) -> S:
+           solve_at: Callable[[S, S, float], S | None], what: str, tol: float = 1e-14,
+           unit: tuple[float, str] = (1e3, "kPa")) -> S:
     """The state where ``g`` changes sign between ``lo`` and ``hi``, by secant steps (bisection once
     one end has stayed put twice). ``solve_at(lo, hi, x)`` gives the state at ``x`` on ``lo``'s
     branch or ``None``; raises :class:`~usba_ctrl.errors.ConvergenceError` where it cannot be
-    located: the state before an event is never taken for it."""
+    located: the state before an event is never taken for it. ``unit``: the parameter's divisor
+    and name in those messages."""
     from ..errors import ConvergenceError
 
     kept, kept_side = 0, ""
@@ -232,7 +238,7 @@ def locate(g: Callable[[S], float], lo: S, hi: S, position: Callable[[S], float]
         mid = solve_at(lo, hi, x)
         if mid is None:
             raise ConvergenceError(
-                f"could not locate the {what} between {xa / 1e3:.6g} and {xb / 1e3:.6g} kPa "
+                f"could not locate the {what} between {xa / unit[0]:.6g} and {xb / unit[0]:.6g} {unit[1]} "
                 "(Newton fails inside the bracket)")
         if abs(g(mid)) < tol or abs(xb - xa) < 1e-9:
             return mid
@@ -243,5 +249,5 @@ def locate(g: Callable[[S], float], lo: S, hi: S, position: Callable[[S], float]
             hi = mid
         kept = kept + 1 if side == kept_side else 1
         kept_side = side
-    raise ConvergenceError(f"could not locate the {what} between {position(lo) / 1e3:.6g} and "
-                           f"{position(hi) / 1e3:.6g} kPa to tolerance")
+    raise ConvergenceError(f"could not locate the {what} between {position(lo) / unit[0]:.6g} and "
+                           f"{position(hi) / unit[0]:.6g} {unit[1]} to tolerance")
