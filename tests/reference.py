@@ -2,11 +2,11 @@
 
 Shares no code with the package: its own equations, its own integrator (adaptive DOP853 at
 tight tolerance), its own root finder and its own loading path (:func:`reference_loading_path`:
-the dead loads ramped on at zero pressure, then the pressure raised in small steps, each step
-starting from the previous state; a free tip that reaches the contact plane continues with the
-reaction as a second unknown; where a fold ends the branch, the state moves on to the nearest
-stable equilibrium). Only the numbers of the package's ``Actuator`` and ``Condition`` are read.
-Used only by the tests.
+the dead loads ramped on at zero pressure, with the contact plane in place where they carry the
+tip onto it, then the pressure raised in small steps, each step starting from the previous
+state; a free tip that reaches the contact plane continues with the reaction as a second
+unknown; where a fold ends the branch, the state moves on to the nearest stable equilibrium).
+Only the numbers of the package's ``Actuator`` and ``Condition`` are read. Used only by the tests.
 """
 
 from __future__ import annotations
@@ -261,6 +261,40 @@ def _ramp_loads(kw: dict, load_steps: int, notes: list[str]) -> RefState:
     return state
 
 
+def _ramp_onto_plane(kw: dict, dy: float, load_steps: int, notes: list[str]) -> RefState:
+    """The dead loads ramped on at zero pressure with the plane ``y = dy`` in place: free in steps of
+    the load factor until the tip reaches the plane (the touch found by ``brentq`` on the load
+    factor), then the contact state ``(μ0, R)`` followed in equal steps to the full loads."""
+    state, lam_prev, lam = _free(0.0, _scaled(kw, 0.0), 0.0, rtol=RAMP["rtol"]), 0.0, 0.0
+    n = 4 * load_steps
+    for k in range(1, n + 1):
+        lam = k / n
+        r = _newton_free(state.mu0, _scaled(kw, lam), 0.0, **RAMP)
+        if r is None or not r[1] > 0:
+            raise ReferenceError_(f"the free load ramp is lost at {lam:.4g} of the loads")
+        if r[2][2] >= dy:
+            break
+        state, lam_prev = _free(r[0], _scaled(kw, lam), 0.0, r[1], st=r[2]), lam
+    else:
+        return state
+
+    def height(x):
+        r = _newton_free(state.mu0, _scaled(kw, x), 0.0)
+        if r is None:
+            raise ReferenceError_(f"free state lost at {x:.6g} of the loads while locating the touch")
+        return r[2][2] - dy
+
+    lam_on = brentq(height, lam_prev, lam, xtol=1e-14, rtol=1e-15)
+    notes.append(f"resting on the plane from {lam_on:.10g} of the dead loads")
+    u = (_newton_free(state.mu0, _scaled(kw, lam_on), 0.0)[0], 0.0)
+    for x in np.linspace(lam_on, 1.0, n + 1)[1:]:
+        u = _newton_contact(u, _scaled(kw, x), 0.0, dy, **RAMP)
+        if u is None or u[1] < 0:
+            raise ReferenceError_(f"the contact state is lost on the load ramp at {x:.4g} of the loads")
+    st = _tip(u[0], u[1], kw, 0.0, RAMP["rtol"])
+    return RefState(0.0, u[0], st[0], st[1], st[2], st[4], u[1])
+
+
 def reference_loading_path(act, cond, steps: int | None = None, start: RefState | None = None) -> RefState:
     """The state the loading path of docs/solvers.md reaches for ``cond``, found from the unloaded rod.
 
@@ -285,8 +319,8 @@ def reference_loading_path(act, cond, steps: int | None = None, start: RefState 
     dy = cond.contact_dy
     if start is None:
         state = _ramp_loads(kw, max(4, math.ceil(alpha / 0.5)), notes)
-        if dy is not None and state.y >= dy:
-            raise ReferenceError_("the plane is not above the loaded tip at zero pressure")
+        if dy is not None and state.y >= dy:  # the loads carry the tip onto the plane: it rests there
+            state = _ramp_onto_plane(kw, dy, max(4, math.ceil(alpha / 0.5)), notes)
     else:
         state = start
         if start.force is not None and dy is None:
