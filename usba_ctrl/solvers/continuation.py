@@ -151,8 +151,8 @@ def apply_loads(act: Actuator, cond: Condition, start: tuple[float, PathState] |
 def _load_ramp(act: Actuator, cond: Condition, start: tuple[float, PathState] | None = None,
                plane: float | None = None) -> tuple[PathState, tuple[float, PathState] | None]:
     """:func:`apply_loads`, ``(state, before)``. With ``plane``, the ramp stops at its first state
-    whose tip reaches ``y = plane``; ``before``, ``(scale, state)``, is the ramp's state before it
-    (``None`` if the ramp ends below the plane)."""
+    whose tip reaches ``y = plane``; ``before``, ``(scale, state)``, is the ramp's state before it,
+    marked snapped if the ramp buckled on the way (``None`` if the ramp ends below the plane)."""
     alpha = (cond.load * act.l0**2 + _w(act, cond) * act.l0**3) / act.ei
     n = max(1, int(math.ceil(alpha / 0.5)))
     if start is None:
@@ -181,7 +181,7 @@ def _load_ramp(act: Actuator, cond: Condition, start: tuple[float, PathState] | 
                 raise ConvergenceError(
                     f"the rod buckles onto the contact plane y = {plane * 1e3:.4g} mm while the dead loads "
                     f"are applied at zero pressure ({nxt_scale:.0%} of them): not followed")
-            return nxt, (scale, state)
+            return nxt, (scale, replace(state, snapped=buckled))
         state, scale, step = nxt, nxt_scale, 1.0 / n
         ramp = [*ramp[-2:], (scale, state.u)]
     return replace(state, snapped=buckled), None
@@ -413,7 +413,7 @@ def rest_state(act: Actuator, cond: Condition, free: PathState | None = None) ->
     end, _ = march(start, 1.0, LIMITS["ramp"], correct, failed, position=_scale,
                    step=min(LIMITS["ramp"].max_step, 1.0 - start.scale),
                    event=lambda a, b: _event(dy, a.state, b.state), cross=cross)
-    return end.state
+    return replace(end.state, snapped=True) if start.state.snapped else end.state
 
 
 def _ramp_onset(act: Actuator, cond: Condition, a: _RampState, b: _RampState, event: str) -> _RampState:
