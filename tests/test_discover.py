@@ -213,7 +213,7 @@ from usba_ctrl.experiments.synthetic import effect_values, up_down_plan, with_ou
 HIDDEN = {
     "stiffness_taper": (31, {"stiffness_taper": 1.0}),
     "tip_weight": (32, {"tip_weight": 1.0}),
-    "buoyant": (36, {"self_weight": -1.0}),  # free sweeps only: it floats above a contact plane at rest
+    "buoyant": (36, {"self_weight": -1.0}),  # it floats up onto the 40 mm plane: in contact from 0 kPa
     "self_weight+base_compliance": (33, {"self_weight": 1.0, "base_compliance": 1.0}),
     "pressure_threshold+stiffness_taper": (34, {"pressure_threshold": 1.0, "stiffness_taper": 1.0}),
     "tip_weight+pressure_stiffening": (35, {"tip_weight": 1.0, "pressure_stiffening": 1.0}),
@@ -232,8 +232,7 @@ def _truth(seed: int, effects: dict[str, float]):
 def _hidden(case: str):
     seed, effects = HIDDEN[case]
     truth = _truth(seed, effects)
-    plan = PLAN if case != "buoyant" else paper_plan(step_kpa=2.0, contacts_mm=())
-    log = make_log(truth, plan=plan, seed=seed + 1000).experiment_log()
+    log = make_log(truth, plan=PLAN, seed=seed + 1000).experiment_log()
     return truth, log, discover(START, log)
 
 
