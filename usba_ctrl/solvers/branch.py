@@ -34,7 +34,7 @@ from ..errors import ConvergenceError, NoSolutionError, UsageError
 from ..model.actuator import Actuator
 from ..model.equilibrium import Condition
 from ..model.rod import N_PARAMS, PARAM_NAMES, moment_scale, param_vector, rod_tangent_function
-from .continuation import PathState, follow, rest_state, snap
+from .continuation import PathState, follow, snap, zero_pressure_state
 from .path import (
     LIMITS,
     MAX_TURN,
@@ -334,7 +334,7 @@ def branch(act: Actuator, cond: Condition, p_max: float, step: float = SWEEP_STE
 
 def _sweep(act: Actuator, cond: Condition, c: np.ndarray, p_max: float, step: float) -> Branch:
     dy = cond.contact_dy if cond.contact_dy is not None else 0.0
-    start = rest_state(act, cond)
+    start = zero_pressure_state(act, cond)
     s = newton_at(start.mode, 0.0, start.u, c, dy)
     if s is None:
         raise ConvergenceError("could not solve the loaded state at zero pressure")

@@ -1,9 +1,9 @@
 """The loading path (docs/solvers.md) on the rod formulation: Newton, continuation, contact events, folds.
 
 A state is followed quasi-statically: the dead loads are applied at zero pressure (with the
-contact plane in place: a tip they carry onto it rests there, :func:`rest_state`), then the
-pressure moves to its target in adaptive steps, each Newton solve starting from the previous
-state. Two events switch the unknowns: a free tip rising through the contact plane (contact
+contact plane in place: a tip they carry onto it rests there, :func:`zero_pressure_state`),
+then the pressure moves to its target in adaptive steps, each Newton solve starting from the
+previous state. Two events switch the unknowns: a free tip rising through the contact plane (contact
 starts with ``R = 0``) and a contact reaction falling through zero (lift-off). Where a fold ends
 the branch (Newton finds no nearby root, or the root found has lost stability, i.e. the sign of
 ``∂μ(l0)/∂μ(0)``), the actuator snaps: the stable root reached by moving on in the direction the
@@ -361,7 +361,7 @@ def _scale(r: _RampState) -> float:
     return r.scale
 
 
-def rest_state(act: Actuator, cond: Condition, free: PathState | None = None) -> PathState:
+def zero_pressure_state(act: Actuator, cond: Condition, free: PathState | None = None) -> PathState:
     """The state at zero pressure with the dead loads ramped on and the contact plane in place.
 
     ``free``: the free ramp's end (:func:`apply_loads`), if known. Where it lies below the plane
@@ -447,7 +447,7 @@ def loading_path(act: Actuator, cond: Condition, start: PathState | None = None,
         history = ()
     buckled = False
     if start is None:
-        start, history = rest_state(act, cond), ()
+        start, history = zero_pressure_state(act, cond), ()
         buckled = start.snapped
     state = follow(act, cond, start, cond.pressure, history)
     if buckled:

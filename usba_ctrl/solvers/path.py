@@ -11,8 +11,8 @@ path, or raise.
 
 Four paths use it, each supplying its corrector (predictor and Newton) and hooks:
 :func:`usba_ctrl.solvers.continuation.follow` (the public solve's rod states),
-:func:`usba_ctrl.solvers.continuation.rest_state` (the dead loads ramped onto a contact plane at
-zero pressure, the load scale as parameter),
+:func:`usba_ctrl.solvers.continuation.zero_pressure_state` (the dead loads ramped onto a contact
+plane at zero pressure, the load scale as parameter),
 :func:`usba_ctrl.solvers.branch.branch` (the inverse model's sweep, with pressure derivatives and
 exactly located folds) and :func:`usba_ctrl.contact.body.advance` (contact along the body, its
 semismooth Newton as corrector). Their step limits and tolerances are the rows of

@@ -26,7 +26,7 @@ from ..model.actuator import DEFAULT_ACTUATOR, Actuator
 from ..model.elliptic import dead_tip_force
 from ..model.equilibrium import HANGING, Condition, Equilibrium
 from ..model.rod import param_vector, rod_curve_function
-from .continuation import PathState, apply_loads, loading_path, rest_state
+from .continuation import PathState, apply_loads, loading_path, zero_pressure_state
 
 METHODS = ("rod", "elliptic")
 PATH_CACHE_SIZE = 64  # loading paths remembered (actuator and loads)
@@ -85,7 +85,7 @@ def _path_state(act: Actuator, cond: Condition) -> PathState:
         # the predictor's history: states on the same side of any snap (the flag sticks once snapped)
         history = tuple(s for s in below[-3:-1] if s.snapped == start.snapped and s.mode == start.mode)
     else:
-        start, history = rest_state(act, cond, _loaded_state(act, cond)), ()
+        start, history = zero_pressure_state(act, cond, _loaded_state(act, cond)), ()
     state = loading_path(act, cond, start, history)
     if start.snapped:
         state = replace(state, snapped=True)
