@@ -19,8 +19,6 @@ from reference import ReferenceError_, reference_loading_path
 
 from usba_ctrl.cli import main
 from usba_ctrl.errors import BranchEndError, NoSolutionError, UsageError
-from usba_ctrl.experiments.discover import discover
-from usba_ctrl.experiments.discover_report import discovery_reason
 from usba_ctrl.experiments.identify import fit
 from usba_ctrl.experiments.predict import predict_log
 from usba_ctrl.experiments.synthetic import effect_values, make_log, paper_plan, random_actuator
@@ -188,8 +186,4 @@ def test_identify_recovers_a_buoyant_self_weight_from_contact_rows_at_rest():
     assert zero and zero <= {res.row for res in r.residuals}
 
 
-def test_discover_names_a_buoyant_self_weight_on_a_log_in_contact_from_rest():
-    truth, syn = _buoyant_log()
-    d = discover(ACT.without_effects(), syn.experiment_log())
-    assert d.verdict == "named" and d.effects == ("self_weight",), discovery_reason(d)
-    assert d.final.effect_params["w"] < 0
+# discover on this log (the "buoyant" case of tests/test_discover.py, slow tier): self_weight, w < 0, named
