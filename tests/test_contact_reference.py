@@ -247,12 +247,14 @@ def test_package_pull_where_the_body_holds_is_smooth_and_peaks_at_the_closed_for
 
 
 def test_grasp_inverse_pressure_is_never_below_the_exact_one():
-    """The pressure for a 2 N × 1.5 hold by the line fingers above: exactly where ``N·M_p²/2EI``
-    reaches 3 N (a body contact holds there). The inverse's answer holds the target, so it is at
-    or above that pressure, and within 0.5 % of it."""
+    """The tip-held grasp above: the reference holds ``H*`` at 12 kPa, so 12 kPa is the exact
+    pressure for a hold of ``H*`` (the holding force rises with the pressure). The inverse asked
+    for ``H*`` (as ``H*/1.5`` × 1.5) answers a pressure that holds it: at or above 12 kPa, and
+    within 0.5 % of it. Its first guess, the body-contact bound, lies below."""
     from usba_ctrl.grasp import Sphere, grasp_pressure
 
-    res = grasp_pressure(2.0, _line_gripper(), Sphere(0.075), safety=1.5)
-    exact = math.sqrt(2 * PAPER_ROD.ei * 3.0 / 3) / (PAPER_ROD.a_in * PAPER_ROD.e0)
-    assert res.grasp.held_by == "body"
-    assert exact <= res.grasp.pressure <= exact * 1.005
+    p, fingers, b, r, depth = 12e3, 3, 0.3, 0.06, 0.11
+    hold = grasp_reference(p, fingers=fingers, base_radius=b, radius=r, depth=depth, max_travel=0.13)
+    res = grasp_pressure(hold.holding_force / 1.5, _line_gripper(fingers, b), Sphere(r, depth), safety=1.5)
+    assert res.grasp.held_by == "tip" and len(res.evaluated) > 1
+    assert p <= res.grasp.pressure <= p * 1.005

@@ -52,7 +52,7 @@ PEAK_TOL = 2e-5  # m: the pull's largest resistance is located to this travel
 # the exact one at 60 (docs/grasping.md); every function takes n_nodes to refine.
 GRASP_NODES = 60  # = the CLI's --nodes default
 PRESSURE_STEP = 2e3  # Pa: the inverse's first pressure, and its step while nothing holds
-HOLD_TOL = 1e-3  # the inverse's answer holds at most this fraction above its target
+HOLD_TOL = 5e-3  # the inverse's answer holds at most this fraction above its target (its pressure ~half that)
 
 
 @dataclass(frozen=True)
@@ -499,9 +499,12 @@ def grasp_pressure(target_hold: float, gripper: Gripper = Gripper(), obj: GraspO
     no contact force above ``max_contact`` [N].
 
     The holding force ``H`` grows about as the square of the pressure, so the search aims at the
-    target along ``√H``: from a first grasp at :data:`PRESSURE_STEP` (and on by that step while
-    nothing holds), each next pressure is where the line through the last two grasps (or the law
-    ``H ∝ p²`` from one) reaches the target, up to ``p_max`` (the actuator's, by default). The
+    target along ``√H``: from a first grasp where ``N·M_p²/2EI`` (a frictionless body contact's
+    most) reaches the target (at least :data:`PRESSURE_STEP`; on by that step while nothing holds),
+    each next pressure is where the line through the last two grasps (or the law ``H ∝ p²`` from
+    one) reaches the target, at most a quarter above the last, up to ``p_max`` (the actuator's, by
+    default); a grasp that holds less than one below it ends the climb there (a window of
+    pressures passed), and the search looks below it. The
     first pressure that holds closes a bracket, narrowed by regula falsi (Illinois) on ``√H`` until
     it holds at most :data:`HOLD_TOL` above the target or the bracket is ``tol`` Pa wide. Every
     grasp continues the fingers' closing path from the highest pressure below it. The search
@@ -560,26 +563,36 @@ def grasp_pressure(target_hold: float, gripper: Gripper = Gripper(), obj: GraspO
         return best
 
     lows: list[tuple[float, Grasp]] = []  # the grasps below both crossings, by pressure
-    p = min(PRESSURE_STEP, p_top)
+    # the first guess: where N·M_p²/2EI, the most a frictionless body contact of an unloaded line
+    # finger holds (docs/grasping.md), reaches the target and the weight
+    bound = math.sqrt(2 * act.ei * (target + max(weight, 0.0)) / gripper.fingers) / (act.a_in * act.e0)
+    p = min(max(bound, PRESSURE_STEP), p_top)
+    ceiling = math.inf  # a pressure that holds less than one below it: past a window, look below
     while True:
         g = at(p)
         holds, over = g.holding_force >= target, too_hard(g) > 0
         if holds or over:
             break
-        lows.append((p, g))
-        if p >= p_top:
+        lows = sorted([*lows, (p, g)], key=lambda t: t[0])
+        if any(q < p and e.holding_force > g.holding_force for q, e in lows):
+            ceiling = min(ceiling, p)
+        under = [(q, e) for q, e in lows if q < ceiling]
+        top = under[-1][0] if under else 0.0
+        if p >= p_top or ceiling - top <= tol:
             best = max(evaluated, key=lambda e: e.holding_force)
             raise NoSolutionError(f"no pressure up to {p_top / 1e3:.4g} kPa holds {target:.4g} N; at most "
                                   f"{best.holding_force:.4g} N, at {best.pressure / 1e3:.4g} kPa")
-        rising = [(q, math.sqrt(e.holding_force)) for q, e in lows if e.holding_force > 0]
+        rising = [(q, math.sqrt(e.holding_force)) for q, e in under if e.holding_force > 0]
         if len(rising) >= 2 and rising[-1][1] > rising[-2][1]:
             guess = root((rising[-2][0], rising[-2][1] - aim), (rising[-1][0], rising[-1][1] - aim))
         elif rising:
-            guess = p * aim / rising[-1][1]  # H ∝ p²
+            guess = rising[-1][0] * aim / rising[-1][1]  # H ∝ p²
         else:
-            guess = p + PRESSURE_STEP
-        p = min(max(guess, p + tol), p_top)
-    lo_p, lo_g = lows[-1] if lows else (0.0, None)
+            guess = top + PRESSURE_STEP
+        # at most a quarter up at once, and below the ceiling
+        p = min(max(guess, top + tol), top + max(PRESSURE_STEP, 0.25 * top), 0.5 * (top + ceiling), p_top)
+    under = [(q, e) for q, e in lows if q < p]
+    lo_p, lo_g = under[-1] if under else (0.0, None)
     if holds:
         best = crossing(lambda e: math.sqrt(e.holding_force) - aim, lambda e: e.holding_force >= target,
                         (lo_p, (math.sqrt(lo_g.holding_force) if lo_g else 0.0) - aim),
