@@ -155,7 +155,9 @@ def _node_step(kinds: tuple[str, ...], friction: bool, sub: int, derivatives: bo
             lt = lam[m * kk + 1]
             slip = (st[1] - xprev[0] - dop[2 * kk]) * -ny + (st[2] - xprev[1] - dop[2 * kk + 1]) * nx
             bound = fr[kk] * ca.fmax(ln - kc * gc, 0)  # Alart–Curnier: the augmented normal force
-            phis.append(lt - ca.fmin(ca.fmax(lt - fr[K] * slip, -bound), bound))
+            # off contact (no bound) the row is λt itself: a unit row, whatever the slip (a node that
+            # has not moved would otherwise sit on the clamp's ties, with derivatives of ½)
+            phis.append(ca.if_else(bound > 0, lt - ca.fmin(ca.fmax(lt - fr[K] * slip, -bound), bound), lt))
             force = force + lt * ca.vertcat(-ny, nx)
         n = n - force
         moment = moment + (cx - st[1]) * force[1] - (cy - st[2]) * force[0]
