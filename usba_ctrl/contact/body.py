@@ -37,7 +37,7 @@ from ..model.actuator import DEFAULT_ACTUATOR, Actuator
 from ..model.equilibrium import Condition, state_summary
 from ..model.rod import param_vector
 from ..solvers.branch import branch, check_p_max
-from ..solvers.path import LIMITS, TOL_F, TOL_MU, march
+from ..solvers.path import LIMITS, PREDICTED_TOL, TOL_F, TOL_MU, march
 from ..solvers.path import extrapolate as extrapolate_path
 from . import functions as cf
 from .functions import N_NODES
@@ -180,9 +180,12 @@ def _evaluate(st: _Setting, u, c, op, xprev, op_prev, jac: bool = True, core: bo
     """``(r, D, nodes, gaps, where)`` at ``u``: ``D`` the derivatives :func:`_newton_step` takes
     (``None`` without ``jac``; with ``core``, the 3 × 3 Jacobian of the free end in the base
     unknowns); ``where`` each segment's closest point to each object, ``N × K × [τ*, x*, y*]``."""
-    fn = numeric(cf.contact_function, st.kinds, st.friction, st.n_nodes)
     fr = np.array([*st.mu, _kc(c)])
     dop = _anchor(st.kinds, op) - _anchor(st.kinds, op_prev)
+    if not (jac or core):
+        r, nodes, gaps, where = numeric(cf.state_function, st.kinds, st.friction, st.n_nodes)(u, c, op, xprev, dop, fr)
+        return r.ravel(), None, nodes, gaps, np.asarray(where).reshape(st.n_nodes, len(st.kinds), 3)
+    fn = numeric(cf.contact_function, st.kinds, st.friction, st.n_nodes)
     r, nodes, gaps, where, *derivatives = fn(u, c, op, xprev, dop, fr)
     D: Any
     if core:
@@ -209,6 +212,10 @@ def _newton(st: _Setting, u0, c, op, xprev, op_prev, line_search: bool):
     scale = _tolerances(st, c, op)
     r, D, nodes, _, where = _evaluate(st, u, c, op, xprev, op_prev)
     tip0 = float(nodes[-1, 0])
+    slid = _slide(st, u, r, where)
+    if slid is not None:
+        u = slid
+        r, D, nodes, _, where = _evaluate(st, u, c, op, xprev, op_prev)
     history: list[float] = []
     for it in range(LIMITS["contact"].max_newton):
         if not np.all(np.isfinite(r)):
@@ -219,7 +226,7 @@ def _newton(st: _Setting, u0, c, op, xprev, op_prev, line_search: bool):
         history.append(merit)
         if it >= 6 and merit > 1e-2 * history[-5]:
             return None  # not converging: let the caller shorten the step
-        du = _newton_step(D, r, _held(st, u, r))
+        du = _newton_step(D, r, _held(st, u, r, it == 0))
         if du is None:
             return None
         t = 1.0
@@ -232,6 +239,11 @@ def _newton(st: _Setting, u0, c, op, xprev, op_prev, line_search: bool):
             if line_search:
                 return None
         u = u + t * du
+        if t == 1.0 and len(history) >= 2 and merit < 1e-2 * history[-2] \
+                and merit**3 / history[-2] ** 2 <= PREDICTED_TOL:  # converging quadratically: probably there
+            rl, _, nl, _, wl = _evaluate(st, u, c, op, xprev, op_prev, jac=False)
+            if np.all(np.isfinite(rl)) and float(np.max(np.abs(rl) / scale)) <= 1.0:
+                return u, it + 1, float(np.max(np.abs(rl))), nl, tip0, wl
         r, D, nodes, _, where = _evaluate(st, u, c, op, xprev, op_prev)
     return None
 
@@ -260,20 +272,46 @@ def _newton_step(derivatives, r: np.ndarray, hold: np.ndarray | None = None) -> 
     return cf.newton_step(r, P, U, B, H, C0, hold=hold)
 
 
-def _held(st: _Setting, u: np.ndarray, r: np.ndarray) -> np.ndarray:
-    """The contact rows a Newton step leaves without force: of each run of neighbouring segments
-    that touch no object in ``u`` but are inside it, all but the deepest. Made active at once,
-    such a run asks for forces of alternating sign that put every one of its points on the
-    object (a tip swung into a wall, a body that wraps the object moved rigidly into it); the
-    next iterations make contact where the corrected shape still enters the object."""
+def _held(st: _Setting, u: np.ndarray, r: np.ndarray, first: bool) -> np.ndarray | None:
+    """The contact rows a Newton step leaves without force, of the segments that touch no object
+    in ``u`` but are inside it: of each run of such neighbours, all but the deepest, and in the
+    ``first`` step all of a run beside a touching segment (the prediction of a body that wraps the
+    object: its touching segment corrects the shape first). Made active at once, such a run asks for forces of alternating sign that put
+    every one of its points on the object (a tip swung into a wall, a body that wraps the object
+    moved rigidly into it); the next iterations make contact where the corrected shape still
+    enters the object. ``None`` where there is none to hold."""
     m, K = st.m, len(st.kinds)
     lam_n, phi_n = u[3::m].reshape(-1, K), r[3::m].reshape(-1, K)
     fresh = (lam_n <= 0) & (phi_n < 0)
+    if not np.any(fresh):
+        return None
     hold = fresh.copy()
     for k in range(K):
         for run in _runs(np.nonzero(fresh[:, k])[0]):
-            hold[run[int(np.argmin(phi_n[run, k]))], k] = False
-    return np.repeat(hold.ravel(), m)
+            beside = (run[0] > 0 and lam_n[run[0] - 1, k] > 0) or (run[-1] + 1 < len(lam_n) and lam_n[run[-1] + 1, k] > 0)
+            if not (first and beside):
+                hold[run[int(np.argmin(phi_n[run, k]))], k] = False
+    return np.repeat(hold.ravel(), m) if np.any(hold) else None
+
+
+def _slide(st: _Setting, u: np.ndarray, r: np.ndarray, where: np.ndarray) -> np.ndarray | None:
+    """The prediction ``u`` with each force moved on to the neighbouring segment where its own
+    segment's closest point is held at the end they share and the neighbour, free in ``u``, is
+    inside the object there (a contact that slid past a node in the step); ``None`` if none did."""
+    m, K = st.m, len(st.kinds)
+    lam = u[3:].reshape(-1, K, m)
+    phi_n = r[3::m].reshape(-1, K)
+    out = None
+    for j, k in zip(*np.nonzero(lam[:, :, 0] > 0)):
+        tau = where[j, k, 0]
+        nb = j + 1 if tau >= 1.0 else (j - 1 if tau <= 0.0 else None)
+        if nb is None or not 0 <= nb < lam.shape[0] or lam[nb, k, 0] > 0 or phi_n[nb, k] >= 0:
+            continue
+        if out is None:
+            out = u.copy()
+        moved = out[3:].reshape(-1, K, m)
+        moved[nb, k], moved[j, k] = moved[j, k].copy(), 0.0
+    return out
 
 
 def _active(st: _Setting, u: np.ndarray) -> frozenset[int]:
@@ -350,7 +388,7 @@ def advance(act: Actuator, cond: Condition, objects: tuple[Object, ...], point: 
             op_target: np.ndarray | None = None, *, mu: float | Sequence[float] = 0.0, n_nodes: int = N_NODES,
             max_step: float = LIMITS["contact"].max_step, max_move: float = MAX_MOVE,
             on_step: Callable[[PathPoint], bool] | None = None, snap: bool = True,
-            min_move: float = 0.0) -> PathPoint:
+            min_move: float = 0.0, line_search: bool = True) -> PathPoint:
     """Follow the path from ``point`` to ``pressure`` [Pa] with the objects moved (linearly, along
     the way) to the parameters ``op_target`` (default: where they are), on the loading-path
     engine (:func:`usba_ctrl.solvers.path.march`, limits ``LIMITS["contact"]``).
@@ -360,7 +398,8 @@ def advance(act: Actuator, cond: Condition, objects: tuple[Object, ...], point: 
     the neighbouring segment as it slides) and its solution must stay near the prediction. Where no step of the smallest size
     converges (a fold) the state snaps (:func:`_snap`, with ``snap``), and the point records the
     pressure in ``snaps``; the smallest step is a thousandth of the largest, or ``min_move`` m of
-    travel if that is longer. ``on_step`` sees every accepted state and may stop the path there by
+    travel if that is longer; ``line_search`` (at the smallest step only) may be turned off where
+    a failure there is an answer. ``on_step`` sees every accepted state and may stop the path there by
     returning ``True``. Raises :class:`ConvergenceError` when there is nothing to snap to.
     """
     st = _setting(objects, mu, n_nodes)
@@ -387,9 +426,9 @@ def advance(act: Actuator, cond: Condition, objects: tuple[Object, ...], point: 
             guess = np.array(extrapolate_path([(a.t, tuple(a.point.u)) for a in same], t_next))
         c = param_vector(act, cond, p_next)
         # a shorter step is cheaper than a line search: that is kept for the smallest steps
-        sol = newton(st, guess, c, op_next, cur.point.xy, cur.point.op, line_search=small)
+        sol = newton(st, guess, c, op_next, cur.point.xy, cur.point.op, line_search=small and line_search)
         if sol is None and extrapolate:
-            sol = newton(st, cur.point.u, c, op_next, cur.point.xy, cur.point.op, line_search=small)
+            sol = newton(st, cur.point.u, c, op_next, cur.point.xy, cur.point.op, line_search=small and line_search)
         if sol is not None and not small:
             if not _one_change(_active(st, sol[0]), _active(st, cur.point.u), len(st.kinds)):
                 sol = None

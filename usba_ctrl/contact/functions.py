@@ -291,10 +291,13 @@ def core_jacobian(P: np.ndarray, C0: np.ndarray) -> np.ndarray:
 
 
 @functools.cache
-def residual_function(kinds: tuple[str, ...], friction: bool = False, n_nodes: int = N_NODES) -> ca.Function:
-    """``(u, c, op, xprev, dop, fr) → r`` alone (the line search's merit)."""
-    ins, (r, *_) = _fold(kinds, friction, n_nodes)
-    return ca.Function("contact_residual", list(ins), [r])
+def state_function(kinds: tuple[str, ...], friction: bool = False, n_nodes: int = N_NODES) -> ca.Function:
+    """``(u, c, op, xprev, dop, fr) → (r, nodes, gaps, where)``: :func:`contact_function` without
+    the derivatives, about a fifth of its cost (a line search's merit, a state Newton is
+    predicted to have reached, the free state's gaps)."""
+    ins, (r, nodes, gaps, _, where) = _fold(kinds, friction, n_nodes)
+    return ca.Function("contact_state", list(ins), [r, nodes, gaps, where], ["u", "c", "op", "xprev", "dop", "fr"],
+                       ["r", "nodes", "gaps", "where"])
 
 
 @functools.cache

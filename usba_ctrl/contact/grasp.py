@@ -48,6 +48,7 @@ LAYOUTS = ("radial", "opposed")
 PULL_STEP = 2e-3  # m: the largest step of the object in the pull test with friction (its slip's resolution)
 PULL_STEP_FRICTIONLESS = 6e-3  # m: without friction the state does not depend on the path, only on δ
 PEAK_TOL = 2e-5  # m: the pull's largest resistance is located to this travel
+RELEASE_STEP = 1e-3  # m: the smallest pull step once the fingers no longer carry the object
 # Nodes per finger in a grasp: with contact between the nodes the holding force is within 1e-5 of
 # the exact one at 60 (docs/grasping.md); every function takes n_nodes to refine.
 GRASP_NODES = 60  # = the CLI's --nodes default
@@ -357,34 +358,46 @@ def pull_test(gripper: Gripper, obj: GraspObject, pressure: float, point: PathPo
             pts.append(PullPoint(float(point.op[0] - d0), 0.0, 0))
             states.append(point)
 
-    free = [False]
+    free = pushed = False  # pushed: the fingers no longer carry the weight, past the largest resistance
+    switch = False
 
     def record(p: PathPoint) -> bool:
+        nonlocal free, switch
         pts.append(PullPoint(float(p.op[0] - d0), *_axial_force(gripper, p)))
         states.append(p)
         if pts[-1].contacts == 0 and any(q.contacts for q in pts):
-            free[0] = _travel_to_touch(p.xy, p.op[0], gripper.base_radius, objs[0].r) is None
-        return free[0]
+            free = _travel_to_touch(p.xy, p.op[0], gripper.base_radius, objs[0].r) is None
+        switch = (pts[-1].resistance < weight and pts[-1].resistance < max(q.resistance for q in pts)) != pushed
+        return free or switch
 
     target = point.op.copy()
     target[0] = d0 + limit
-    note = None
-    for snap in (False, True):  # a fold is a release where the fingers no longer carry the weight
+    note, snap = None, False
+    while True:
+        # while the fingers carry the object its folds are located to PEAK_TOL; past that, where a
+        # fold releases it, to RELEASE_STEP
         try:
             end = advance(act, cond, objs, states[-1], pressure, target, mu=finger_mu(mu), n_nodes=n_nodes,
-                          max_move=step, min_move=PEAK_TOL, on_step=record, snap=snap)
+                          max_move=step, min_move=RELEASE_STEP if pushed else PEAK_TOL, on_step=record, snap=snap,
+                          line_search=not pushed)
         except ConvergenceError:
             last = pts[-1].resistance
             if last < weight and last < max(q.resistance for q in pts):
-                free[0] = True  # the fingers snap off an object they no longer hold: released
-            elif snap:
+                free = True  # the fingers snap off an object they no longer hold: released
+            elif not snap:
+                snap = True  # a fold while they carry it: followed by a snap
+                continue
+            else:
                 note = (f"the grasp snaps {pts[-1].delta * 1e3:.3g} mm into the pull while the fingers carry "
                         f"{last:.3g} N (not followed beyond)")
-            else:
-                continue
-        else:
-            if not free[0] and end.op[0] - d0 >= limit * (1 - 1e-12):
-                note = f"the object is still held after {limit * 1e3:.4g} mm of travel"
+            break
+        if free:
+            break
+        if switch:
+            pushed, switch, snap = not pushed, False, False
+            continue
+        if end.op[0] - d0 >= limit * (1 - 1e-12):
+            note = f"the object is still held after {limit * 1e3:.4g} mm of travel"
         break
     if refine:
         pts = _refine_peak(gripper, obj, pressure, pts, states, mu, step)
