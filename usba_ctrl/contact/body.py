@@ -276,10 +276,11 @@ def _held(st: _Setting, u: np.ndarray, r: np.ndarray, first: bool) -> np.ndarray
     """The contact rows a Newton step leaves without force, of the segments that touch no object
     in ``u`` but are inside it: of each run of such neighbours, all but the deepest, and in the
     ``first`` step all of a run beside a touching segment (the prediction of a body that wraps the
-    object: its touching segment corrects the shape first). Made active at once, such a run asks for forces of alternating sign that put
-    every one of its points on the object (a tip swung into a wall, a body that wraps the object
-    moved rigidly into it); the next iterations make contact where the corrected shape still
-    enters the object. ``None`` where there is none to hold."""
+    object: its touching segment corrects the shape first). Made active at once, such a run asks
+    for forces of alternating sign that put every one of its points on the object (a tip swung
+    into a wall, a body that wraps the object moved rigidly into it); the next iterations make
+    contact where the corrected shape still enters the object. ``None`` where there is none to
+    hold."""
     m, K = st.m, len(st.kinds)
     lam_n, phi_n = u[3::m].reshape(-1, K), r[3::m].reshape(-1, K)
     fresh = (lam_n <= 0) & (phi_n < 0)
