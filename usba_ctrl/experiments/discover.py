@@ -38,7 +38,7 @@ from scipy import stats
 from ..errors import UsageError
 from ..model.actuator import Actuator
 from ..model.effects import EFFECT_NAMES, get_effect, to_public
-from .identify import FitResult, evaluate, fit, linearised_gains
+from .identify import FitResult, evaluate, fit, gauge_reach, linearised_gains
 from .logs import ExperimentLog
 from .misfit import (
     COLUMN,
@@ -48,11 +48,14 @@ from .misfit import (
     breakdown,
     chi2_part,
     find_outliers,
+    misfit_blocks,
     misfit_summary,
     pressure_direction,
+    structure_tests,
     where_text,
 )
 from .noise import Sigmas
+from .noise_estimate import NoiseEstimate, difference_scale, estimate_noise
 from .predict import (
     ErrorFigure,
     RowPrediction,
@@ -182,7 +185,9 @@ class Discovery:
     model per sweep; ``misfit`` where the final model's misfit sits
     (:func:`usba_ctrl.experiments.misfit.misfit_summary`). ``tip_before`` … ``force_after`` are the
     errors of the base and the final model with their rows, outliers left out; ``notes`` say how
-    the outlier passes ended.
+    the outlier passes ended. ``noise`` is the noise estimated from the log and ``sigmas`` the noise
+    model every fit used (:meth:`usba_ctrl.experiments.noise_estimate.NoiseEstimate.sigmas`: the
+    estimates, the declared values where the log is too small).
     """
 
     verdict: str
@@ -207,6 +212,8 @@ class Discovery:
     force_after: ErrorFigure
     notes: tuple[str, ...]
     elapsed: float
+    noise: NoiseEstimate
+    sigmas: Sigmas
 
     @property
     def effect(self) -> str:
@@ -595,6 +602,20 @@ def _against_the_way_up(act: Actuator, log: ExperimentLog, final: FitResult, eff
     return out
 
 
+def _unreachable(act: Actuator, log: ExperimentLog, sigmas: Sigmas, residuals) -> dict[tuple[int, str], float]:
+    """Per cell, how many sensor σ its measurement lies beyond every output the gauge's bound admits."""
+    try:
+        reach = gauge_reach(act, log, sigmas)
+    except Exception:  # the bound is extra evidence; without it the robust-z rule stands
+        return {}
+    out = {}
+    for r in residuals:
+        lo_hi = reach.get((r.row, r.kind))
+        if lo_hi is not None:
+            out[(r.row, r.kind)] = max(lo_hi[0] - r.measured, r.measured - lo_hi[1], 0.0) / sigmas.of(r.kind)
+    return out
+
+
 # ---------------------------------------------------------------- the workflow
 
 
@@ -624,6 +645,11 @@ def discover(act: Actuator, log: ExperimentLog, *, sigmas: Sigmas = Sigmas(),
     pool = [c for c in dict.fromkeys(candidates) if c not in act.effects]
     say("discover: fitting the base model (EI, EA)")
     base_all = fit(act, log, (), sigmas=sigmas)
+    noise = estimate_noise(base_all, log, sigmas)
+    declared, sigmas = sigmas, noise.sigmas(sigmas)
+    if sigmas != declared:
+        say("discover: refitting the base model under the noise estimated from the log")
+        base_all = fit(act, log, (), sigmas=sigmas, start=_start(base_all, ()))
     # outliers are judged under the selected model, never the base one: a missing effect can leave a few
     # rows far off (a weight sweep near its swing-over) that the effect then explains
     outliers: tuple[Outlier, ...] = ()
@@ -640,7 +666,8 @@ def discover(act: Actuator, log: ExperimentLog, *, sigmas: Sigmas = Sigmas(),
             base = base_all
         final, effects, steps, named = _Selector(act, work, base, pool, sigmas, cross_validation, say, jobs).run()
         scored = evaluate(final.actuator, log, sigmas)
-        again = find_outliers(scored.residuals, log) if scored.residuals else outliers
+        unreachable = _unreachable(final.actuator, log, sigmas, scored.residuals)
+        again = find_outliers(scored.residuals, log, unreachable) if scored.residuals else outliers
         if tuple(o.row for o in again) == key:
             outliers = again
             break
@@ -652,7 +679,13 @@ def discover(act: Actuator, log: ExperimentLog, *, sigmas: Sigmas = Sigmas(),
         notes.append(f"the outlier set still changed after {MAX_OUTLIER_PASSES} selections; the last is kept")
     parts = breakdown(base, work)
     final_parts = breakdown(final, work)
-    misfit = misfit_summary(final, work)
+    misfit = misfit_summary(final, work, difference_scale(final, work))
+    structure = structure_tests(final, work)
+    blocks = misfit_blocks(scored.residuals, log, unreachable) if scored.residuals else []
+    size = bool(misfit["beyond_noise"])
+    misfit = {**misfit, "size_beyond_noise": size, "structure": structure, "blocks": blocks,
+              "beyond_noise": size or structure["beyond_noise"] or bool(blocks)}
+    misfit["where"] = where_text(misfit)
     verdict = "unexplained" if misfit["beyond_noise"] else "named" if effects else "none"
     if verdict == "unexplained":
         misfit = _against_the_way_up(act, work, final, effects, sigmas, misfit, say)
@@ -665,5 +698,5 @@ def discover(act: Actuator, log: ExperimentLog, *, sigmas: Sigmas = Sigmas(),
         predictions_before=tuple(before), predictions_after=tuple(after),
         tip_before=tip_error_figure(before), tip_after=tip_error_figure(after),
         force_before=force_error_figure(before), force_after=force_error_figure(after),
-        notes=tuple(notes), elapsed=time.perf_counter() - t0,
+        notes=tuple(notes), elapsed=time.perf_counter() - t0, noise=noise, sigmas=sigmas,
     )

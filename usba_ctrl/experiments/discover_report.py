@@ -16,6 +16,7 @@ from ..model.effects import get_effect, to_public
 from .discover import MAX_P, MIN_DELTA_BIC, Candidate, Discovery, Step, aic_bic
 from .logs import ExperimentLog
 from .misfit import PUBLIC_UNIT, SweepBreakdown
+from .noise_estimate import noise_json, noise_text
 from .predict import ErrorFigure, tip_error_figure
 
 
@@ -50,6 +51,9 @@ def discovery_reason(d: Discovery) -> str:
     lines = [f"The base model (EI = {base.ei:.4g} N·m², EA = {base.ea:.4g} N) leaves χ² = {base.chi2:.4g} on "
              f"{base.dof} degrees of freedom (p = {base.p_value:.2g}), where the sensor noise and the ±"
              f"{base.sigmas.gauge / 1e3:g} kPa gauge together would give about {base.dof}."]
+    lines.append(noise_text(d.noise))
+    if not base.converged:
+        lines.append("The base model's fit did not converge (" + "; ".join(base.notes or (base.message,)) + ").")
     bad = [b for b in d.breakdown if b.p_value < 1e-3]
     lines.append(("Disagreeing sweeps: " + "; ".join(_describe(b) for b in bad) + ".") if bad else
                  "No sweep disagrees beyond the noise.")
@@ -156,7 +160,9 @@ def discovery_json(d: Discovery) -> dict[str, object]:
         "steps": [_step_json(s) for s in d.steps],
         "base": {"ei_nm2": d.base.ei, "ea_n": d.base.ea, "chi2": d.base.chi2, "dof": d.base.dof,
                  "p_value": d.base.p_value, "neg2_log_likelihood": d.base.neg2_log_likelihood,
-                 "aic": d.base_aic, "bic": d.base_bic, "cv_neg2_log_likelihood": d.base_cv_m2ll},
+                 "aic": d.base_aic, "bic": d.base_bic, "cv_neg2_log_likelihood": d.base_cv_m2ll,
+                 "converged": d.base.converged},
+        "noise": noise_json(d.noise),
         "final": {"effects": list(d.effects), "ei_nm2": final.ei, "ea_n": final.ea, "chi2": final.chi2,
                   "dof": final.dof, "p_value": final.p_value, "neg2_log_likelihood": final.neg2_log_likelihood,
                   "bic": aic_bic(final)[1], "converged": final.converged},
@@ -217,7 +223,8 @@ def discovery_report(d: Discovery, log: ExperimentLog, figures: Sequence[str] = 
             f"| EI | {d.base.ei:.5g} N·m² | {d.augmented.ei:.5g} N·m² |",
             f"| EA | {d.base.ea:.5g} N | {d.augmented.ea:.5g} N |",
             f"| χ² / dof | {d.base.chi2:.4g} / {d.base.dof} | {final.chi2:.4g} / {final.dof} |",
-            "", "## Why", ""]
+            "", "## Noise", "", noise_text(d.noise), "",
+            "## Why", ""]
     out += [f"- {line}" for line in discovery_reason(d).splitlines()]
     if d.outliers:
         out += ["", "## Outliers (left out)", "", "| line | columns | normalized residual |", "|---|---|---|"]

@@ -663,6 +663,35 @@ def evaluate(act: Actuator, log: ExperimentLog, sigmas: Sigmas = Sigmas()) -> Ev
     return Evaluation(chi2 + logdet, chi2, n_data, tuple(_residuals(rows, evals, weights)))
 
 
+REACH_NODES = 9  # pressures across the gauge's bound at which :func:`gauge_reach` runs the model
+
+
+def gauge_reach(act: Actuator, log: ExperimentLog, sigmas: Sigmas = Sigmas()) -> dict[tuple[int, str], tuple[float, float]]:
+    """Per measured cell ``(row index, kind)``: the range of the model's output over every true
+    pressure the gauge admits, ``max(logged + δ, 0)`` for ``δ`` in ``[−h, h]`` (each sweep followed
+    at :data:`REACH_NODES` evenly spaced ``δ``). A measurement farther than its sensor noise from
+    that range cannot be explained by the gauge (errors in variables with a bounded error)."""
+    rows = fit_rows(log, sigmas)
+    model = _Model(act, log, rows, _params(()), (), sigmas.gauge)
+    samples: dict[int, list[np.ndarray]] = {fr.row.index: [] for fr in rows}
+    for d in np.linspace(-sigmas.gauge, sigmas.gauge, REACH_NODES if sigmas.gauge > 0 else 1):
+        for sweep in model.sweeps:
+            conds = [replace(c, pressure=max(model.logged[i] + d, 0.0)) for i, c in sweep]
+            for (i, _), st in zip(sweep, _sweep_states(act, conds)):
+                if i in samples and not isinstance(st, Exception):
+                    samples[i].append(_state_outputs(*st))
+    out = {}
+    for fr in rows:
+        ys = samples[fr.row.index]
+        if not ys:
+            continue
+        Y = np.array(ys)
+        for kind in fr.kinds:
+            col = Y[:, _OUTPUT[kind]]
+            out[(fr.row.index, kind)] = (float(col.min()), float(col.max()))
+    return out
+
+
 def _residuals(rows, evals, weights) -> list[Residual]:
     """Every residual of the rows that have a solution, with its effective σ and the gauge's bias."""
     out = []
@@ -677,4 +706,4 @@ def _residuals(rows, evals, weights) -> list[Residual]:
 
 
 
-__all__ = ["Residual", "FitResult", "fit", "linearised_gains", "Evaluation", "evaluate"]
+__all__ = ["Residual", "FitResult", "fit", "linearised_gains", "Evaluation", "evaluate", "gauge_reach"]

@@ -12,7 +12,7 @@ beyond the noise even under a model that fits the rest.
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from typing import TYPE_CHECKING, Sequence
 
 import numpy as np
@@ -27,6 +27,9 @@ UNEXPLAINED_P = 1e-3  # χ² upper-tail probability (overall or of a sweep) belo
 REPEAT_Z = 4.0  # rows at the same pressure and load whose measurements differ by more σ disagree
 OUTLIER_Z = 5.0  # robust σ beyond the median normalized residual that make a cell an outlier
 OUTLIER_SHARE = 0.1  # more outlier rows than this share (and than 3) is misfit, not outliers
+MIN_BLOCK = 3  # this many consecutive flagged rows of one sweep with one sign are a misfit, not outliers
+STRUCTURE_MIN = 8  # residuals of one kind in a sweep that the runs and correlation tests need
+LOW_P = 1e-3  # χ² lower-tail probability below which the noise model is too large for the log
 
 COLUMN = {"tip_x": "tip_x_mm", "tip_y": "tip_y_mm", "length": "length_mm", "bend_angle": "bend_angle_deg",
           "force": "force_n", "contact_angle": "contact_angle_deg"}
@@ -97,20 +100,32 @@ def chi2_part(res: Sequence[Residual]) -> dict[str, object]:
             "p_value": float(stats.chi2.sf(chi2, z.size)) if z.size else math.nan}
 
 
-def misfit_summary(result: FitResult, log: ExperimentLog) -> dict[str, object]:
+def _size_p(chi2: float, n: int, scale: tuple[float, float] | None) -> float:
+    """χ²'s upper tail on ``n``; with ``scale = (λ², n_eff)`` the F-test of ``χ²/n`` against ``λ²``."""
+    if n <= 0:
+        return math.nan
+    if scale is None or not (math.isfinite(scale[0]) and scale[0] > 0 and scale[1] >= 1):
+        return float(stats.chi2.sf(chi2, n))
+    return float(stats.f.sf(chi2 / n / scale[0], n, scale[1]))
+
+
+def misfit_summary(result: FitResult, log: ExperimentLog, scale: tuple[float, float] | None = None) -> dict[str, object]:
     """Where the model's misfit sits (the JSON ``misfit`` of ``discover``, docs/cli.md).
 
     Overall χ² against the degrees of freedom; per sweep; the rows beyond 3 σ (their pressure
     range); per kind of measurement (χ², mean residual in public units, above/below); rising
     against falling pressure; and rows at the same pressure and load (same sweep) whose measured
     values disagree with each other beyond :data:`REPEAT_Z` σ of their effective noise, which no
-    model of the pressure alone can fit.
+    model of the pressure alone can fit. With ``scale`` (the noise's scale from second differences,
+    :func:`usba_ctrl.experiments.noise_estimate.difference_scale`) the size tests are F-tests
+    against it instead of χ² tests against the stated noise.
     """
     res = list(result.residuals)
     index = {r.index: r for r in log.rows}
     way = pressure_direction(log)
     sweeps = []
     for b in breakdown(result, log):
+        b = replace(b, p_value=_size_p(b.chi2, b.n, scale))
         worst = max(b.bias, key=lambda k: abs(b.bias[k]))
         unit, f = PUBLIC_UNIT[worst]
         sweeps.append({"sweep": b.label, "test": b.test, "chi2": b.chi2, "n": b.n, "p_value": b.p_value,
@@ -132,9 +147,10 @@ def misfit_summary(result: FitResult, log: ExperimentLog) -> dict[str, object]:
         part["share_of_chi2"] = part["chi2"] / result.chi2 if result.chi2 > 0 else math.nan
         part["rows_beyond_3_sigma"] = len({r.row for r in far if way[r.row] == w})
     repeats = _disagreeing_repeats(res, log)
-    overall_p = result.p_value
+    overall_p = result.p_value if scale is None else _size_p(result.chi2, result.dof, scale)
     out: dict[str, object] = {
         "chi2": result.chi2, "dof": result.dof, "p_value": overall_p,
+        "noise_scale": None if scale is None else {"lambda2": scale[0], "n_eff": scale[1]},
         "beyond_noise": bool(overall_p < UNEXPLAINED_P or any(s["beyond_noise"] for s in sweeps)),
         "sweeps": sweeps, "columns": kinds,
         "rows_beyond_3_sigma": len({r.row for r in far}),
@@ -143,6 +159,60 @@ def misfit_summary(result: FitResult, log: ExperimentLog) -> dict[str, object]:
     }
     out["where"] = where_text(out)
     return out
+
+
+def _norm_sf(z: float) -> float:
+    return float(stats.norm.sf(z))
+
+
+def structure_tests(result: FitResult, log: ExperimentLog) -> dict[str, object]:
+    """What noise does not do, tested on ``result``'s normalized residuals (docs/identification.md).
+
+    Per sweep and kind of measurement with at least :data:`STRUCTURE_MIN` residuals, in file order:
+    too few runs of one sign (Wald–Wolfowitz, one-sided) and a positive lag-1 correlation
+    (``r₁·√n`` against N(0, 1), one-sided); per kind, rising against falling rows (Welch's t,
+    two-sided). The smallest p, Bonferroni-adjusted by the number of tests, below
+    :data:`UNEXPLAINED_P` is structure beyond the noise. ``chi2_low_p`` is χ²'s lower tail on the
+    degrees of freedom: below :data:`LOW_P` the stated noise is too large for this log.
+    """
+    cells = {(r.row, r.kind): r.normalized for r in result.residuals}
+    kinds = list(dict.fromkeys(r.kind for r in result.residuals))
+    tests: list[dict[str, object]] = []
+    for sweep in log.sweeps():
+        for kind in kinds:
+            z = np.array([cells[(r.index, kind)] for r in sweep.rows if (r.index, kind) in cells])
+            if z.size < STRUCTURE_MIN:
+                continue
+            sign = z > 0
+            n1, n2 = int(sign.sum()), int((~sign).sum())
+            n = n1 + n2
+            if n1 and n2:
+                runs = 1 + int(np.sum(sign[1:] != sign[:-1]))
+                mu = 2 * n1 * n2 / n + 1
+                var = 2 * n1 * n2 * (2 * n1 * n2 - n) / (n * n * (n - 1))
+                p_runs = float(stats.norm.cdf((runs - mu) / math.sqrt(var))) if var > 0 else 1.0
+            else:
+                runs, p_runs = 1, 2.0 ** (1 - n)  # every residual of one sign
+            tests.append({"test": "runs", "sweep": sweep.label, "column": COLUMN[kind], "n": n, "runs": runs,
+                          "expected_runs": 2 * n1 * n2 / n + 1, "p_value": p_runs})
+            r1 = float(z[1:] @ z[:-1] / (z @ z)) if z @ z > 0 else 0.0
+            tests.append({"test": "lag1_correlation", "sweep": sweep.label, "column": COLUMN[kind], "n": n,
+                          "r1": r1, "p_value": _norm_sf(r1 * math.sqrt(n))})
+    way = pressure_direction(log)
+    for kind in kinds:
+        up = np.array([z for (row, k), z in cells.items() if k == kind and way[row] == "rising"])
+        down = np.array([z for (row, k), z in cells.items() if k == kind and way[row] == "falling"])
+        if up.size >= 3 and down.size >= 3:
+            t = stats.ttest_ind(down, up, equal_var=False)
+            tests.append({"test": "rising_vs_falling", "column": COLUMN[kind], "n": int(up.size + down.size),
+                          "mean_difference_sigma": float(down.mean() - up.mean()), "p_value": float(t.pvalue)})
+    p_min = min((float(t["p_value"]) for t in tests), default=1.0)
+    p_adj = min(1.0, p_min * max(len(tests), 1))
+    worst = min(tests, key=lambda t: t["p_value"]) if tests else None
+    low = float(stats.chi2.cdf(result.chi2, result.dof)) if result.dof > 0 else math.nan
+    return {"tests": len(tests), "p_min": p_min, "p_adjusted": p_adj, "beyond_noise": bool(p_adj < UNEXPLAINED_P),
+            "worst": worst, "failing": [t for t in tests if t["p_value"] * len(tests) < UNEXPLAINED_P],
+            "chi2_low_p": low, "noise_too_large": bool(low < LOW_P)}
 
 
 def _disagreeing_repeats(res: Sequence[Residual], log: ExperimentLog) -> list[dict[str, object]]:
@@ -172,9 +242,25 @@ def _disagreeing_repeats(res: Sequence[Residual], log: ExperimentLog) -> list[di
 
 def where_text(m: dict[str, object]) -> str:
     """The sentence ``where`` of a :func:`misfit_summary` ``m``: where the misfit sits, in words."""
+    low = (m.get("structure") or {}).get("noise_too_large")
+    too_large = (f" χ² = {m['chi2']:.4g} is far below its {m['dof']} degrees of freedom: the stated noise is too "
+                 "large for this log." if low else "")
     if not m["beyond_noise"]:
-        return "The model fits within the noise (overall and in every sweep)."
+        return "The model fits within the noise (overall and in every sweep, with no structure noise does not have)." + too_large
     parts = [f"χ² = {m['chi2']:.4g} on {m['dof']} degrees of freedom (p = {m['p_value']:.2g})."]
+    st = m.get("structure")
+    if st and st["beyond_noise"]:
+        w = st["worst"]
+        what = {"runs": f"{w.get('runs')} runs of one sign where noise gives about {w.get('expected_runs', 0):.3g}",
+                "lag1_correlation": f"neighbouring residuals correlated (r₁ = {w.get('r1', 0):.2f})",
+                "rising_vs_falling": f"falling rows {w.get('mean_difference_sigma', 0):+.3g} σ from the rising ones"}[w["test"]]
+        where = f" in sweep '{w['sweep']}'" if "sweep" in w else ""
+        parts.append(f"The residuals have structure noise does not have: {what} in {w['column']}{where} "
+                     f"(p = {w['p_value']:.2g}, {st['p_adjusted']:.2g} over the {st['tests']} tests).")
+    for b in m.get("blocks") or ():
+        parts.append(f"A block of {b['rows']} consecutive rows of sweep '{b['sweep']}' (lines {b['lines'][0]}–"
+                     f"{b['lines'][-1]}, {b['pressure_kpa'][0]:g}–{b['pressure_kpa'][1]:g} kPa) is "
+                     f"{b['direction']} in {', '.join(b['columns'])}: a misfit, not outliers.")
     bad = [s for s in m["sweeps"] if s["beyond_noise"]]
     if bad:
         parts.append("Sweeps beyond the noise: " + "; ".join(
@@ -212,7 +298,7 @@ def where_text(m: dict[str, object]) -> str:
                      f"{reps[0]['pressure_kpa']:g} kPa: {reps[0]['column']} differs by {abs(reps[0]['difference']):.3g} "
                      f"{reps[0]['unit']}): no model of the pressure and load alone can fit both (hysteresis, drift, "
                      "or a change between them).")
-    return " ".join(parts)
+    return " ".join(parts) + too_large
 
 
 # ---------------------------------------------------------------- outliers
@@ -228,24 +314,64 @@ class Outlier:
     z: tuple[float, ...]
 
 
-def find_outliers(residuals: Sequence[Residual], log: ExperimentLog) -> tuple[Outlier, ...]:
-    """Rows with a cell beyond the noise even under the model of ``residuals`` (docs/identification.md).
-
-    With ``z`` the normalized residuals (effective σ) of every cell, ``m`` their median and
-    ``s = 1.4826·median|z − m|`` (the MAD as a σ), a cell is an outlier where
-    ``|z − m| > OUTLIER_Z·max(s, 1)``: never closer than 5 noise σ, and farther where the model
-    leaves a broad misfit. More outlier rows than ``max(3, OUTLIER_SHARE·rows)`` are a misfit,
-    not outliers: then none is flagged.
-    """
-    if not residuals:
-        return ()
+def _flagged(residuals: Sequence[Residual], unreachable: dict[tuple[int, str], float] | None
+             ) -> dict[int, list[tuple[str, float]]]:
+    """Per row, its cells beyond the noise: the robust-z rule or no admissible pressure explains them."""
     z = np.array([r.normalized for r in residuals])
     m = float(np.median(z))
     s = max(1.4826 * float(np.median(np.abs(z - m))), 1.0)
     by_row: dict[int, list[tuple[str, float]]] = {}
     for r, zi in zip(residuals, z):
-        if abs(zi - m) > OUTLIER_Z * s:
+        far = (unreachable or {}).get((r.row, r.kind), 0.0) > OUTLIER_Z
+        if abs(zi - m) > OUTLIER_Z * s or far:
             by_row.setdefault(r.row, []).append((r.kind, float(zi)))
+    return by_row
+
+
+def _runs(flagged: dict[int, list[tuple[str, float]]], residuals: Sequence[Residual], log: ExperimentLog) -> list[list[int]]:
+    """Runs of flagged rows that are consecutive among a sweep's measured rows, with one sign."""
+    measured = {r.row for r in residuals}
+    out: list[list[int]] = []
+    for sweep in log.sweeps():
+        run: list[int] = []
+        sign = 0
+        for r in sweep.rows:
+            if r.index not in measured:
+                continue
+            cells = flagged.get(r.index)
+            here = 0 if not cells else int(np.sign(max(cells, key=lambda c: abs(c[1]))[1]))
+            if here and here == sign:
+                run.append(r.index)
+                continue
+            if run:
+                out.append(run)
+            run, sign = ([r.index], here) if here else ([], 0)
+        if run:
+            out.append(run)
+    return out
+
+
+def find_outliers(residuals: Sequence[Residual], log: ExperimentLog,
+                  unreachable: dict[tuple[int, str], float] | None = None) -> tuple[Outlier, ...]:
+    """Rows with a cell beyond the noise even under the model of ``residuals`` (docs/identification.md).
+
+    With ``z`` the normalized residuals (effective σ) of every cell, ``m`` their median and
+    ``s = 1.4826·median|z − m|`` (the MAD as a σ), a cell is flagged where
+    ``|z − m| > OUTLIER_Z·max(s, 1)`` (never closer than 5 noise σ, farther where the model leaves a
+    broad misfit), or where ``unreachable`` (per cell, its sensor-σ distance from every output the
+    gauge's bound admits: :func:`usba_ctrl.experiments.identify.gauge_reach`) exceeds
+    ``OUTLIER_Z``: no admissible pressure explains it, whatever the local slope. A run of at least
+    :data:`MIN_BLOCK` consecutive flagged rows of one sweep with one sign is a misfit
+    (:func:`misfit_blocks`), not outliers. More outlier rows than ``max(3, OUTLIER_SHARE·rows)`` are
+    a misfit too: then none is flagged.
+    """
+    if not residuals:
+        return ()
+    by_row = _flagged(residuals, unreachable)
+    for run in _runs(by_row, residuals, log):
+        if len(run) >= MIN_BLOCK:
+            for i in run:
+                by_row.pop(i)
     n_rows = len({r.row for r in residuals})
     if len(by_row) > max(3, OUTLIER_SHARE * n_rows):
         return ()
@@ -254,5 +380,27 @@ def find_outliers(residuals: Sequence[Residual], log: ExperimentLog) -> tuple[Ou
                  for i, cells in sorted(by_row.items()))
 
 
+def misfit_blocks(residuals: Sequence[Residual], log: ExperimentLog,
+                  unreachable: dict[tuple[int, str], float] | None = None) -> list[dict[str, object]]:
+    """The runs of :func:`find_outliers`'s flagged rows that are a misfit: at least :data:`MIN_BLOCK`
+    consecutive rows of one sweep with one sign (their lines, pressures, columns and sign)."""
+    if not residuals:
+        return []
+    by_row = _flagged(residuals, unreachable)
+    index = {r.index: r for r in log.rows}
+    label = {r.index: s.label for s in log.sweeps() for r in s.rows}
+    out = []
+    for run in _runs(by_row, residuals, log):
+        if len(run) < MIN_BLOCK:
+            continue
+        cols = sorted({COLUMN[k] for i in run for k, _ in by_row[i]})
+        sign = np.sign(max(by_row[run[0]], key=lambda c: abs(c[1]))[1])
+        out.append({"sweep": label[run[0]], "lines": [index[i].line for i in run], "rows": len(run),
+                    "pressure_kpa": [min(index[i].pressure for i in run) / 1e3, max(index[i].pressure for i in run) / 1e3],
+                    "columns": cols, "direction": "measured above the model" if sign > 0 else "measured below the model"})
+    return out
+
+
 __all__ = ["UNEXPLAINED_P", "REPEAT_Z", "OUTLIER_Z", "OUTLIER_SHARE", "COLUMN", "PUBLIC_UNIT", "SweepBreakdown",
-           "breakdown", "pressure_direction", "chi2_part", "misfit_summary", "where_text", "Outlier", "find_outliers"]
+           "breakdown", "pressure_direction", "chi2_part", "misfit_summary", "where_text", "Outlier", "find_outliers",
+           "misfit_blocks", "structure_tests", "MIN_BLOCK", "STRUCTURE_MIN", "LOW_P"]
