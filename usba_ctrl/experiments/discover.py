@@ -81,7 +81,8 @@ class Candidate:
     ``fit`` has EI, EA, every effect already named and this one free; ``delta_*`` are against the
     reference (the model before the step; for the backward check, the model without this effect);
     ``tip``/``force`` the refit's errors with their rows; ``screen`` the first-order χ² gain that
-    selected it for a refit.
+    selected it for a refit; ``same_rows`` whether both fits kept the same rows (else the evidence
+    is on the rows both kept) and ``reference_converged`` whether the reference fit converged.
     """
 
     effect: str
@@ -98,6 +99,8 @@ class Candidate:
     sweeps_chi2: dict[str, float]
     screen: float | None = None
     short_fit: bool = False
+    same_rows: bool = True
+    reference_converged: bool = True
 
     @property
     def tip_error(self) -> float:
@@ -297,17 +300,42 @@ def _cv(result: FitResult, enabled: bool) -> float | None:
     return v if math.isfinite(v) else None  # a single sweep: nothing to hold out
 
 
+def _on_rows(result: FitResult, rows: set[int]) -> tuple[float, int]:
+    """−2 log L and the number of residuals of ``result`` on its fitted rows in ``rows``."""
+    r = result.whitened
+    m2ll, n, at = 0.0, 0, 0
+    for row, (_, k, ld) in zip(result.row_ids, result.blocks):
+        if row in rows:
+            seg = r[at:at + k]
+            m2ll += float(seg @ seg) + ld
+            n += k
+        at += k
+    return m2ll, n
+
+
 def _evidence(effect: str, with_it: FitResult, without: FitResult, cv_enabled: bool,
               screen: float | None = None) -> Candidate:
-    """The evidence for ``effect``: the model ``with_it`` against the same model ``without`` it."""
-    aic, bic = aic_bic(with_it)
-    dm = without.neg2_log_likelihood - with_it.neg2_log_likelihood
+    """The evidence for ``effect``: the model ``with_it`` against the same model ``without`` it, on the
+    rows both fitted (a row one of them could not solve is left out of both)."""
     k = len(with_it.names) - len(without.names)
+    same = set(with_it.row_ids) == set(without.row_ids)
+    if same:
+        aic, bic = aic_bic(with_it)
+        dm = without.neg2_log_likelihood - with_it.neg2_log_likelihood
+        dbic = aic_bic(without)[1] - bic
+    else:
+        common = set(with_it.row_ids) & set(without.row_ids)
+        (m_with, n), (m_without, _) = _on_rows(with_it, common), _on_rows(without, common)
+        dm = m_without - m_with
+        aic = m_with + 2 * len(with_it.names)
+        bic = m_with + len(with_it.names) * math.log(max(n, 1))
+        dbic = dm - k * math.log(max(n, 1))
     return Candidate(
         effect=effect, fit=with_it, delta_m2ll=dm, lrt_p=float(stats.chi2.sf(max(dm, 0.0), k)),
-        aic=aic, bic=bic, delta_bic=aic_bic(without)[1] - bic, cv_m2ll=_cv(with_it, cv_enabled),
+        aic=aic, bic=bic, delta_bic=dbic, cv_m2ll=_cv(with_it, cv_enabled),
         tip=tip_error_figure(with_it.predictions), force=force_error_figure(with_it.predictions),
-        tip_shift=math.nan, sweeps_chi2=_sweep_chi2(with_it), screen=screen)
+        tip_shift=math.nan, sweeps_chi2=_sweep_chi2(with_it), screen=screen, same_rows=same,
+        reference_converged=without.converged)
 
 
 # ---------------------------------------------------------------- rows left out
@@ -560,6 +588,9 @@ class _Selector:
                 except Exception:
                     continue
                 ev = _evidence(name, current.fit, without, self.cv)
+                if not without.converged:
+                    self.say(f"discover: the fit without {name} did not converge; it cannot decide its removal")
+                    continue
                 if not ev.significant(_cv(without, self.cv)) and (weakest is None or ev.delta_bic < weakest.delta_bic):
                     weakest = ev
             if weakest is None:

@@ -126,6 +126,7 @@ def _candidate_json(c: Candidate, ref_cv: float | None) -> dict[str, object]:
         "lrt_p": c.lrt_p, "aic": c.aic, "bic": c.bic, "delta_bic": c.delta_bic,
         "cv_neg2_log_likelihood": c.cv_m2ll, "significant": c.significant(ref_cv),
         "converged": c.converged, "optimizer_message": c.fit.message, "fit_notes": list(c.fit.notes),
+        "same_rows": c.same_rows, "reference_converged": c.reference_converged,
         "screened_chi2_gain": c.screen, "fitted": True,
     }
 

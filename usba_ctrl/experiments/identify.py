@@ -109,6 +109,7 @@ class FitResult:
     whitened, whitened_jacobian : the whitened residual vector at the optimum and its Jacobian in the
         fit's scaled coordinates (rows of ``blocks`` in order)
     blocks : per fitted row, ``(sweep label, number of residuals, log det(2π·C_row))``
+    row_ids : per fitted row, its row index (in the order of ``blocks``)
     """
 
     names: tuple[str, ...]
@@ -140,6 +141,7 @@ class FitResult:
     whitened: np.ndarray = field(default_factory=lambda: np.zeros(0))
     whitened_jacobian: np.ndarray = field(default_factory=lambda: np.zeros((0, 0)))
     blocks: tuple[tuple[str, int, float], ...] = ()
+    row_ids: tuple[int, ...] = ()
 
     @property
     def free_effect(self) -> str | None:
@@ -416,7 +418,19 @@ def fit(
         f"parameters {', '.join(p.name for p in params)}")
     notes: list[str] = []
     rows, model = _drop_unsolvable(model, rows, t, notes, log)
-    passes = _reweighted_passes(model, rows, t, bounds, max_outer, max_nfev, notes, say)
+    tried: list[str] = []
+    passes = _reweighted_passes(model, rows, t, bounds, max_outer, max_nfev, tried, say)
+    if not passes.settled and max_outer > 1 and not any("clearly does not fit" in n for n in tried):
+        # weights that swing rather than settle: once more from the best pass, damped
+        say("fit: the weights did not settle; refitting from the best pass with damped reweighting")
+        retry: list[str] = []
+        again = _reweighted_passes(model, rows, passes.t, bounds, max_outer, max_nfev, retry, say, damping=0.5)
+        if again.settled:
+            passes = again
+            tried = retry + ["the weights settled only with damped reweighting (from the best undamped pass)"]
+        elif again.score < passes.score:
+            passes, tried = again, tried + retry
+    notes += tried
     result = _result_at(model, rows, passes, bounds, log, sigmas, notes)
     elapsed = time.perf_counter() - t0
     say(f"fit: done in {elapsed:.1f} s ({model.nfev} model evaluations)")
@@ -428,11 +442,13 @@ def linearised_gains(act: Actuator, log: ExperimentLog, free_effects: tuple[str,
     """The χ² each candidate effect would remove, to first order, from the model ``values`` (a screen).
 
     The model is ``act`` with EI, EA and ``free_effects`` at ``values`` (SI, by name), every
-    candidate at its neutral start (:attr:`EffectParam.start`, inside the bounds). One evaluation of
-    the whitened residual ``r`` and Jacobian ``J`` there (effective-variance weights taken at that
-    point) gives, per candidate, ``min ‖r + J_cur δ‖² − min ‖r + J_{cur+c} δ‖²`` over steps ``δ`` that
-    keep every parameter inside its bounds (a one-sided test where the effect is off at a bound).
-    The projection depends only on the direction of a candidate's columns, not on its scale.
+    candidate off, at its neutral value (an infinite one, a rigid clamp, at its bound), so each is
+    screened at the current model. One evaluation of the whitened residual ``r`` and Jacobian ``J``
+    there (effective-variance weights taken at that point) gives, per candidate,
+    ``min ‖r + J_cur δ‖² − min ‖r + J_{cur+c} δ‖²`` over steps ``δ`` that keep the current
+    parameters inside their bounds and a candidate's free, except one-sided where it is off at a
+    bound (``P0 ≥ 0``, ``k ≤ k_max``). The projection then depends only on the direction of a
+    candidate's columns, not on their scale.
     Rows without a solution at that point are left out.
     """
     free_effects, candidates = tuple(free_effects), tuple(c for c in candidates if c not in free_effects)
@@ -443,10 +459,17 @@ def linearised_gains(act: Actuator, log: ExperimentLog, free_effects: tuple[str,
     init = dict(values)
     for name in candidates:
         for p in get_effect(name).params:
-            init[p.symbol] = p.start
+            init[p.symbol] = p.neutral  # off: an infinite neutral (a rigid clamp) at its bound
     lo, hi = np.array([p.bounds() for p in params]).T
     t = np.array([p.coord(min(max(init[p.name], p.lower), p.upper)) for p in params])
     t = np.clip(t, lo + 1e-9 * (hi - lo), hi - 1e-9 * (hi - lo))
+    # a candidate's step is free, except one-sided where it is off at a bound (P0 ≥ 0, k ≤ k_max)
+    n_cur = 2 + sum(len(get_effect(e).params) for e in free_effects)
+    step_lo, step_hi = lo - t, hi - t
+    for i in range(n_cur, len(params)):
+        near = 1e-6 * (hi[i] - lo[i])
+        step_lo[i] = -np.inf if t[i] - lo[i] > near else 0.0
+        step_hi[i] = np.inf if hi[i] - t[i] > near else 0.0
     evals = model.evaluate(t)
     keep = [i for i, ev in enumerate(evals) if ev is not None]
     if not keep:
@@ -456,10 +479,9 @@ def linearised_gains(act: Actuator, log: ExperimentLog, free_effects: tuple[str,
     spread = model.gauge_spread(t) if _GAUGE_NODES else None
     spread = [spread[i] for i in keep] if spread is not None else None
     r, J = whiten(rows, evals, row_weights(rows, evals, spread), len(params))
-    n_cur = 2 + sum(len(get_effect(e).params) for e in free_effects)
 
     def best(cols: list[int]) -> float:
-        sol = optimize.lsq_linear(J[:, cols], -r, bounds=(lo[cols] - t[cols], hi[cols] - t[cols]), method="bvls")
+        sol = optimize.lsq_linear(J[:, cols], -r, bounds=(step_lo[cols], step_hi[cols]), method="bvls")
         e = r + J[:, cols] @ sol.x
         return float(e @ e)
 
@@ -521,9 +543,11 @@ class _Pass(NamedTuple):
 
 
 def _reweighted_passes(model: "_Model", rows: list[FitRow], t: np.ndarray, bounds, max_outer: int,
-                       max_nfev: int, notes: list[str], say: Callable[[str], None]) -> _Pass:
+                       max_nfev: int, notes: list[str], say: Callable[[str], None], damping: float = 1.0) -> _Pass:
     """Least squares under fixed effective-variance weights, reweighted until the estimate settles.
 
+    With ``damping`` < 1 the weights of the next pass are taken part of the way from the pass's start
+    to its optimum (a reweighting that swings between two estimates settles between them).
     Returns the settled pass, or else the pass with the highest likelihood (noted).
     """
     lo, hi = bounds
@@ -554,6 +578,7 @@ def _reweighted_passes(model: "_Model", rows: list[FitRow], t: np.ndarray, bound
         J = jac(sol.x)
         sd = np.sqrt(np.maximum(np.diag(np.linalg.pinv(J.T @ J)), 1e-300))
         moved = float(np.max(np.abs(sol.x - t) / sd))
+        t_weights = t + damping * (sol.x - t)
         t = sol.x
         weights = weights_at(t)  # reweight at the new estimate (also the next pass's weights)
         passes.append(_Pass(score(t, weights), t.copy(), weights, bool(sol.success), str(sol.message), n_outer))
@@ -562,6 +587,8 @@ def _reweighted_passes(model: "_Model", rows: list[FitRow], t: np.ndarray, bound
             + f" (moved {moved:.3g} σ)")
         if moved < _SETTLED:
             return passes[-1]._replace(settled=True)
+        if damping < 1.0:
+            weights = weights_at(t_weights)
         if len(passes) > 1 and passes[-1].score > min(p.score for p in passes[:-1]) + 1.0:
             break  # reweighting made the likelihood worse (the model may not fit): keep the best pass
         if 2 * sol.cost > _MISFIT * max(len(sol.fun) - n_par, 1):
@@ -627,6 +654,7 @@ def _result_at(model: "_Model", rows: list[FitRow], best: _Pass, bounds, log: Ex
         success=best.success, message=best.message, settled=best.settled, nfev=model.nfev, n_outer=best.n_outer,
         elapsed=0.0,
         sigmas=sigmas, notes=tuple(notes), whitened=r, whitened_jacobian=J, blocks=blocks,
+        row_ids=tuple(fr.row.index for fr in rows),
     )
 
 
