@@ -20,7 +20,7 @@ from usba_ctrl.experiments.discover_report import discovery_reason
 from usba_ctrl.experiments.predict import predict_log, tip_error
 from usba_ctrl.experiments.synthetic import make_log, paper_plan, random_actuator
 from usba_ctrl.model.actuator import DEFAULT_ACTUATOR, load_actuator
-from usba_ctrl.model.effects import EFFECT_NAMES
+from usba_ctrl.model.effects import ALL_NAMES
 
 PLAN = paper_plan(step_kpa=2.0)
 START = DEFAULT_ACTUATOR.without_effects()
@@ -85,7 +85,7 @@ def test_discover_cli_json_report_and_actuator(tmp_path, capsys):
     assert out["verdict"] == "named" and out["outliers"] == []
     assert out["effects"] == [{"effect": "pressure_threshold", "params": out["params"]}]
     assert set(out["params"]) == {"p0_kpa"}
-    assert set(out["candidates"]) == set(EFFECT_NAMES)
+    assert set(out["candidates"]) == set(ALL_NAMES)
     assert out["steps"][0]["action"] == "add" and out["steps"][0]["effect"] == "pressure_threshold"
     assert (tmp_path / "rep" / "step_1_residuals.png").stat().st_size > 1000
     assert "![residuals before and after step 1](step_1_residuals.png)" in (tmp_path / "rep" / "discover.md").read_text()

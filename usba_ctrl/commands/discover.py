@@ -9,8 +9,8 @@ from pathlib import Path
 from typing import TYPE_CHECKING
 
 from ..errors import UsageError
+from ..model.effects import ALL_NAMES
 from .common import (
-    EFFECT_NAMES,
     actuator_from_args,
     add_actuator_options,
     add_log_option,
@@ -37,7 +37,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                    help="augmented actuator file (default <report>/actuator_augmented.toml)")
     p.add_argument("--no-report", action="store_true", help="write no report, plots or actuator file")
     p.add_argument("--candidates", metavar="NAMES",
-                   help=f"comma-separated effects to try (default all: {','.join(EFFECT_NAMES)})")
+                   help=f"comma-separated effects to try, physical and of the measurement chain (default all: {','.join(ALL_NAMES)})")
     p.add_argument("--sigma-pos-mm", type=positive_float, default=1.0, metavar="S", help="σ of positions [mm] (default 1)")
     p.add_argument("--sigma-angle-deg", type=positive_float, default=0.5, metavar="S", help="σ of angles [deg] (default 0.5)")
     p.add_argument("--sigma-force-n", type=positive_float, default=0.01, metavar="S", help="σ of forces [N] (default 0.01)")
@@ -52,11 +52,11 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 
 def _candidates(text: str | None) -> tuple[str, ...]:
     if not text:
-        return EFFECT_NAMES
+        return ALL_NAMES
     names = tuple(n.strip() for n in text.split(",") if n.strip())
-    unknown = [n for n in names if n not in EFFECT_NAMES]
+    unknown = [n for n in names if n not in ALL_NAMES]
     if unknown or not names:
-        raise UsageError(f"unknown effect {', '.join(unknown) or repr(text)} (known: {', '.join(EFFECT_NAMES)})")
+        raise UsageError(f"unknown effect {', '.join(unknown) or repr(text)} (known: {', '.join(ALL_NAMES)})")
     return names
 
 
@@ -65,6 +65,14 @@ def summary(d: Discovery) -> dict[str, object]:
     from ..experiments.discover_report import discovery_json
 
     return discovery_json(d)
+
+
+def calibration_toml(d: Discovery, log: str) -> str:
+    """The ``[calibration]`` table of the measurement effects a discovery named (docs/effects.md)."""
+    lines = [f"# measurement errors identified by usba-ctrl discover from {log}", "", "[calibration]"]
+    for e in d.measurement:
+        lines.append(f"{e} = {{ " + ", ".join(f"{k} = {v!r}" for k, v in d.params_public(e).items()) + " }")
+    return "\n".join(lines) + "\n"
 
 
 def run(args: argparse.Namespace) -> int:
@@ -107,10 +115,13 @@ def run(args: argparse.Namespace) -> int:
                     plots.save_figure(fig, tmp / name)
                     written.append(name)
             out = relocate(args.out, report_dir, tmp) if args.out else tmp / "actuator_augmented.toml"
-            effects = ", ".join(d.effects) or "none"
+            effects = ", ".join(d.physics) or "none"
             mark = ("; verdict: unexplained: this model does NOT explain the log within the noise (see discover.md)"
                     if d.verdict == "unexplained" else f"; verdict: {d.verdict}")
             save_actuator(d.augmented, out, comment=f"identified by usba-ctrl discover from {args.log}; effects: {effects}{mark}")
+            if d.measurement:
+                # the measurement chain's errors are not the actuator's: a [calibration] table of their own
+                write_text_atomic(tmp / "calibration.toml", calibration_toml(d, args.log))
             write_text_atomic(tmp / "discover.md", discovery_report(d, log, written, step_figures))
     path = log_path(args, "discover")
     if path is not None:

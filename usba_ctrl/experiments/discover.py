@@ -37,7 +37,7 @@ from scipy import stats
 
 from ..errors import UsageError
 from ..model.actuator import Actuator
-from ..model.effects import EFFECT_NAMES, get_effect, to_public
+from ..model.effects import ALL_NAMES, get_any, is_measurement, to_public
 from .identify import FitResult, evaluate, fit, gauge_reach, linearised_gains
 from .logs import ExperimentLog
 from .misfit import (
@@ -72,6 +72,9 @@ SCREEN_MIN = 5.0  # a candidate whose first-order χ² gain is below this is not
 SCREEN_SHARE = 0.25  # ... nor one below this share of the best candidate's gain
 SCREEN_FITS = 3  # at most this many candidates refitted per step, best screened first
 MAX_OUTLIER_PASSES = 3
+INDISTINGUISHABLE: tuple[tuple[str, str], ...] = (("gauge_offset", "pressure_threshold"),)
+"""Pairs of a measurement and a physical effect that can be the same function on a log (a gauge
+reading high by ``dp`` and a threshold ``P0 = −dp``)."""
 
 
 @dataclass(frozen=True)
@@ -188,7 +191,9 @@ class Discovery:
     model per sweep; ``misfit`` where the final model's misfit sits
     (:func:`usba_ctrl.experiments.misfit.misfit_summary`). ``tip_before`` … ``force_after`` are the
     errors of the base and the final model with their rows, outliers left out; ``notes`` say how
-    the outlier passes ended. ``noise`` is the noise estimated from the log and ``sigmas`` the noise
+    the outlier passes ended; ``indistinguishable`` the named effects that an effect of the other
+    kind explains as well (:data:`INDISTINGUISHABLE`: ``effects``, ``delta_neg2_log_likelihood``).
+    ``noise`` is the noise estimated from the log and ``sigmas`` the noise
     model every fit used (:meth:`usba_ctrl.experiments.noise_estimate.NoiseEstimate.sigmas`: the
     estimates, the declared values where the log is too small).
     """
@@ -217,6 +222,17 @@ class Discovery:
     elapsed: float
     noise: NoiseEstimate
     sigmas: Sigmas
+    indistinguishable: tuple[dict[str, object], ...] = ()
+
+    @property
+    def physics(self) -> tuple[str, ...]:
+        """The named physical effects (written to ``[effects]``)."""
+        return tuple(e for e in self.effects if not is_measurement(e))
+
+    @property
+    def measurement(self) -> tuple[str, ...]:
+        """The named effects of the measurement chain (written to ``[calibration]``)."""
+        return tuple(e for e in self.effects if is_measurement(e))
 
     @property
     def effect(self) -> str:
@@ -284,7 +300,10 @@ def _sweep_chi2(result: FitResult) -> dict[str, float]:
 
 
 def _tip_shift(aug: Actuator, effect: str, log: ExperimentLog, preds: Sequence[RowPrediction]) -> float:
-    """RMS tip shift [m] the fitted effect causes on the free rows with a measured tip."""
+    """RMS tip shift [m] the fitted effect causes on the free rows with a measured tip (a measurement
+    effect moves no tip: ``nan``)."""
+    if is_measurement(effect):
+        return math.nan
     off = replace(aug, effects={k: v for k, v in aug.effects.items() if k != effect})
     without = predict_log(off, log)
     shifts = [math.hypot(a.result.tip_x - b.result.tip_x, a.result.tip_y - b.result.tip_y)
@@ -354,7 +373,7 @@ def without_rows(log: ExperimentLog, rows: Sequence[int]) -> ExperimentLog:
 
 
 def _start(result: FitResult, effects: Sequence[str]) -> dict[str, float]:
-    keep = {"ei", "ea"} | {p.symbol for e in effects for p in get_effect(e).params}
+    keep = {"ei", "ea"} | {p.symbol for e in effects for p in get_any(e).params}
     return {k: v for k, v in result.values.items() if k in keep}
 
 
@@ -620,7 +639,7 @@ def _against_the_way_up(act: Actuator, log: ExperimentLog, final: FitResult, eff
     try:
         up = fit(act, without_rows(log, falling), effects, sigmas=sigmas, start=_start(final, effects),
                  max_nfev=CANDIDATE_NFEV)
-        scored = evaluate(up.actuator, log, sigmas)
+        scored = evaluate(up.actuator, log, sigmas, up.calibration)
     except Exception as exc:  # the placement is extra evidence; without it the summary stands
         return {**misfit, "way_up_reference": {"error": " ".join(str(exc).split())}}
     if not scored.residuals:
@@ -633,10 +652,32 @@ def _against_the_way_up(act: Actuator, log: ExperimentLog, final: FitResult, eff
     return out
 
 
-def _unreachable(act: Actuator, log: ExperimentLog, sigmas: Sigmas, residuals) -> dict[tuple[int, str], float]:
+def _indistinguishable(selector: _Selector, final: FitResult, effects: tuple[str, ...], pool: Sequence[str],
+                       say: Callable[[str], None]) -> tuple[dict[str, object], ...]:
+    """The named effects of :data:`INDISTINGUISHABLE` pairs whose partner, swapped in, fits as well
+    (−2 log L within :data:`MIN_DELTA_BIC`)."""
+    out = []
+    for a, b in INDISTINGUISHABLE:
+        for named, other in ((a, b), (b, a)):
+            if named not in effects or other in effects or other not in pool:
+                continue
+            swapped = tuple(other if e == named else e for e in effects)
+            say(f"discover: can {other} stand for {named}?")
+            try:
+                alt = selector.refit(swapped, final)
+            except Exception:
+                continue
+            dm = alt.neg2_log_likelihood - final.neg2_log_likelihood
+            if alt.converged and set(alt.row_ids) == set(final.row_ids) and dm < MIN_DELTA_BIC:
+                out.append({"effects": [named, other], "delta_neg2_log_likelihood": dm,
+                            "params": {other: to_public(other, alt.params_of(other))}})
+    return tuple(out)
+
+
+def _unreachable(final: FitResult, log: ExperimentLog, sigmas: Sigmas, residuals) -> dict[tuple[int, str], float]:
     """Per cell, how many sensor σ its measurement lies beyond every output the gauge's bound admits."""
     try:
-        reach = gauge_reach(act, log, sigmas)
+        reach = gauge_reach(final.actuator, log, sigmas, final.calibration)
     except Exception:  # the bound is extra evidence; without it the robust-z rule stands
         return {}
     out = {}
@@ -651,7 +692,7 @@ def _unreachable(act: Actuator, log: ExperimentLog, sigmas: Sigmas, residuals) -
 
 
 def discover(act: Actuator, log: ExperimentLog, *, sigmas: Sigmas = Sigmas(),
-             candidates: Sequence[str] = EFFECT_NAMES, progress: Callable[[str], None] | None = None,
+             candidates: Sequence[str] = ALL_NAMES, progress: Callable[[str], None] | None = None,
              cross_validation: bool = True, jobs: int = 1) -> Discovery:
     """Find which effects of the registry the base model is missing on ``log`` (or ``none``), and
     whether the augmented model then explains the log.
@@ -672,7 +713,7 @@ def discover(act: Actuator, log: ExperimentLog, *, sigmas: Sigmas = Sigmas(),
     t0 = time.perf_counter()
     say = progress or (lambda m: None)
     for name in candidates:
-        get_effect(name)
+        get_any(name)
     pool = [c for c in dict.fromkeys(candidates) if c not in act.effects]
     say("discover: fitting the base model (EI, EA)")
     base_all = fit(act, log, (), sigmas=sigmas)
@@ -695,9 +736,10 @@ def discover(act: Actuator, log: ExperimentLog, *, sigmas: Sigmas = Sigmas(),
             base = fit(act, work, (), sigmas=sigmas, start=_start(base_all, ()))
         else:
             base = base_all
-        final, effects, steps, named = _Selector(act, work, base, pool, sigmas, cross_validation, say, jobs).run()
-        scored = evaluate(final.actuator, log, sigmas)
-        unreachable = _unreachable(final.actuator, log, sigmas, scored.residuals)
+        selector = _Selector(act, work, base, pool, sigmas, cross_validation, say, jobs)
+        final, effects, steps, named = selector.run()
+        scored = evaluate(final.actuator, log, sigmas, final.calibration)
+        unreachable = _unreachable(final, log, sigmas, scored.residuals)
         again = find_outliers(scored.residuals, log, unreachable) if scored.residuals else outliers
         if tuple(o.row for o in again) == key:
             outliers = again
@@ -708,6 +750,7 @@ def discover(act: Actuator, log: ExperimentLog, *, sigmas: Sigmas = Sigmas(),
         outliers = again
     else:
         notes.append(f"the outlier set still changed after {MAX_OUTLIER_PASSES} selections; the last is kept")
+    twins = _indistinguishable(selector, final, effects, pool, say)
     parts = breakdown(base, work)
     final_parts = breakdown(final, work)
     misfit = misfit_summary(final, work, difference_scale(final, work))
@@ -729,5 +772,5 @@ def discover(act: Actuator, log: ExperimentLog, *, sigmas: Sigmas = Sigmas(),
         predictions_before=tuple(before), predictions_after=tuple(after),
         tip_before=tip_error_figure(before), tip_after=tip_error_figure(after),
         force_before=force_error_figure(before), force_after=force_error_figure(after),
-        notes=tuple(notes), elapsed=time.perf_counter() - t0, noise=noise, sigmas=sigmas,
+        notes=tuple(notes), elapsed=time.perf_counter() - t0, noise=noise, sigmas=sigmas, indistinguishable=twins,
     )

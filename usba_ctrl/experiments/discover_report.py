@@ -12,7 +12,7 @@ from __future__ import annotations
 import math
 from typing import Sequence
 
-from ..model.effects import get_effect, to_public
+from ..model.effects import get_any, is_measurement, to_public
 from .discover import MAX_P, MIN_DELTA_BIC, Candidate, Discovery, Step, aic_bic
 from .logs import ExperimentLog
 from .misfit import PUBLIC_UNIT, SweepBreakdown
@@ -100,7 +100,15 @@ def discovery_reason(d: Discovery) -> str:
             e = s.evidence
             lines.append(f"Step {k} (backward check): removed {s.effect}: given {', '.join(s.effects) or 'the base model'} "
                          f"it is no longer clearly significant (ΔBIC = {e.delta_bic:.4g}, p = {e.lrt_p:.2g}).")
-    named = ", ".join(d.effects) or "none"
+    named = ", ".join(d.physics) or "none"
+    if d.measurement:
+        named += "; measurement: " + ", ".join(
+            f"{e} (" + ", ".join(f"{k} = {v:.4g}" for k, v in d.params_public(e).items()) + ")" for e in d.measurement)
+    for t in d.indistinguishable:
+        a, b = t["effects"]
+        lines.append(f"{a} and {b} cannot be told apart on this log: with {b} instead of {a} the fit's −2 log L "
+                     f"changes by {t['delta_neg2_log_likelihood']:+.3g} (a gauge offset and a pressure threshold are "
+                     "the same function here); neither is certain.")
     if d.verdict == "unexplained":
         last = next((s for s in reversed(d.steps) if s.action == "add" and s.effect is None), None)
         best = last.candidates[0] if last is not None and last.candidates else None
@@ -117,7 +125,8 @@ def discovery_reason(d: Discovery) -> str:
 def _candidate_json(c: Candidate, ref_cv: float | None) -> dict[str, object]:
     return {
         "params": c.params_public,
-        "ci95": {p.key: [lo / p.to_si, hi / p.to_si] for p in get_effect(c.effect).params
+        "kind": get_any(c.effect).kind,
+        "ci95": {p.key: [lo / p.to_si, hi / p.to_si] for p in get_any(c.effect).params
                  for lo, hi in [c.fit.ci95[p.symbol]]},
         "ei_nm2": c.fit.ei, "ea_n": c.fit.ea,
         **c.tip.public("error_mm", 1e3), **c.force.public("force_error_n"),
@@ -148,7 +157,11 @@ def discovery_json(d: Discovery) -> dict[str, object]:
         "verdict": d.verdict,
         "explains_log": d.explains,
         "effect": d.effect,
-        "effects": [{"effect": e, "params": to_public(e, final.effect_params)} for e in d.effects],
+        "effects": [{"effect": e, "params": to_public(e, final.effect_params), "kind": get_any(e).kind,
+                     "ci95": {p.key: [lo / p.to_si, hi / p.to_si] for p in get_any(e).params
+                              for lo, hi in [final.ci95[p.symbol]]}} for e in d.effects],
+        "calibration": {e: to_public(e, final.effect_params) for e in d.measurement},
+        "indistinguishable": [dict(t) for t in d.indistinguishable],
         "params": to_public(d.effect, final.effect_params) if d.effects else {},
         "ei_nm2": d.augmented.ei,
         "ea_n": d.augmented.ea,

@@ -38,7 +38,7 @@ from scipy import optimize, stats
 
 from ..errors import ConvergenceError, NoSolutionError, UsageError
 from ..model.actuator import Actuator
-from ..model.effects import get_effect
+from ..model.effects import get_any, get_effect, is_measurement
 from ..model.equilibrium import Condition
 from ..solvers.continuation import PathState, loading_path
 from ..solvers.sensitivity import state_sensitivities
@@ -168,9 +168,14 @@ class FitResult:
         """The free effects' fitted parameters (SI, by symbol); empty without one."""
         return {n: self.values[n] for n in self.names[2:]}
 
+    @property
+    def calibration(self) -> dict[str, dict[str, float]]:
+        """The free measurement effects' fitted parameters, by effect (SI, by symbol)."""
+        return {e: self.params_of(e) for e in self.free_effects if is_measurement(e)}
+
     def params_of(self, effect: str) -> dict[str, float]:
         """One free effect's fitted parameters (SI, by symbol)."""
-        return {p.symbol: self.values[p.symbol] for p in get_effect(effect).params}
+        return {p.symbol: self.values[p.symbol] for p in get_any(effect).params}
 
     def correlations(self) -> dict[tuple[str, str], float]:
         """Pairwise correlations ``{(a, b): r}`` for ``a`` before ``b`` in ``names``."""
@@ -211,7 +216,7 @@ def _effect_names(free_effects: tuple[str, ...]) -> tuple[str, ...]:
         raise TypeError(f"free effects are a tuple of names, got the string {free_effects!r}")
     names = tuple(free_effects)
     for name in names:
-        get_effect(name)
+        get_any(name)
     if len(set(names)) != len(names):
         raise UsageError(f"an effect is freed twice: {', '.join(names)}")
     return names
@@ -220,7 +225,7 @@ def _effect_names(free_effects: tuple[str, ...]) -> tuple[str, ...]:
 def _params(free_effects: tuple[str, ...]) -> list[_Param]:
     out = [_Param("ei", True, 1.0, 1e-5, 10.0), _Param("ea", True, 1.0, 1e-1, 1e6)]
     for name in _effect_names(free_effects):
-        for p in get_effect(name).params:
+        for p in get_any(name).params:
             out.append(_Param(p.symbol, p.log_scaled, p.scale, p.lower, p.upper))
     return out
 
@@ -260,6 +265,37 @@ def _state_outputs(cond: Condition, state: PathState) -> np.ndarray:
     return np.array([state.out[1], state.out[2], state.out[3], state.out[4], force])
 
 
+_NO_CALIBRATION = {"cam_dx": 0.0, "cam_dy": 0.0, "cam_scale": 1.0, "gauge_dp": 0.0, "force_df": 0.0}
+"""The measurement effects' parameters (docs/effects.md#measurement-effects), neutral."""
+_POSITIONS = [0, 1, 3]  # tip_x, tip_y and length among the outputs
+
+
+def _measured(y: np.ndarray, cal: dict[str, float]) -> np.ndarray:
+    """The outputs (tip_x, tip_y, bend angle, length, force) as the measurement chain reports them."""
+    y = np.array(y, dtype=float)
+    y[_POSITIONS] *= cal["cam_scale"]
+    y[0] += cal["cam_dx"]
+    y[1] += cal["cam_dy"]
+    y[4] += cal["force_df"]
+    return y
+
+
+def _measured_jacobian(y: np.ndarray, jac: np.ndarray, cal: dict[str, float], names: list[str]
+                       ) -> tuple[np.ndarray, np.ndarray]:
+    """:func:`_measured` and its Jacobian: ``jac`` has a column per parameter of ``names`` (the
+    measurement effects' still zero) and the pressure last."""
+    jac = np.array(jac, dtype=float)
+    jac[_POSITIONS, :] *= cal["cam_scale"]
+    if "cam_scale" in names:
+        jac[_POSITIONS, names.index("cam_scale")] = y[_POSITIONS]
+    for name, out in (("cam_dx", 0), ("cam_dy", 1), ("force_df", 4)):
+        if name in names:
+            jac[out, names.index(name)] = 1.0
+    if "gauge_dp" in names:
+        jac[:, names.index("gauge_dp")] = jac[:, -1]
+    return _measured(y, cal), jac
+
+
 def _outputs(act: Actuator, cond: Condition, state: PathState, columns: tuple[str, ...]) -> tuple[np.ndarray, np.ndarray]:
     """Outputs :data:`usba_ctrl.solvers.sensitivity.OUTPUTS` of a rod state and their Jacobian in ``columns``."""
     return state_sensitivities(act, cond, state.u, state.mode == "contact", columns)
@@ -277,7 +313,9 @@ class _Model:
     def __init__(self, act: Actuator, log: ExperimentLog, rows: list[FitRow], params: list[_Param],
                  free_effects: tuple[str, ...], gauge: float):
         self.act, self.rows, self.params, self.free_effects = act, rows, params, free_effects
-        self.columns = tuple(p.name for p in params) + ("pressure",)
+        measurement = {p.symbol for e in free_effects if is_measurement(e) for p in get_any(e).params}
+        self.physical = [i for i, p in enumerate(params) if p.name not in measurement]
+        self.columns = tuple(params[i].name for i in self.physical) + ("pressure",)
         measured = {fr.row.index for fr in rows}
         # every row of a sweep with a measured row is followed (an unmeasured row still shapes the path)
         self.sweeps = [[(r.index, replace(r.condition(), pressure=gauge_moments(r.pressure, gauge)[0]))
@@ -292,8 +330,18 @@ class _Model:
         v = {p.name: p.value(float(x)) for p, x in zip(self.params, t)}
         act = replace(self.act, ei=v["ei"], ea=v["ea"])
         for name in _effect_names(self.free_effects):
-            act = act.with_effect(name, {p.symbol: v[p.symbol] for p in get_effect(name).params})
+            if not is_measurement(name):
+                act = act.with_effect(name, {p.symbol: v[p.symbol] for p in get_effect(name).params})
         return act
+
+    def calibration(self, t: np.ndarray) -> dict[str, float]:
+        """The measurement effects' parameters at ``t`` (SI, by symbol), neutral where not free."""
+        v = {p.name: p.value(float(x)) for p, x in zip(self.params, t)}
+        return {**_NO_CALIBRATION, **{k: v[k] for k in _NO_CALIBRATION if k in v}}
+
+    def pressure_shift(self, t: np.ndarray) -> float:
+        """The gauge offset at ``t`` [Pa]: the true pressure is ``max(logged + dp, 0)``."""
+        return self.calibration(t)["gauge_dp"]
 
     def evaluate(self, t: np.ndarray) -> list[tuple[np.ndarray, np.ndarray, np.ndarray] | None]:
         """Per row: model outputs of its kinds, their Jacobian in ``t`` and ``∂/∂P``; ``None`` if unsolvable."""
@@ -301,17 +349,25 @@ class _Model:
         if key == self._key:
             return self._cache
         act = self.actuator(t)
+        cal = self.calibration(t)
         dv = np.array([p.dvalue(float(x)) for p, x in zip(self.params, t)])
         states: dict[int, tuple[Condition, PathState] | Exception] = {}
         for sweep in self.sweeps:
-            states.update(zip((i for i, _ in sweep), _sweep_states(act, [c for _, c in sweep])))
+            conds = [c if not cal["gauge_dp"] else replace(c, pressure=max(c.pressure + cal["gauge_dp"], 0.0))
+                     for _, c in sweep]
+            states.update(zip((i for i, _ in sweep), _sweep_states(act, conds)))
+        names = [p.name for p in self.params]
         out = []
         for fr in self.rows:
             st = states[fr.row.index]
             if isinstance(st, Exception):
                 out.append(None)
                 continue
-            y, jac = _outputs(act, *st, self.columns)
+            y_phys, jac_phys = _outputs(act, *st, self.columns)
+            jac = np.zeros((y_phys.size, len(self.params) + 1))
+            jac[:, self.physical] = jac_phys[:, :-1]
+            jac[:, -1] = jac_phys[:, -1]
+            y, jac = _measured_jacobian(y_phys, jac, cal, names)
             idx = [_OUTPUT[k] for k in fr.kinds]
             out.append((y[idx], jac[idx, :-1] * dv, jac[idx, -1]))
         self.nfev += 1
@@ -327,15 +383,16 @@ class _Model:
         gauge's range (a weight swinging over), where the row's outputs are ambiguous.
         """
         act = self.actuator(t)
+        cal = self.calibration(t)
         xi, w = np.polynomial.legendre.leggauss(_GAUGE_NODES)
         w = w / w.sum()
         samples: dict[int, list[np.ndarray | None]] = {fr.row.index: [] for fr in self.rows}
         for d in xi * self.gauge:
             for sweep in self.sweeps:
-                conds = [replace(c, pressure=max(self.logged[i] + d, 0.0)) for i, c in sweep]
+                conds = [replace(c, pressure=max(self.logged[i] + d + cal["gauge_dp"], 0.0)) for i, c in sweep]
                 for (i, _), st in zip(sweep, _sweep_states(act, conds)):
                     if i in samples:
-                        samples[i].append(None if isinstance(st, Exception) else _state_outputs(*st))
+                        samples[i].append(None if isinstance(st, Exception) else _measured(_state_outputs(*st), cal))
         out = []
         for fr in self.rows:
             ys = samples[fr.row.index]
@@ -458,13 +515,13 @@ def linearised_gains(act: Actuator, log: ExperimentLog, free_effects: tuple[str,
     model = _Model(act, log, rows, params, every, sigmas.gauge)
     init = dict(values)
     for name in candidates:
-        for p in get_effect(name).params:
+        for p in get_any(name).params:
             init[p.symbol] = p.neutral  # off: an infinite neutral (a rigid clamp) at its bound
     lo, hi = np.array([p.bounds() for p in params]).T
     t = np.array([p.coord(min(max(init[p.name], p.lower), p.upper)) for p in params])
     t = np.clip(t, lo + 1e-9 * (hi - lo), hi - 1e-9 * (hi - lo))
     # a candidate's step is free, except one-sided where it is off at a bound (P0 ≥ 0, k ≤ k_max)
-    n_cur = 2 + sum(len(get_effect(e).params) for e in free_effects)
+    n_cur = 2 + sum(len(get_any(e).params) for e in free_effects)
     step_lo, step_hi = lo - t, hi - t
     for i in range(n_cur, len(params)):
         near = 1e-6 * (hi[i] - lo[i])
@@ -488,7 +545,7 @@ def linearised_gains(act: Actuator, log: ExperimentLog, free_effects: tuple[str,
     current = best(list(range(n_cur)))
     out, k = {}, n_cur
     for name in candidates:
-        n = len(get_effect(name).params)
+        n = len(get_any(name).params)
         out[name] = max(current - best(list(range(n_cur)) + list(range(k, k + n))), 0.0)
         k += n
     return out
@@ -505,7 +562,7 @@ def _start_coordinates(act: Actuator, log: ExperimentLog, free_effects: tuple[st
             init.update(ei=act.a_in * act.e0 / kfit.slope, ea=act.a_in / efit.slope)
     for name in free_effects:
         given = act.effects.get(name, {})
-        for p in get_effect(name).params:
+        for p in get_any(name).params:
             init[p.symbol] = given.get(p.symbol, p.start)
     for k, v in (start or {}).items():
         if k not in init:
@@ -667,19 +724,29 @@ class Evaluation(NamedTuple):
     residuals: tuple[Residual, ...]
 
 
-def evaluate(act: Actuator, log: ExperimentLog, sigmas: Sigmas = Sigmas()) -> Evaluation:
+def _fixed_model(act: Actuator, log: ExperimentLog, rows: list[FitRow], sigmas: Sigmas,
+                 calibration: dict[str, dict[str, float]] | None) -> tuple["_Model", np.ndarray]:
+    """A model of ``act`` with the measurement effects of ``calibration`` at their values, and its point."""
+    names = tuple(calibration or {})
+    params = _params(names)
+    values = {"ei": act.ei, "ea": act.ea, **{k: v for e in names for k, v in calibration[e].items()}}
+    return _Model(act, log, rows, params, names, sigmas.gauge), np.array([p.coord(values[p.name]) for p in params])
+
+
+def evaluate(act: Actuator, log: ExperimentLog, sigmas: Sigmas = Sigmas(),
+             calibration: dict[str, dict[str, float]] | None = None) -> Evaluation:
     """Score ``act`` as it is (nothing fitted) on every measured cell of ``log``.
 
     The likelihood of :func:`fit` (sensor noise plus the gauge's spread, taken at ``act``), so a
-    model fitted on some sweeps can be scored on held-out ones. A row the model cannot solve makes
-    both scores infinite.
+    model fitted on some sweeps can be scored on held-out ones. ``calibration`` holds measurement
+    effects (:attr:`FitResult.calibration`) applied to the outputs. A row the model cannot solve
+    makes both scores infinite.
     """
     rows = fit_rows(log, sigmas)
     if not rows:
         raise UsageError(f"{log.path}: no measured cell to score")
-    params = _params(())
-    model = _Model(act, log, rows, params, (), sigmas.gauge)
-    t = np.array([math.log(act.ei), math.log(act.ea)])
+    model, t = _fixed_model(act, log, rows, sigmas, calibration)
+    params = model.params
     evals = model.evaluate(t)
     n_data = sum(len(fr.kinds) for fr in rows)
     if any(ev is None for ev in evals):
@@ -694,20 +761,22 @@ def evaluate(act: Actuator, log: ExperimentLog, sigmas: Sigmas = Sigmas()) -> Ev
 REACH_NODES = 9  # pressures across the gauge's bound at which :func:`gauge_reach` runs the model
 
 
-def gauge_reach(act: Actuator, log: ExperimentLog, sigmas: Sigmas = Sigmas()) -> dict[tuple[int, str], tuple[float, float]]:
+def gauge_reach(act: Actuator, log: ExperimentLog, sigmas: Sigmas = Sigmas(),
+                calibration: dict[str, dict[str, float]] | None = None) -> dict[tuple[int, str], tuple[float, float]]:
     """Per measured cell ``(row index, kind)``: the range of the model's output over every true
     pressure the gauge admits, ``max(logged + δ, 0)`` for ``δ`` in ``[−h, h]`` (each sweep followed
     at :data:`REACH_NODES` evenly spaced ``δ``). A measurement farther than its sensor noise from
     that range cannot be explained by the gauge (errors in variables with a bounded error)."""
     rows = fit_rows(log, sigmas)
-    model = _Model(act, log, rows, _params(()), (), sigmas.gauge)
+    model, t = _fixed_model(act, log, rows, sigmas, calibration)
+    cal = model.calibration(t)
     samples: dict[int, list[np.ndarray]] = {fr.row.index: [] for fr in rows}
     for d in np.linspace(-sigmas.gauge, sigmas.gauge, REACH_NODES if sigmas.gauge > 0 else 1):
         for sweep in model.sweeps:
-            conds = [replace(c, pressure=max(model.logged[i] + d, 0.0)) for i, c in sweep]
+            conds = [replace(c, pressure=max(model.logged[i] + d + cal["gauge_dp"], 0.0)) for i, c in sweep]
             for (i, _), st in zip(sweep, _sweep_states(act, conds)):
                 if i in samples and not isinstance(st, Exception):
-                    samples[i].append(_state_outputs(*st))
+                    samples[i].append(_measured(_state_outputs(*st), cal))
     out = {}
     for fr in rows:
         ys = samples[fr.row.index]

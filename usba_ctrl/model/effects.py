@@ -99,6 +99,7 @@ class Effect:
     description: str
     params: tuple[EffectParam, ...]
     apply: Callable[[RodTerms, tuple[Any, ...]], RodTerms]
+    kind: str = "physics"
 
     def neutral(self) -> tuple[float, ...]:
         """SI parameter values that leave the base model unchanged."""
@@ -222,6 +223,68 @@ def get_effect(name: str) -> Effect:
         raise UsageError(f"unknown effect {name!r} (known: {', '.join(EFFECT_NAMES)})") from None
 
 
+@dataclass(frozen=True)
+class MeasurementEffect:
+    """An error of the measurement chain (camera, gauge, force sensor): its parameters, applied to
+    the model's outputs by identification, never to the rod (docs/effects.md#measurement-effects).
+
+    ``kind`` is ``"measurement"`` (a physical :class:`Effect` is ``"physics"``).
+    """
+
+    name: str
+    description: str
+    params: tuple[EffectParam, ...]
+    kind: str = "measurement"
+
+    def neutral(self) -> tuple[float, ...]:
+        """SI parameter values that leave the measurements unchanged."""
+        return tuple(p.neutral for p in self.params)
+
+
+# camera_offset: the camera's origin off the clamp by dx, dy; a misplaced origin larger than
+# 50 mm is a wrong setup (a tenth of the actuator's reach), not a calibration error.
+_CAM_MAX = 0.05
+# camera_scale: a scale error of the image beyond ±20 % is a wrong calibration target, not a drift.
+_SCALE_RANGE = (0.8, 1.2)
+# gauge_offset: true = logged + dp; beyond ±5 kPa (a sixth of the 30 kPa ceiling) the gauge is broken.
+_DP_MAX = 5e3
+# force_offset: a load cell's zero off by more than 0.5 N (50 times its noise) is a broken tare.
+_DF_MAX = 0.5
+
+MEASUREMENT_REGISTRY: dict[str, MeasurementEffect] = {
+    e.name: e
+    for e in (
+        MeasurementEffect("camera_offset", "the camera's origin is off the clamp: measured tip = tip + (dx, dy)",
+                          (EffectParam("cam_dx", "dx_mm", "mm", 1e-3, -_CAM_MAX, _CAM_MAX, 0.0, 2e-3),
+                           EffectParam("cam_dy", "dy_mm", "mm", 1e-3, -_CAM_MAX, _CAM_MAX, 0.0, 2e-3))),
+        MeasurementEffect("camera_scale", "the image scale is off: measured positions and lengths = scale × true",
+                          (EffectParam("cam_scale", "scale", "–", 1.0, *_SCALE_RANGE, 1.0, 1.02),)),
+        MeasurementEffect("gauge_offset", "the gauge's zero is off: true pressure = max(logged + dp, 0)",
+                          (EffectParam("gauge_dp", "dp_kpa", "kPa", 1e3, -_DP_MAX, _DP_MAX, 0.0, 300.0),)),
+        MeasurementEffect("force_offset", "the force sensor's zero is off: measured force = force + df",
+                          (EffectParam("force_df", "df_n", "N", 1.0, -_DF_MAX, _DF_MAX, 0.0, 0.03),)),
+    )
+}
+
+MEASUREMENT_NAMES: tuple[str, ...] = tuple(MEASUREMENT_REGISTRY)
+ALL_NAMES: tuple[str, ...] = EFFECT_NAMES + MEASUREMENT_NAMES
+"""Every effect discovery may select: the physical ones, then those of the measurement chain."""
+
+
+def is_measurement(name: str) -> bool:
+    """Whether ``name`` is an effect of the measurement chain (:data:`MEASUREMENT_REGISTRY`)."""
+    return name in MEASUREMENT_REGISTRY
+
+
+def get_any(name: str) -> Effect | MeasurementEffect:
+    """A physical effect or a measurement effect by name; :class:`UsageError` naming both kinds."""
+    if name in MEASUREMENT_REGISTRY:
+        return MEASUREMENT_REGISTRY[name]
+    if name in REGISTRY:
+        return REGISTRY[name]
+    raise UsageError(f"unknown effect {name!r} (known: {', '.join(ALL_NAMES)})")
+
+
 def n_effect_params() -> int:
     """Number of effect parameters in the compiled equations (all effects, in registry order)."""
     return sum(len(e.params) for e in REGISTRY.values())
@@ -242,7 +305,7 @@ def effect_vector(effects: dict[str, dict[str, float]]) -> list[float]:
 
 def to_public(name: str, values: dict[str, float]) -> dict[str, float]:
     """SI values keyed by symbol → public values keyed as in TOML/JSON (docs/effects.md)."""
-    return {p.key: values[p.symbol] / p.to_si for p in get_effect(name).params}
+    return {p.key: values[p.symbol] / p.to_si for p in get_any(name).params}
 
 
 def from_public(name: str, values: dict[str, Any], where: str = "") -> dict[str, float]:
