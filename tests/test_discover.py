@@ -441,3 +441,201 @@ def test_jobs_must_be_at_least_one(capsys):
     assert exc.value.code == 2 and "--jobs" in capsys.readouterr().err
     with pytest.raises(Exception, match="jobs"):
         discover(DEFAULT_ACTUATOR, make_log(DEFAULT_ACTUATOR, seed=1, plan=paper_plan(step_kpa=4.0)).experiment_log(), jobs=0)
+
+
+# ---------------------------------------------------------------- issue 24: noise from the data, structure, the bounded gauge
+
+from usba_ctrl.experiments.identify import _measured, _measured_jacobian  # noqa: E402
+from usba_ctrl.experiments.misfit import misfit_blocks, structure_tests  # noqa: E402
+from usba_ctrl.experiments.noise import Sigmas  # noqa: E402
+from usba_ctrl.experiments.noise_estimate import estimate_noise  # noqa: E402
+from usba_ctrl.experiments.synthetic import Noise, SyntheticLog  # noqa: E402
+
+
+class _Residuals:
+    """The attributes the noise estimate and the structure tests read from a fit."""
+
+    def __init__(self, res, dof):
+        self.residuals = tuple(res)
+        self.chi2 = float(sum(r.normalized**2 for r in res))
+        self.dof = dof
+
+
+def _sweep_residuals(sigma_true: float, misfit_mm: float, n: int = 60, seed: int = 0):
+    """One sweep 0..n-1 kPa: white noise of ``sigma_true`` plus a smooth misfit (a parabola of
+    ``misfit_mm`` at the top), scored under the declared 1 mm."""
+    rng = np.random.default_rng(seed)
+    p = np.arange(n, dtype=float)
+    smooth = misfit_mm * 1e-3 * (p / p[-1]) ** 2
+    e = rng.normal(0, sigma_true, n) + smooth
+    log = _tiny_log([(k, 0.0) for k in p])
+    res = [Residual(r.index, "s", "tip_y", float(ei), 0.0, 1e-3, r.pressure) for r, ei in zip(log.rows, e)]
+    return log, _Residuals(res, n - 2)
+
+
+@pytest.mark.parametrize("sigma_mm", [0.5, 1.0, 3.0])
+def test_noise_from_second_differences_is_not_absorbed_by_a_smooth_misfit(sigma_mm):
+    # a 40 mm smooth misfit would make the residuals' own scatter ~12 mm; the differences do not see it
+    ratios, covered, checks = [], 0, []
+    for seed in range(20):
+        log, res = _sweep_residuals(sigma_mm * 1e-3, 40.0, seed=seed)
+        (pos,) = estimate_noise(res, log, Sigmas()).classes
+        assert not pos.too_small
+        ratios.append((pos.estimate / (sigma_mm * 1e-3)) ** 2)
+        covered += pos.ci95[0] < sigma_mm * 1e-3 < pos.ci95[1]
+        checks.append(pos.check)
+        assert np.std([r.residual for r in res.residuals]) > 3 * sigma_mm * 1e-3  # what a σ from the size would absorb
+    assert 0.8 < np.mean(ratios) < 1.25
+    assert covered >= 16
+    expected = "consistent" if sigma_mm == 1.0 else "declared too large" if sigma_mm < 1 else "declared too small"
+    assert checks.count(expected) >= 16, checks
+
+
+def test_noise_too_small_to_estimate_keeps_the_declared():
+    log, res = _sweep_residuals(3e-3, 0.0, n=4)
+    est = estimate_noise(res, log, Sigmas())
+    assert est.too_small and est.classes[0].too_small
+    assert est.sigmas(Sigmas()) == Sigmas()
+
+
+def test_structure_tests_find_runs_but_not_white_noise():
+    log, white = _sweep_residuals(1e-3, 0.0, seed=3)
+    st = structure_tests(white, log)
+    assert not st["beyond_noise"] and st["tests"] == 2
+    # a slow wave of 1.5 σ inside the noise: its size passes a χ² test, its runs do not pass
+    rng = np.random.default_rng(4)
+    p = np.arange(60.0)
+    e = 1.5e-3 * np.sin(p / 6) + rng.normal(0, 0.5e-3, 60)
+    res = _Residuals([Residual(r.index, "s", "tip_y", float(x), 0.0, 1e-3, r.pressure) for r, x in zip(log.rows, e)], 58)
+    st = structure_tests(res, log)
+    assert st["beyond_noise"] and st["worst"]["test"] in ("runs", "lag1_correlation")
+    # far too little scatter for the stated noise
+    quiet = _Residuals([Residual(r.index, "s", "tip_y", float(x), 0.0, 1e-3, r.pressure)
+                        for r, x in zip(log.rows, rng.normal(0, 0.3e-3, 60))], 58)
+    assert structure_tests(quiet, log)["noise_too_large"]
+
+
+def test_bounded_gauge_flags_what_no_admissible_pressure_explains():
+    rng = np.random.default_rng(5)
+    z = list(rng.normal(0, 1, 40))
+    log = _tiny_log([(k, 10.0) for k in range(40)])
+    res = _res(log, z)
+    # 3.7 effective σ (a steep row) is no outlier by size, but no pressure within the bound reaches it
+    z2 = list(z)
+    z2[11] = 3.7
+    res2 = _res(log, z2)
+    assert find_outliers(res2, log) == ()
+    out = find_outliers(res2, log, {(log.rows[11].index, "tip_y"): 13.0})
+    assert [o.line for o in out] == [13]
+    # a run of one sign in one sweep is a misfit block, not outliers
+    far = {(log.rows[i].index, "tip_y"): 20.0 for i in range(20, 26)}
+    z3 = list(z)
+    for i in range(20, 26):
+        z3[i] = 8.0
+    assert find_outliers(_res(log, z3), log, far) == ()
+    (block,) = misfit_blocks(_res(log, z3), log, far)
+    assert block["rows"] == 6 and block["lines"] == list(range(22, 28))
+    assert find_outliers(res, log, {}) == ()
+
+
+def test_measurement_chain_jacobian_matches_finite_differences():
+    y = np.array([0.2, 0.1, 0.7, 0.41, 0.3])
+    jac = np.zeros((5, 6))
+    jac[:, -1] = [1.0, 2.0, 3.0, 4.0, 5.0]  # ∂/∂P
+    names = ["cam_dx", "cam_dy", "cam_scale", "gauge_dp", "force_df"]
+    cal = {"cam_dx": 0.003, "cam_dy": -0.002, "cam_scale": 1.03, "gauge_dp": 0.0, "force_df": 0.05}
+    y2, J = _measured_jacobian(y, jac, cal, names)
+    assert np.allclose(y2, _measured(y, cal))
+    for i, n in enumerate(names[:3] + names[4:]):
+        k = names.index(n)
+        h = 1e-7
+        up = _measured(y, {**cal, n: cal[n] + h})
+        assert np.allclose(J[:, k], (up - y2) / h, atol=1e-6), n
+    assert np.allclose(J[:, names.index("gauge_dp")], cal["cam_scale"] ** np.array([1, 1, 0, 1, 0]) * jac[:, -1])
+
+
+def _noisy_case(seed: int, factor: float, plan=PLAN):
+    truth = random_actuator(seed)
+    noise = Noise(1e-3 * factor, 1e-3 * factor, math.radians(0.5) * factor, 0.01 * factor, 250.0)
+    return truth, make_log(truth, plan=plan, noise=noise, seed=seed + 2000)
+
+
+@pytest.mark.slow  # 40 discoveries on no-effect logs (1x: test_no_effect_false_positive_rate_over_ten_seeds)
+@pytest.mark.parametrize("factor", [0.5, 3.0])
+def test_no_effect_is_none_whatever_the_noise(factor):
+    verdicts = [discover(START, _noisy_case(seed, factor)[1].experiment_log()).verdict for seed in range(300, 320)]
+    assert verdicts.count("none") >= 19, verdicts
+
+
+@pytest.mark.slow  # a discovery on a synthetic log
+def test_camera_offset_is_named_as_a_measurement_and_nothing_physical():
+    truth, syn = _noisy_case(61, 2.0)
+    rows = [dict(r) for r in syn.rows]
+    for r in rows:
+        if r.get("tip_x_mm") is not None:
+            r["tip_x_mm"] += 4.0
+    d = discover(START, SyntheticLog(tuple(rows), syn.truth, truth).experiment_log())
+    assert d.physics == () and d.measurement == ("camera_offset",), discovery_reason(d)
+    j = discovery_json(d)
+    (e,) = j["effects"]
+    assert e["kind"] == "measurement" and j["calibration"]["camera_offset"] == e["params"]
+    lo, hi = e["ci95"]["dx_mm"]
+    assert lo < 4.0 < hi
+    lo, hi = e["ci95"]["dy_mm"]
+    assert lo < 0.0 < hi
+    assert j["base"]["converged"] in (True, False) and "noise" in j
+
+
+@pytest.mark.slow  # a discovery on a synthetic log
+def test_gauge_offset_is_never_a_physical_effect_alone():
+    truth, syn = _noisy_case(62, 1.0)
+    rows = [dict(r, pressure_kpa=r["pressure_kpa"] + 0.5) for r in syn.rows]  # the gauge reads 0.5 kPa high
+    d = discover(START, SyntheticLog(tuple(rows), syn.truth, truth).experiment_log())
+    twins = [set(t["effects"]) for t in d.indistinguishable]
+    assert d.verdict == "named", discovery_reason(d)
+    assert d.effects == ("gauge_offset",) or (len(d.effects) == 1 and {"gauge_offset", "pressure_threshold"} in twins), \
+        discovery_reason(d)
+    assert "cannot be told apart" in discovery_reason(d) or d.physics == ()
+
+
+def _steepest(syn, n: int) -> list[int]:
+    """The ``n`` rows of different weight sweeps where the true tip moves fastest with pressure."""
+    tr = syn.truth["rows"]
+    slopes = []
+    for i in range(1, len(tr) - 1):
+        if tr[i]["sweep"].startswith("free_") and tr[i - 1]["sweep"] == tr[i]["sweep"] == tr[i + 1]["sweep"]:
+            dp = tr[i + 1]["pressure_kpa_logged"] - tr[i - 1]["pressure_kpa_logged"]
+            slopes.append((abs(tr[i + 1]["tip_y_mm"] - tr[i - 1]["tip_y_mm"]) / dp, i))
+    out: list[int] = []
+    for _, i in sorted(slopes, reverse=True):
+        if all(tr[i]["sweep"] != tr[j]["sweep"] for j in out):
+            out.append(i)
+    return out[:n]
+
+
+@pytest.mark.slow  # a discovery on a synthetic log
+def test_gross_errors_where_sweeps_are_steepest_are_flagged():
+    truth, syn = _noisy_case(63, 1.0)
+    rows = [dict(r) for r in syn.rows]
+    a, b = _steepest(syn, 2)
+    rows[a]["tip_y_mm"] += 25.0
+    rows[b]["tip_y_mm"] -= 28.0
+    f = [i for i, r in enumerate(rows) if r.get("force_n") is not None][4]
+    rows[f]["force_n"] += 0.25
+    d = discover(START, SyntheticLog(tuple(rows), syn.truth, truth).experiment_log())
+    assert sorted(o.line for o in d.outliers) == sorted(i + 2 for i in (a, b, f)), discovery_reason(d)
+    assert d.verdict == "none", discovery_reason(d)
+
+
+@pytest.mark.slow  # a discovery on a synthetic log at 1 kPa steps
+def test_a_block_of_twelve_rows_is_a_misfit():
+    truth, syn = _noisy_case(64, 1.0, plan=paper_plan(step_kpa=1.0, contacts_mm=(40.0,)))
+    rows = [dict(r) for r in syn.rows]
+    sweep = [i for i, t in enumerate(syn.truth["rows"]) if t["sweep"] == "free_100g"]
+    for i in sweep[2:14]:
+        rows[i]["tip_y_mm"] += 40.0
+    d = discover(START, SyntheticLog(tuple(rows), syn.truth, truth).experiment_log())
+    assert d.verdict != "none", discovery_reason(d)
+    assert not {o.line for o in d.outliers} & {i + 2 for i in sweep[2:14]}
+    blocks = d.misfit["blocks"]
+    assert blocks and set(blocks[0]["lines"]) <= {i + 2 for i in sweep[2:14]} and blocks[0]["rows"] >= 10

@@ -161,7 +161,7 @@ def estimate_noise(result: FitResult, log: ExperimentLog, declared: Sigmas) -> N
         m = np.maximum(X @ theta, 1e-300)
         w = np.where(keep, OVERLAP / (2 * m * m), 0.0)
         # the prior: PRIOR_N squared residuals of each parameter's declared size
-        prior_w = _prior_n(cols, n_cls) / (2 * theta0[cols] ** 2)
+        prior_w = _prior_n(cols, n_cls) / (2 * theta[cols] ** 2)  # their information at the current value
         A = np.vstack([X[:, cols] * np.sqrt(w)[:, None], np.diag(np.sqrt(prior_w))])
         b = np.concatenate([(y - X @ fixed) * np.sqrt(w), theta0[cols] * np.sqrt(prior_w)])
         new = fixed.copy()
@@ -175,7 +175,7 @@ def estimate_noise(result: FitResult, log: ExperimentLog, declared: Sigmas) -> N
             break
     m = np.maximum(X @ theta, 1e-300)
     w = np.where(keep, OVERLAP / (2 * m * m), 0.0)
-    info = (X[:, cols] * w[:, None]).T @ X[:, cols] + np.diag(_prior_n(cols, n_cls) / (2 * theta0[cols] ** 2))
+    info = (X[:, cols] * w[:, None]).T @ X[:, cols] + np.diag(_prior_n(cols, n_cls) / (2 * theta[cols] ** 2))
     cov = np.linalg.pinv(info)
     var = dict(zip(cols, np.diag(cov)))
     classes = []
