@@ -218,6 +218,7 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--quick", action="store_true", help="a small study (3 logs, no three-effect logs), for the tests")
     p.add_argument("--json", action="store_true", help="print one JSON object")
+    p.add_argument("--progress", action="store_true", help="with --json: a line per log on stderr all the same")
     args = p.parse_args(argv)
     rng = np.random.default_rng(args.seed)
     n = 3 if args.quick else args.logs
@@ -230,7 +231,7 @@ def main(argv: list[str] | None = None) -> int:
         d = discover(START, case["log"].experiment_log(f"<calibration {case['k']}>"), jobs=1)
         results.append({**judge(case, d), "noise_factors": case["noise_factors"], "outliers": case["outliers"],
                         "shift_sigma": case["shift_sigma"]})
-        if not args.json:
+        if not args.json or args.progress:
             r = results[-1]
             print(f"{len(results)}/{n} {r['class']}: truth {r['truth'] or 'none'} -> {r['verdict']} {r['named']} "
                   f"({'right' if r['right'] else 'WRONG'}, {r['elapsed_s']:.0f} s)", file=sys.stderr)

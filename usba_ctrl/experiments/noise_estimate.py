@@ -13,7 +13,8 @@ the declared half-width (the effective variance less the sensor's), ``v`` the ga
 relative to the declared. ``(σ_pos², σ_ang², σ_force², v)`` are fitted by iteratively reweighted
 non-negative least squares of ``d²`` on those terms (the Gaussian likelihood's scoring
 iteration), with the declared values as a weak prior (:data:`PRIOR_N` pseudo-observations each),
-and second differences beyond :data:`TRIM_Z2` of their fitted variance trimmed (an outlier).
+and second differences beyond :data:`TRIM_Z2` of their fitted variance trimmed (an outlier; the
+kept squares' mean is corrected by :data:`TRIM_BIAS`, that of noise trimmed the same way).
 Neighbouring second differences overlap; their variance's information is reduced by
 :data:`OVERLAP` (white noise: ``Var Σ d² = 140/72`` that of as many independent terms). A class
 with fewer than :data:`MIN_EFFECTIVE` effective terms is *too small to estimate*: the declared σ
@@ -43,7 +44,8 @@ CLASSES: dict[str, tuple[str, ...]] = {"position": ("tip_x", "tip_y", "length"),
 PUBLIC = {"position": ("mm", 1e3), "angle": ("deg", 180 / math.pi), "force": ("N", 1.0)}
 PRIOR_N = 2.0  # the declared sensor σ weigh as this many independent squared residuals each
 GAUGE_PRIOR_N = 10.0  # the declared gauge (a specified bound) weighs as this many
-TRIM_Z2 = 20.0  # a second difference whose square exceeds this many times its variance is trimmed
+TRIM_Z2 = 9.0  # a second difference whose square exceeds this many times its variance is trimmed (3 σ)
+TRIM_BIAS = float(stats.chi2.cdf(TRIM_Z2, 3) / stats.chi2.cdf(TRIM_Z2, 1))  # E[z² | z² < TRIM_Z2] of noise
 OVERLAP = 72.0 / 140.0  # information of overlapping second differences against independent ones
 MIN_EFFECTIVE = 4.0  # effective second differences (beyond the prior's) a class needs to be estimated
 GAUGE_MIN_SHARE = 0.2  # the gauge is estimated only where it carries this share of the variance somewhere
@@ -81,9 +83,9 @@ class ClassEstimate:
 class NoiseEstimate:
     """The noise estimated from a log (:func:`estimate_noise`).
 
-    ``classes`` the sensor classes that the log measures; ``gauge`` the gauge's half-width:
-    declared, estimated and its interval [Pa] (``None`` where the gauge's share of the variance is
-    too small anywhere to tell); ``trimmed`` the second differences left out as outliers.
+    ``classes`` the sensor classes that the log measures; the gauge's half-width declared,
+    estimated and its interval [Pa] (``None`` where the gauge's share of the variance is too small
+    anywhere to tell, or the log too small); ``trimmed`` the second differences left out as outliers.
     """
 
     classes: tuple[ClassEstimate, ...]
@@ -93,13 +95,20 @@ class NoiseEstimate:
     trimmed: int
 
     def sigmas(self, declared: Sigmas) -> Sigmas:
-        """The noise model to use: each class's :attr:`ClassEstimate.used`; the gauge's half-width
-        is the declared bound unless the estimate is clearly (its whole interval) beyond it."""
-        out = {c.name: c.used for c in self.classes}
-        gauge = declared.gauge
-        if self.gauge_ci95 is not None and self.gauge_ci95[0] > declared.gauge:
-            gauge = float(self.gauge_estimate)
-        return replace(declared, **out, gauge=gauge)
+        """The noise model to use: each class's :attr:`ClassEstimate.used`, and the gauge's declared
+        bound (a specification: the estimate is a check, :attr:`gauge_check`; on a log it trades
+        against the sensors' σ and a gross error on a steep row, so it is no bound)."""
+        return replace(declared, **{c.name: c.used for c in self.classes})
+
+    @property
+    def gauge_check(self) -> str:
+        """``"consistent"``, ``"declared too large"`` or ``"declared too small"`` (the declared
+        half-width outside the estimate's interval), or ``"not estimated"``."""
+        if self.gauge_ci95 is None:
+            return "not estimated"
+        lo, hi = self.gauge_ci95
+        d = self.gauge_declared
+        return "declared too large" if d > hi else "declared too small" if d < lo else "consistent"
 
     @property
     def too_small(self) -> bool:
@@ -150,6 +159,7 @@ def estimate_noise(result: FitResult, log: ExperimentLog, declared: Sigmas) -> N
     y = np.zeros(len(terms))
     for i, (k, d, s, g) in enumerate(terms):
         X[i, k], X[i, n_cls], y[i] = s, g, d * d
+    X *= TRIM_BIAS  # the kept squares' mean, noise trimmed at TRIM_Z2 (the variances are fitted untrimmed)
     gauge_free = bool(np.any(X[:, n_cls] > GAUGE_MIN_SHARE * (X[:, :n_cls] @ theta0[:n_cls] + X[:, n_cls])))
     cols = [k for k in range(n_cls) if k in measured] + ([n_cls] if gauge_free else [])
     fixed = np.zeros(n_cls + 1)
@@ -168,7 +178,7 @@ def estimate_noise(result: FitResult, log: ExperimentLog, declared: Sigmas) -> N
         new[cols] = optimize.nnls(A, b)[0]
         new[cols] = np.maximum(new[cols], 1e-6 * theta0[cols])
         m_new = np.maximum(X @ new, 1e-300)
-        keep_new = y <= TRIM_Z2 * m_new
+        keep_new = y <= TRIM_Z2 * m_new / TRIM_BIAS
         done = np.allclose(new, theta, rtol=1e-6) and np.array_equal(keep_new, keep)
         theta, keep = new, keep_new
         if done:
@@ -219,10 +229,10 @@ def difference_scale(result: FitResult, log: ExperimentLog) -> tuple[float, floa
     if not ratios:
         return math.nan, 0.0
     q = np.array(ratios)
-    lam = float(np.mean(q))
-    for _ in range(10):
+    lam = float(np.median(q)) / stats.chi2.ppf(0.5, 1)
+    for _ in range(20):
         kept = q[q <= TRIM_Z2 * lam]
-        new = float(np.mean(kept)) if kept.size else lam
+        new = float(np.mean(kept)) / TRIM_BIAS if kept.size else lam
         if new == lam:
             break
         lam = new
@@ -237,7 +247,8 @@ def _chi2_interval(sigma: float, n_eff: float) -> tuple[float, float]:
     """The 95 % interval of a σ estimated from ``n_eff`` squared residuals."""
     if not n_eff > 0:
         return (0.0, math.inf)
-    return (sigma * math.sqrt(n_eff / stats.chi2.ppf(0.975, n_eff)), sigma * math.sqrt(n_eff / stats.chi2.ppf(0.025, n_eff)))
+    low = stats.chi2.ppf(0.025, n_eff)
+    return (sigma * math.sqrt(n_eff / stats.chi2.ppf(0.975, n_eff)), sigma * math.sqrt(n_eff / low) if low > 0 else math.inf)
 
 
 def noise_json(est: NoiseEstimate) -> dict[str, object]:
@@ -253,7 +264,7 @@ def noise_json(est: NoiseEstimate) -> dict[str, object]:
     out["gauge"] = {"unit": "kPa", "declared_halfwidth": est.gauge_declared / 1e3,
                     "estimate": None if est.gauge_estimate is None else est.gauge_estimate / 1e3,
                     "ci95": None if est.gauge_ci95 is None else [x / 1e3 for x in est.gauge_ci95],
-                    "too_small": est.gauge_estimate is None}
+                    "too_small": est.gauge_estimate is None, "check": est.gauge_check, "used": est.gauge_declared / 1e3}
     out["trimmed"] = est.trimmed
     out["too_small"] = est.too_small
     return out
@@ -273,7 +284,7 @@ def noise_text(est: NoiseEstimate) -> str:
     if est.gauge_estimate is not None:
         lo, hi = est.gauge_ci95
         parts.append(f"gauge ±{est.gauge_estimate / 1e3:.3g} kPa (95 % {lo / 1e3:.3g}–{hi / 1e3:.3g}; declared "
-                     f"±{est.gauge_declared / 1e3:.3g})")
+                     f"±{est.gauge_declared / 1e3:.3g}: {est.gauge_check}; the declared bound is used)")
     return "Noise from the log (second differences along each sweep): " + "; ".join(parts) + "."
 
 
