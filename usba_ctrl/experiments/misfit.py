@@ -100,16 +100,32 @@ def chi2_part(res: Sequence[Residual]) -> dict[str, object]:
             "p_value": float(stats.chi2.sf(chi2, z.size)) if z.size else math.nan}
 
 
-def _size_p(chi2: float, n: int, scale: tuple[float, float] | None) -> float:
-    """χ²'s upper tail on ``n``; with ``scale = (λ², n_eff)`` the F-test of ``χ²/n`` against ``λ²``."""
-    if n <= 0:
+_CLASS = {"tip_x": "position", "tip_y": "position", "length": "position", "bend_angle": "angle",
+          "contact_angle": "angle", "force": "force"}
+
+
+def _size_p(res: Sequence[Residual], n: int, scale: dict[str, tuple[float, float]] | None) -> float:
+    """The size test of some residuals on ``n`` degrees of freedom: χ²'s upper tail against the
+    stated noise, or with ``scale`` (per sensor class ``(λ², n_eff)``) the F-test of their χ² against
+    ``Σ n_k·λ_k²`` (classes without a scale at ``λ² = 1`` on many terms)."""
+    if n <= 0 or not res:
         return math.nan
-    if scale is None or not (math.isfinite(scale[0]) and scale[0] > 0 and scale[1] >= 1):
+    chi2 = float(sum(r.normalized**2 for r in res))
+    if not scale:
         return float(stats.chi2.sf(chi2, n))
-    return float(stats.f.sf(chi2 / n / scale[0], n, scale[1]))
+    counts: dict[str, int] = {}
+    for r in res:
+        counts[_CLASS[r.kind]] = counts.get(_CLASS[r.kind], 0) + 1
+    good = {k: v for k, v in scale.items() if math.isfinite(v[0]) and v[0] > 0 and v[1] >= 1}
+    expected = sum(c * (good[k][0] if k in good else 1.0) for k, c in counts.items()) / len(res)
+    n_eff = sum(good[k][1] for k in counts if k in good)
+    if n_eff < 1:
+        return float(stats.chi2.sf(chi2, n))
+    return float(stats.f.sf(chi2 / n / expected, n, n_eff))
 
 
-def misfit_summary(result: FitResult, log: ExperimentLog, scale: tuple[float, float] | None = None) -> dict[str, object]:
+def misfit_summary(result: FitResult, log: ExperimentLog,
+                   scale: dict[str, tuple[float, float]] | None = None) -> dict[str, object]:
     """Where the model's misfit sits (the JSON ``misfit`` of ``discover``, docs/cli.md).
 
     Overall χ² against the degrees of freedom; per sweep; the rows beyond 3 σ (their pressure
@@ -125,7 +141,8 @@ def misfit_summary(result: FitResult, log: ExperimentLog, scale: tuple[float, fl
     way = pressure_direction(log)
     sweeps = []
     for b in breakdown(result, log):
-        b = replace(b, p_value=_size_p(b.chi2, b.n, scale))
+        if scale is not None:
+            b = replace(b, p_value=_size_p([r for r in res if r.sweep == b.label], b.n, scale))
         worst = max(b.bias, key=lambda k: abs(b.bias[k]))
         unit, f = PUBLIC_UNIT[worst]
         sweeps.append({"sweep": b.label, "test": b.test, "chi2": b.chi2, "n": b.n, "p_value": b.p_value,
@@ -147,10 +164,10 @@ def misfit_summary(result: FitResult, log: ExperimentLog, scale: tuple[float, fl
         part["share_of_chi2"] = part["chi2"] / result.chi2 if result.chi2 > 0 else math.nan
         part["rows_beyond_3_sigma"] = len({r.row for r in far if way[r.row] == w})
     repeats = _disagreeing_repeats(res, log)
-    overall_p = result.p_value if scale is None else _size_p(result.chi2, result.dof, scale)
+    overall_p = result.p_value if scale is None else _size_p(res, result.dof, scale)
     out: dict[str, object] = {
         "chi2": result.chi2, "dof": result.dof, "p_value": overall_p,
-        "noise_scale": None if scale is None else {"lambda2": scale[0], "n_eff": scale[1]},
+        "noise_scale": None if scale is None else {k: {"lambda2": v[0], "n_eff": v[1]} for k, v in scale.items()},
         "beyond_noise": bool(overall_p < UNEXPLAINED_P or any(s["beyond_noise"] for s in sweeps)),
         "sweeps": sweeps, "columns": kinds,
         "rows_beyond_3_sigma": len({r.row for r in far}),

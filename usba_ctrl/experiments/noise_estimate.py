@@ -206,37 +206,45 @@ def estimate_noise(result: FitResult, log: ExperimentLog, declared: Sigmas) -> N
     return NoiseEstimate(tuple(classes), declared.gauge, g_est, g_ci, int(np.sum(~keep)))
 
 
-def difference_scale(result: FitResult, log: ExperimentLog) -> tuple[float, float]:
-    """The ratio ``λ²`` of the second differences' scatter to what ``result``'s effective variance
-    predicts for them, and its effective number of terms (trimmed as in :func:`estimate_noise`).
+SCALE_TRIM_Z2 = 25.0  # the differences' scale trims only gross errors (5 σ): a class mixes rows of unlike noise
+
+
+def difference_scale(result: FitResult, log: ExperimentLog) -> dict[str, tuple[float, float]]:
+    """Per sensor class: the ratio ``λ²`` of the second differences' scatter to what ``result``'s
+    effective variance predicts for them, and its effective number of terms (beyond
+    :data:`SCALE_TRIM_Z2` trimmed, the trimmed mean's bias corrected).
 
     Under a noise model that is right ``λ² ≈ 1`` whatever the model's smooth misfit; the model's
-    own χ²/dof against ``λ²`` is an F-test of its size that a mis-stated σ does not bias.
+    own χ²/n of the class against ``λ²`` is an F-test of its size that a mis-stated σ does not bias.
     """
     cells = {(r.row, r.kind): r for r in result.residuals}
     pressure = {r.index: r.pressure for r in log.rows}
-    ratios = []
+    ratios: dict[str, list[float]] = {}
     for sweep in log.sweeps():
-        for kind in dict.fromkeys(k for _, k in cells):
-            seq = [cells[(r.index, kind)] for r in sweep.rows if (r.index, kind) in cells]
-            for a, b, c in zip(seq, seq[1:], seq[2:]):
-                h1, h2 = pressure[b.row] - pressure[a.row], pressure[c.row] - pressure[b.row]
-                if h1 * h2 < 0 or h1 + h2 == 0:
-                    continue
-                w = np.array([h2, -(h1 + h2), h1]) * 2.0 / (h1 + h2)
-                d = float(w @ np.array([x.residual for x in (a, b, c)]))
-                ratios.append(d * d / float((w * w) @ np.array([x.sigma**2 for x in (a, b, c)])))
-    if not ratios:
-        return math.nan, 0.0
-    q = np.array(ratios)
-    lam = float(np.median(q)) / stats.chi2.ppf(0.5, 1)
-    for _ in range(20):
-        kept = q[q <= TRIM_Z2 * lam]
-        new = float(np.mean(kept)) / TRIM_BIAS if kept.size else lam
-        if new == lam:
-            break
-        lam = new
-    return lam, OVERLAP * kept.size
+        for cls, kinds in CLASSES.items():
+            for kind in kinds:
+                seq = [cells[(r.index, kind)] for r in sweep.rows if (r.index, kind) in cells]
+                for a, b, c in zip(seq, seq[1:], seq[2:]):
+                    h1, h2 = pressure[b.row] - pressure[a.row], pressure[c.row] - pressure[b.row]
+                    if h1 * h2 < 0 or h1 + h2 == 0:
+                        continue
+                    w = np.array([h2, -(h1 + h2), h1]) * 2.0 / (h1 + h2)
+                    d = float(w @ np.array([x.residual for x in (a, b, c)]))
+                    ratios.setdefault(cls, []).append(d * d / float((w * w) @ np.array([x.sigma**2 for x in (a, b, c)])))
+    bias = float(stats.chi2.cdf(SCALE_TRIM_Z2, 3) / stats.chi2.cdf(SCALE_TRIM_Z2, 1))
+    out = {}
+    for cls, qs in ratios.items():
+        q = np.array(qs)
+        lam = float(np.median(q)) / stats.chi2.ppf(0.5, 1)
+        kept = q
+        for _ in range(20):
+            kept = q[q <= SCALE_TRIM_Z2 * lam]
+            new = float(np.mean(kept)) / bias if kept.size else lam
+            if new == lam:
+                break
+            lam = new
+        out[cls] = (lam, OVERLAP * kept.size)
+    return out
 
 
 def _prior_n(cols: Sequence[int], n_cls: int) -> np.ndarray:
