@@ -639,3 +639,11 @@ def test_a_block_of_twelve_rows_is_a_misfit():
     assert not {o.line for o in d.outliers} & {i + 2 for i in sweep[2:14]}
     blocks = d.misfit["blocks"]
     assert blocks and set(blocks[0]["lines"]) <= {i + 2 for i in sweep[2:14]} and blocks[0]["rows"] >= 10
+
+
+def test_the_command_knows_every_effect_of_the_registries():
+    from usba_ctrl.commands import discover as command
+    from usba_ctrl.model import effects
+
+    assert command.ALL_NAMES == effects.ALL_NAMES
+    assert all(effects.get_any(n).kind == "measurement" for n in command.MEASUREMENT_NAMES)

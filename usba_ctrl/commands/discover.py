@@ -9,8 +9,8 @@ from pathlib import Path
 from typing import TYPE_CHECKING
 
 from ..errors import UsageError
-from ..model.effects import ALL_NAMES
 from .common import (
+    EFFECT_NAMES,
     actuator_from_args,
     add_actuator_options,
     add_log_option,
@@ -24,6 +24,10 @@ from .common import (
 
 if TYPE_CHECKING:
     from ..experiments.discover import Discovery
+
+# usba_ctrl.model.effects.ALL_NAMES without importing the numerical libraries (a test holds them equal)
+MEASUREMENT_NAMES: tuple[str, ...] = ("camera_offset", "camera_scale", "gauge_offset", "force_offset")
+ALL_NAMES: tuple[str, ...] = EFFECT_NAMES + MEASUREMENT_NAMES
 
 HELP = ("find where model and log disagree, name the missing effects (or say the log is unexplained), "
         "add them and show the gap shrink")
@@ -137,8 +141,12 @@ def run(args: argparse.Namespace) -> int:
     print(discovery_reason(d))
     print()
     print(f"verdict: {d.verdict}")
-    for e in d.effects or ("none",):
+    for e in d.physics or (() if d.measurement else ("none",)):
         print(f"effect: {e}  " + ("  ".join(f"{k} = {v:.4g}" for k, v in d.params_public(e).items()) if d.effects else ""))
+    for e in d.measurement:
+        print(f"measurement: {e}  " + "  ".join(f"{k} = {v:.4g}" for k, v in d.params_public(e).items()))
+    for t in d.indistinguishable:
+        print(f"indistinguishable: {' / '.join(t['effects'])}")
     for o in d.outliers:
         print(f"outlier: line {o.line} ({', '.join(o.columns)})")
     print(f"EI {d.augmented.ei:.5g} N·m², EA {d.augmented.ea:.5g} N")
