@@ -158,13 +158,15 @@ def judge(case: dict, d) -> dict:
         gauge_pair = truth_meas == "gauge_offset" and frozenset(("gauge_offset", "pressure_threshold")) in twins
         right = d.verdict == "named" and ((not phys and meas == [truth_meas]) or (gauge_pair and len(d.effects) == 1))
         exact = right
-        false_names = bool([e for e in phys if not gauge_pair]) or any(e != truth_meas for e in meas)
+        false_names = bool([e for e in phys if not (gauge_pair and e == "pressure_threshold")]) or \
+            any(e != truth_meas for e in meas)
     else:
         exact = d.verdict in ("named", "none") and phys == truth_phys and not meas
         right = exact and d.verdict == ("none" if not truth_phys else "named")
         false_names = bool(set(phys) - set(truth_phys)) or bool(meas)
-    physical_for_measurement = cls == "measurement" and bool(phys) and not (
-        truth_meas == "gauge_offset" and frozenset(("gauge_offset", "pressure_threshold")) in twins)
+    excused = {"pressure_threshold"} if truth_meas == "gauge_offset" and \
+        frozenset(("gauge_offset", "pressure_threshold")) in twins else set()
+    physical_for_measurement = cls == "measurement" and bool(set(phys) - excused)
     return {"class": cls, "verdict": d.verdict, "named": list(d.effects), "right": right, "exact": exact,
             "false_names": false_names, "false_unexplained": cls != "block" and d.verdict == "unexplained",
             "physical_for_measurement": physical_for_measurement, "detectable": case["detectable"],

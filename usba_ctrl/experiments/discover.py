@@ -192,7 +192,8 @@ class Discovery:
     (:func:`usba_ctrl.experiments.misfit.misfit_summary`). ``tip_before`` … ``force_after`` are the
     errors of the base and the final model with their rows, outliers left out; ``notes`` say how
     the outlier passes ended; ``indistinguishable`` the named effects that an effect of the other
-    kind explains as well (:data:`INDISTINGUISHABLE`: ``effects``, ``delta_neg2_log_likelihood``).
+    kind explains as well (:data:`INDISTINGUISHABLE`: ``effects``, ``delta_neg2_log_likelihood``);
+    ``dispersion`` what the evidence's χ² differences were divided by (:func:`_dispersion`).
     ``noise`` is the noise estimated from the log and ``sigmas`` the noise
     model every fit used (:meth:`usba_ctrl.experiments.noise_estimate.NoiseEstimate.sigmas`: the
     estimates, the declared values where the log is too small).
@@ -223,6 +224,7 @@ class Discovery:
     noise: NoiseEstimate
     sigmas: Sigmas
     indistinguishable: tuple[dict[str, object], ...] = ()
+    dispersion: float = 1.0
 
     @property
     def physics(self) -> tuple[str, ...]:
@@ -333,9 +335,11 @@ def _on_rows(result: FitResult, rows: set[int]) -> tuple[float, int]:
 
 
 def _evidence(effect: str, with_it: FitResult, without: FitResult, cv_enabled: bool,
-              screen: float | None = None) -> Candidate:
+              screen: float | None = None, dispersion: float = 1.0) -> Candidate:
     """The evidence for ``effect``: the model ``with_it`` against the same model ``without`` it, on the
-    rows both fitted (a row one of them could not solve is left out of both)."""
+    rows both fitted (a row one of them could not solve is left out of both). With ``dispersion``
+    ``ĉ > 1`` (the noise larger than the fits' noise model says) the likelihood ratio and ΔBIC are
+    quasi-likelihood ones, Δ(−2 log L)/ĉ."""
     k = len(with_it.names) - len(without.names)
     same = set(with_it.row_ids) == set(without.row_ids)
     if same:
@@ -349,6 +353,9 @@ def _evidence(effect: str, with_it: FitResult, without: FitResult, cv_enabled: b
         aic = m_with + 2 * len(with_it.names)
         bic = m_with + len(with_it.names) * math.log(max(n, 1))
         dbic = dm - k * math.log(max(n, 1))
+    if dispersion > 1.0:
+        dbic -= dm - dm / dispersion
+        dm /= dispersion
     return Candidate(
         effect=effect, fit=with_it, delta_m2ll=dm, lrt_p=float(stats.chi2.sf(max(dm, 0.0), k)),
         aic=aic, bic=bic, delta_bic=dbic, cv_m2ll=_cv(with_it, cv_enabled),
@@ -410,9 +417,9 @@ class _Selector:
     """Forward selection and the backward check on one (outlier-free) log; refits are cached by effect set."""
 
     def __init__(self, act: Actuator, log: ExperimentLog, base: FitResult, pool: Sequence[str], sigmas: Sigmas,
-                 cv: bool, say: Callable[[str], None], jobs: int = 1):
+                 cv: bool, say: Callable[[str], None], jobs: int = 1, dispersion: float = 1.0):
         self.act, self.log, self.base, self.pool, self.sigmas, self.cv, self.say = act, log, base, pool, sigmas, cv, say
-        self.jobs = jobs
+        self.jobs, self.dispersion = jobs, dispersion
         self.fits: dict[frozenset, FitResult] = {frozenset(): base}
         self.quick: dict[frozenset, FitResult] = {}
         self.errors: dict[tuple[frozenset, bool], Exception] = {}
@@ -467,7 +474,7 @@ class _Selector:
         except Exception:
             return c
         self.fits[key] = more
-        return _evidence(c.effect, more, current, self.cv, c.screen)
+        return _evidence(c.effect, more, current, self.cv, c.screen, self.dispersion)
 
     def _fit_batch(self, batch: list[str], effects: tuple[str, ...], current: FitResult, cur_cv: float | None,
                    screened: dict[str, float], failed: dict[str, str]) -> list[Candidate]:
@@ -485,7 +492,7 @@ class _Selector:
                 failed[name] = " ".join(str(exc).split()) or type(exc).__name__
                 self.say(f"discover: {name} could not be fitted ({failed[name]})")
                 continue
-            scored.append(replace(_evidence(name, res, current, self.cv, screened[name]), short_fit=quick))
+            scored.append(replace(_evidence(name, res, current, self.cv, screened[name], self.dispersion), short_fit=quick))
         scored.sort(key=lambda c: -c.delta_bic)
         if not quick:
             return [self._finish(c, effects, current, cur_cv) for c in scored]
@@ -505,7 +512,8 @@ class _Selector:
                 failed[lead.effect] = " ".join(str(exc).split()) or type(exc).__name__
                 scored = [c for c in scored if c.effect != lead.effect]
                 continue
-            done = self._finish(_evidence(lead.effect, full, current, self.cv, lead.screen), effects, current, cur_cv)
+            done = self._finish(_evidence(lead.effect, full, current, self.cv, lead.screen, self.dispersion), effects, current,
+                               cur_cv)
             scored = sorted((done if c.effect == lead.effect else c for c in scored), key=lambda c: -c.delta_bic)
         return scored
 
@@ -514,7 +522,7 @@ class _Selector:
         current, steps = self._forward()
         current, undone = self._undo_unconverged(current, steps)
         current, removed = self._backward(current)
-        named = tuple(_evidence(e, current.fit, self.fits[key], self.cv) for e in current.effects
+        named = tuple(_evidence(e, current.fit, self.fits[key], self.cv, dispersion=self.dispersion) for e in current.effects
                       if (key := frozenset(x for x in current.effects if x != e)) in self.fits)
         return _Selection(current.fit, current.effects, steps + undone + removed, named)
 
@@ -606,7 +614,7 @@ class _Selector:
                     without = self.refit(others, current.fit)
                 except Exception:
                     continue
-                ev = _evidence(name, current.fit, without, self.cv)
+                ev = _evidence(name, current.fit, without, self.cv, dispersion=self.dispersion)
                 if not without.converged:
                     self.say(f"discover: the fit without {name} did not converge; it cannot decide its removal")
                     continue
@@ -650,6 +658,17 @@ def _against_the_way_up(act: Actuator, log: ExperimentLog, final: FitResult, eff
     out = {**misfit, "way_up_reference": ref}
     out["where"] = where_text(out)
     return out
+
+
+def _dispersion(base: FitResult, log: ExperimentLog) -> float:
+    """The base model's second differences' scale ``λ²`` (pooled over the sensor classes by their
+    terms), at least 1: where the noise is larger than the noise model says, what the fits' χ²
+    differences are divided by (quasi-likelihood)."""
+    scale = difference_scale(base, log)
+    n = sum(v[1] for v in scale.values() if math.isfinite(v[0]))
+    if n < 1:
+        return 1.0
+    return max(1.0, sum(v[0] * v[1] for v in scale.values() if math.isfinite(v[0])) / n)
 
 
 def _indistinguishable(selector: _Selector, final: FitResult, effects: tuple[str, ...], pool: Sequence[str],
@@ -722,6 +741,9 @@ def discover(act: Actuator, log: ExperimentLog, *, sigmas: Sigmas = Sigmas(),
     if sigmas != declared:
         say("discover: refitting the base model under the noise estimated from the log")
         base_all = fit(act, log, (), sigmas=sigmas, start=_start(base_all, ()))
+    dispersion = _dispersion(base_all, log)
+    if dispersion > 1.0:
+        say(f"discover: the noise is {dispersion:.3g} times the noise model's variance; evidence is scaled by it")
     # outliers are judged under the selected model, never the base one: a missing effect can leave a few
     # rows far off (a weight sweep near its swing-over) that the effect then explains
     outliers: tuple[Outlier, ...] = ()
@@ -736,7 +758,7 @@ def discover(act: Actuator, log: ExperimentLog, *, sigmas: Sigmas = Sigmas(),
             base = fit(act, work, (), sigmas=sigmas, start=_start(base_all, ()))
         else:
             base = base_all
-        selector = _Selector(act, work, base, pool, sigmas, cross_validation, say, jobs)
+        selector = _Selector(act, work, base, pool, sigmas, cross_validation, say, jobs, dispersion)
         final, effects, steps, named = selector.run()
         scored = evaluate(final.actuator, log, sigmas, final.calibration)
         unreachable = _unreachable(final, log, sigmas, scored.residuals)
@@ -773,4 +795,5 @@ def discover(act: Actuator, log: ExperimentLog, *, sigmas: Sigmas = Sigmas(),
         tip_before=tip_error_figure(before), tip_after=tip_error_figure(after),
         force_before=force_error_figure(before), force_after=force_error_figure(after),
         notes=tuple(notes), elapsed=time.perf_counter() - t0, noise=noise, sigmas=sigmas, indistinguishable=twins,
+        dispersion=dispersion,
     )

@@ -51,7 +51,8 @@ def discovery_reason(d: Discovery) -> str:
     lines = [f"The base model (EI = {base.ei:.4g} N·m², EA = {base.ea:.4g} N) leaves χ² = {base.chi2:.4g} on "
              f"{base.dof} degrees of freedom (p = {base.p_value:.2g}), where the sensor noise and the ±"
              f"{base.sigmas.gauge / 1e3:g} kPa gauge together would give about {base.dof}."]
-    lines.append(noise_text(d.noise))
+    lines.append(noise_text(d.noise) + (f" The second differences are {d.dispersion:.3g} times what that noise gives: "
+                                         "the evidence for each effect is divided by it." if d.dispersion > 1 else ""))
     if not base.converged:
         lines.append("The base model's fit did not converge (" + "; ".join(base.notes or (base.message,)) + ").")
     bad = [b for b in d.breakdown if b.p_value < 1e-3]
@@ -176,7 +177,7 @@ def discovery_json(d: Discovery) -> dict[str, object]:
                  "p_value": d.base.p_value, "neg2_log_likelihood": d.base.neg2_log_likelihood,
                  "aic": d.base_aic, "bic": d.base_bic, "cv_neg2_log_likelihood": d.base_cv_m2ll,
                  "converged": d.base.converged},
-        "noise": noise_json(d.noise),
+        "noise": {**noise_json(d.noise), "dispersion": d.dispersion},
         "final": {"effects": list(d.effects), "ei_nm2": final.ei, "ea_n": final.ea, "chi2": final.chi2,
                   "dof": final.dof, "p_value": final.p_value, "neg2_log_likelihood": final.neg2_log_likelihood,
                   "bic": aic_bic(final)[1], "converged": final.converged},

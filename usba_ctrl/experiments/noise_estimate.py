@@ -137,9 +137,40 @@ def _triples(result: FitResult, log: ExperimentLog, declared: Sigmas):
     return out
 
 
+def _irls(X: np.ndarray, y: np.ndarray, theta0: np.ndarray, cols: list[int], fixed: np.ndarray
+          ) -> tuple[np.ndarray, np.ndarray, dict[int, float]]:
+    """The variance components ``cols`` (the others at ``fixed``) fitted to the squares ``y``:
+    the estimate, which terms were kept (not trimmed) and each component's variance."""
+    keep = np.ones(y.size, dtype=bool)
+    theta = theta0.copy()
+    theta[[k for k in range(theta.size) if k not in cols]] = fixed[[k for k in range(theta.size) if k not in cols]]
+    prior_n = _prior_n(cols, theta.size - 1)
+    for _ in range(30):
+        m = np.maximum(X @ theta, 1e-300)
+        w = np.where(keep, OVERLAP / (2 * m * m), 0.0)
+        prior_w = prior_n / (2 * theta[cols] ** 2)  # their information at the current value
+        A = np.vstack([X[:, cols] * np.sqrt(w)[:, None], np.diag(np.sqrt(prior_w))])
+        rest = X @ np.where(np.isin(np.arange(theta.size), cols), 0.0, theta)
+        b = np.concatenate([(y - rest) * np.sqrt(w), theta0[cols] * np.sqrt(prior_w)])
+        new = theta.copy()
+        new[cols] = np.maximum(optimize.nnls(A, b)[0], 1e-6 * theta0[cols])
+        keep_new = y <= TRIM_Z2 * np.maximum(X @ new, 1e-300) / TRIM_BIAS
+        done = np.allclose(new, theta, rtol=1e-6) and np.array_equal(keep_new, keep)
+        theta, keep = new, keep_new
+        if done:
+            break
+    m = np.maximum(X @ theta, 1e-300)
+    w = np.where(keep, OVERLAP / (2 * m * m), 0.0)
+    info = (X[:, cols] * w[:, None]).T @ X[:, cols] + np.diag(prior_n / (2 * theta[cols] ** 2))
+    return theta, keep, dict(zip(cols, np.diag(np.linalg.pinv(info))))
+
+
 def estimate_noise(result: FitResult, log: ExperimentLog, declared: Sigmas) -> NoiseEstimate:
     """The sensor σ of each class measured on ``log`` and the gauge's half-width, from ``result``'s
     residuals (a fit under the ``declared`` noise) by second differences along each sweep.
+
+    The sensors' σ are fitted with the gauge at its declared bound (the noise model discovery uses);
+    the gauge's own estimate, fitted with them, is a check.
 
     Parameters
     ----------
@@ -153,53 +184,24 @@ def estimate_noise(result: FitResult, log: ExperimentLog, declared: Sigmas) -> N
     n_cls = len(names)
     theta0 = np.array([declared.of(CLASSES[n][0]) ** 2 for n in names] + [1.0])
     if not terms:
-        return NoiseEstimate(tuple(ClassEstimate(n, declared.of(CLASSES[n][0]), math.nan, (math.nan, math.nan), 0.0, 0, True)
-                                   for i, n in enumerate(names) if i in measured), declared.gauge, None, None, 0)
+        return NoiseEstimate((), declared.gauge, None, None, 0)
     X = np.zeros((len(terms), n_cls + 1))
     y = np.zeros(len(terms))
     for i, (k, d, s, g) in enumerate(terms):
         X[i, k], X[i, n_cls], y[i] = s, g, d * d
     X *= TRIM_BIAS  # the kept squares' mean, noise trimmed at TRIM_Z2 (the variances are fitted untrimmed)
-    gauge_free = bool(np.any(X[:, n_cls] > GAUGE_MIN_SHARE * (X[:, :n_cls] @ theta0[:n_cls] + X[:, n_cls])))
-    cols = [k for k in range(n_cls) if k in measured] + ([n_cls] if gauge_free else [])
-    fixed = np.zeros(n_cls + 1)
-    if not gauge_free:
-        fixed[n_cls] = 1.0  # the gauge at its declared size
-    keep = np.ones(len(terms), dtype=bool)
-    theta = theta0.copy()
-    for _ in range(30):
-        m = np.maximum(X @ theta, 1e-300)
-        w = np.where(keep, OVERLAP / (2 * m * m), 0.0)
-        # the prior: PRIOR_N squared residuals of each parameter's declared size
-        prior_w = _prior_n(cols, n_cls) / (2 * theta[cols] ** 2)  # their information at the current value
-        A = np.vstack([X[:, cols] * np.sqrt(w)[:, None], np.diag(np.sqrt(prior_w))])
-        b = np.concatenate([(y - X @ fixed) * np.sqrt(w), theta0[cols] * np.sqrt(prior_w)])
-        new = fixed.copy()
-        new[cols] = optimize.nnls(A, b)[0]
-        new[cols] = np.maximum(new[cols], 1e-6 * theta0[cols])
-        m_new = np.maximum(X @ new, 1e-300)
-        keep_new = y <= TRIM_Z2 * m_new / TRIM_BIAS
-        done = np.allclose(new, theta, rtol=1e-6) and np.array_equal(keep_new, keep)
-        theta, keep = new, keep_new
-        if done:
-            break
-    m = np.maximum(X @ theta, 1e-300)
-    w = np.where(keep, OVERLAP / (2 * m * m), 0.0)
-    info = (X[:, cols] * w[:, None]).T @ X[:, cols] + np.diag(_prior_n(cols, n_cls) / (2 * theta[cols] ** 2))
-    cov = np.linalg.pinv(info)
-    var = dict(zip(cols, np.diag(cov)))
+    theta, keep, var = _irls(X, y, theta0, measured, theta0)
     classes = []
     for k in measured:
-        n_terms = int(np.sum(keep & (X[:, k] > 0)))
         est = theta[k]
         n_eff = 2 * est * est / var[k] if var[k] > 0 else 0.0
-        small = n_eff - PRIOR_N < MIN_EFFECTIVE
-        ci = _chi2_interval(math.sqrt(est), n_eff)
-        classes.append(ClassEstimate(names[k], math.sqrt(theta0[k]), math.sqrt(est), ci, float(n_eff), n_terms, small))
+        classes.append(ClassEstimate(names[k], math.sqrt(theta0[k]), math.sqrt(est), _chi2_interval(math.sqrt(est), n_eff),
+                                     float(n_eff), int(np.sum(keep & (X[:, k] > 0))), bool(n_eff - PRIOR_N < MIN_EFFECTIVE)))
     g_est = g_ci = None
-    if gauge_free:
-        v = theta[n_cls]
-        n_eff = 2 * v * v / var[n_cls] if var[n_cls] > 0 else 0.0
+    if np.any(X[:, n_cls] > GAUGE_MIN_SHARE * (X[:, :n_cls] @ theta0[:n_cls] + X[:, n_cls])):
+        both, _, var_g = _irls(X, y, theta0, measured + [n_cls], theta0)
+        v = both[n_cls]
+        n_eff = 2 * v * v / var_g[n_cls] if var_g[n_cls] > 0 else 0.0
         if n_eff - GAUGE_PRIOR_N >= MIN_EFFECTIVE:
             g_est = declared.gauge * math.sqrt(v)
             g_ci = _chi2_interval(g_est, n_eff)
