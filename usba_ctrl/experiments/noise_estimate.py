@@ -47,7 +47,7 @@ GAUGE_PRIOR_N = 10.0  # the declared gauge (a specified bound) weighs as this ma
 TRIM_Z2 = 9.0  # a second difference whose square exceeds this many times its variance is trimmed (3 σ)
 TRIM_BIAS = float(stats.chi2.cdf(TRIM_Z2, 3) / stats.chi2.cdf(TRIM_Z2, 1))  # E[z² | z² < TRIM_Z2] of noise
 OVERLAP = 72.0 / 140.0  # information of overlapping second differences against independent ones
-MIN_EFFECTIVE = 4.0  # effective second differences (beyond the prior's) a class needs to be estimated
+MIN_EFFECTIVE = 2.0  # effective second differences (beyond the prior's) a class needs to be estimated
 GAUGE_MIN_SHARE = 0.2  # the gauge is estimated only where it carries this share of the variance somewhere
 
 
