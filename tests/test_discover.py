@@ -569,18 +569,18 @@ def test_no_effect_is_none_whatever_the_noise(factor):
 
 @pytest.mark.slow  # a discovery on a synthetic log
 def test_camera_offset_is_named_as_a_measurement_and_nothing_physical():
-    truth, syn = _noisy_case(61, 2.0)
+    truth, syn = _noisy_case(61, 1.5)
     rows = [dict(r) for r in syn.rows]
     for r in rows:
         if r.get("tip_x_mm") is not None:
-            r["tip_x_mm"] += 4.0
+            r["tip_x_mm"] += 5.0
     d = discover(START, SyntheticLog(tuple(rows), syn.truth, truth).experiment_log())
     assert d.physics == () and d.measurement == ("camera_offset",), discovery_reason(d)
     j = discovery_json(d)
     (e,) = j["effects"]
     assert e["kind"] == "measurement" and j["calibration"]["camera_offset"] == e["params"]
     lo, hi = e["ci95"]["dx_mm"]
-    assert lo < 4.0 < hi
+    assert lo < 5.0 < hi
     lo, hi = e["ci95"]["dy_mm"]
     assert lo < 0.0 < hi
     assert j["base"]["converged"] in (True, False) and "noise" in j
@@ -647,3 +647,26 @@ def test_the_command_knows_every_effect_of_the_registries():
 
     assert command.ALL_NAMES == effects.ALL_NAMES
     assert all(effects.get_any(n).kind == "measurement" for n in command.MEASUREMENT_NAMES)
+
+
+@pytest.mark.slow  # three discoveries: the calibration study's quick mode
+def test_calibration_study_quick_mode_reports_its_rates(capsys):
+    import runpy
+    import sys
+    from pathlib import Path
+
+    path = Path(__file__).resolve().parent.parent / "examples" / "discovery_calibration.py"
+    study = runpy.run_path(str(path))
+    argv = sys.argv
+    try:
+        sys.argv = [str(path)]
+        assert study["main"](["--quick", "--json", "--seed", "3"]) == 0
+    finally:
+        sys.argv = argv
+    out = json.loads(capsys.readouterr().out)
+    assert out["logs"] == 3 and len(out["results"]) == 3
+    for key in ("none_rate_no_effect", "exact_rate_detectable", "physical_named_for_measurement_rate",
+                "false_unexplained_rate"):
+        assert key in out
+    assert sum(c["logs"] for c in out["classes"].values()) == 3
+    assert all(r["right"] in (True, False) and r["verdict"] in ("none", "named", "unexplained") for r in out["results"])

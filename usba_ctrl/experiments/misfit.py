@@ -380,17 +380,21 @@ def find_outliers(residuals: Sequence[Residual], log: ExperimentLog,
     ``OUTLIER_Z``: no admissible pressure explains it, whatever the local slope. A run of at least
     :data:`MIN_BLOCK` consecutive flagged rows of one sweep with one sign is a misfit
     (:func:`misfit_blocks`), not outliers. More outlier rows than ``max(3, OUTLIER_SHARE·rows)`` are
-    a misfit too: then none is flagged.
+    a misfit too (a model still wrong near steep rows leaves them beyond the bound): then the rows
+    are flagged by the size rule alone, and if those are still too many, none is.
     """
     if not residuals:
         return ()
-    by_row = _flagged(residuals, unreachable)
-    for run in _runs(by_row, residuals, log):
-        if len(run) >= MIN_BLOCK:
-            for i in run:
-                by_row.pop(i)
     n_rows = len({r.row for r in residuals})
-    if len(by_row) > max(3, OUTLIER_SHARE * n_rows):
+    for bound in (unreachable, None):  # too many by either rule: by the size alone, then none
+        by_row = _flagged(residuals, bound)
+        for run in _runs(by_row, residuals, log):
+            if len(run) >= MIN_BLOCK:
+                for i in run:
+                    by_row.pop(i)
+        if len(by_row) <= max(3, OUTLIER_SHARE * n_rows):
+            break
+    else:
         return ()
     line = {r.index: r.line for r in log.rows}
     return tuple(Outlier(i, line[i], tuple(COLUMN[k] for k, _ in cells), tuple(v for _, v in cells))
