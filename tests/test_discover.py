@@ -83,7 +83,8 @@ def test_discover_cli_json_report_and_actuator(tmp_path, capsys):
         assert key in out
     assert out["effect"] == "pressure_threshold"
     assert out["verdict"] == "named" and out["outliers"] == []
-    assert out["effects"] == [{"effect": "pressure_threshold", "params": out["params"]}]
+    assert [{k: e[k] for k in ("effect", "params", "kind")} for e in out["effects"]] == \
+        [{"effect": "pressure_threshold", "params": out["params"], "kind": "physics"}]
     assert set(out["params"]) == {"p0_kpa"}
     assert set(out["candidates"]) == set(ALL_NAMES)
     assert out["steps"][0]["action"] == "add" and out["steps"][0]["effect"] == "pressure_threshold"
