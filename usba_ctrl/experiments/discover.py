@@ -693,8 +693,11 @@ def _indistinguishable(selector: _Selector, final: FitResult, effects: tuple[str
     return tuple(out)
 
 
-def _unreachable(final: FitResult, log: ExperimentLog, sigmas: Sigmas, residuals) -> dict[tuple[int, str], float]:
-    """Per cell, how many sensor σ its measurement lies beyond every output the gauge's bound admits."""
+def _unreachable(final: FitResult, log: ExperimentLog, sigmas: Sigmas, residuals,
+                 declared: Sigmas) -> dict[tuple[int, str], float]:
+    """Per cell, how many sensor σ its measurement lies beyond every output the gauge's bound admits
+    (the larger of the declared and the estimated σ: a flag by construction must not rest on a
+    small estimate)."""
     try:
         reach = gauge_reach(final.actuator, log, sigmas, final.calibration)
     except Exception:  # the bound is extra evidence; without it the robust-z rule stands
@@ -703,7 +706,8 @@ def _unreachable(final: FitResult, log: ExperimentLog, sigmas: Sigmas, residuals
     for r in residuals:
         lo_hi = reach.get((r.row, r.kind))
         if lo_hi is not None:
-            out[(r.row, r.kind)] = max(lo_hi[0] - r.measured, r.measured - lo_hi[1], 0.0) / sigmas.of(r.kind)
+            sigma = max(sigmas.of(r.kind), declared.of(r.kind))
+            out[(r.row, r.kind)] = max(lo_hi[0] - r.measured, r.measured - lo_hi[1], 0.0) / sigma
     return out
 
 
@@ -761,7 +765,7 @@ def discover(act: Actuator, log: ExperimentLog, *, sigmas: Sigmas = Sigmas(),
         selector = _Selector(act, work, base, pool, sigmas, cross_validation, say, jobs, dispersion)
         final, effects, steps, named = selector.run()
         scored = evaluate(final.actuator, log, sigmas, final.calibration)
-        unreachable = _unreachable(final, log, sigmas, scored.residuals)
+        unreachable = _unreachable(final, log, sigmas, scored.residuals, declared)
         again = find_outliers(scored.residuals, log, unreachable) if scored.residuals else outliers
         if tuple(o.row for o in again) == key:
             outliers = again
