@@ -229,7 +229,7 @@ def _truth(seed: int, effects: dict[str, float]):
     return act
 
 
-@functools.lru_cache(maxsize=None)
+@functools.cache
 def _hidden(case: str):
     seed, effects = HIDDEN[case]
     truth = _truth(seed, effects)
@@ -238,7 +238,7 @@ def _hidden(case: str):
     return truth, log, discover(START, log)
 
 
-@functools.lru_cache(maxsize=None)
+@functools.cache
 def _up_down():
     """Free sweeps up and then down in pressure; on the way down the EI is 0.8 times the way up's."""
     truth = random_actuator(38)
@@ -246,7 +246,7 @@ def _up_down():
     return truth, syn, discover(START, syn.experiment_log())
 
 
-@functools.lru_cache(maxsize=None)
+@functools.cache
 def _outlier_case():
     truth = random_actuator(37)
     syn = with_outliers(make_log(truth, plan=PLAN, seed=1037), 3, seed=1, size_mm=60.0)
@@ -547,7 +547,7 @@ def test_measurement_chain_jacobian_matches_finite_differences():
     cal = {"cam_dx": 0.003, "cam_dy": -0.002, "cam_scale": 1.03, "gauge_dp": 0.0, "force_df": 0.05}
     y2, J = _measured_jacobian(y, jac, cal, names)
     assert np.allclose(y2, _measured(y, cal))
-    for i, n in enumerate(names[:3] + names[4:]):
+    for n in names[:3] + names[4:]:
         k = names.index(n)
         h = 1e-7
         up = _measured(y, {**cal, n: cal[n] + h})

@@ -1,4 +1,4 @@
-"""``usba-ctrl inverse``: the pressure for one target, or a grasp table for a controller.
+"""``usba-ctrl inverse``: the pressure for one target, or a pressure table for a controller.
 
 Exactly one target: ``--target-y-mm``; ``--target-angle-deg``; ``--target-x-mm`` with
 ``--target-y-mm`` (the closest approach, least squares); or ``--target-force-n`` with
@@ -24,6 +24,7 @@ from .common import (
     log_path,
     nonnegative_float,
     positive_float,
+    run_summary,
 )
 from .solve import add_condition_options, condition_from_args
 
@@ -32,7 +33,7 @@ if TYPE_CHECKING:
 
 MAX_TABLE_ROWS = 100_000  # a table this long is already far finer than any gauge
 
-HELP = "the smallest pressure reaching a target tip height, angle, position or grip force (or a grasp table)"
+HELP = "the smallest pressure reaching a target tip height, angle, position or grip force (or a pressure table)"
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
@@ -101,6 +102,8 @@ def run(args: argparse.Namespace) -> int:
     kw = dict(load=cond.load, load_dir=cond.load_dir, gravity_dir=cond.gravity_dir,
               p_max=None if args.p_max_kpa is None else args.p_max_kpa * 1e3)
     if kind is None:
+        if args.record is not None:
+            raise UsageError("--log records one inverse solve: it does not go with --table")
         return _table(args, act, cond, kw)
     if kind == "tip_y":
         res = inverse_tip_y(act, args.target_y_mm * 1e-3, **kw)
@@ -111,14 +114,18 @@ def run(args: argparse.Namespace) -> int:
     else:
         res = inverse_force(act, args.target_force_n, cond.contact_dy, **kw)
     path = log_path(args, "inverse")
+    out = summary(res)
     if path is not None:
         from ..output.recording import log_equilibria
 
-        log_equilibria(path, "inverse", {"model": [res.achieved]})
+        log_equilibria(path, "inverse", {"model": [res.achieved]}, act=act, summary=run_summary(args, summary(res)))
+        out["recording"] = str(path)
     if args.json:
-        emit_json(summary(res))
+        emit_json(out)
     else:
         _print(res, args)
+        if path is not None:
+            print(f"  wrote recording {path}")
     return 0
 
 
@@ -145,8 +152,8 @@ def _print(res: InverseResult, args: argparse.Namespace) -> None:
 
 
 def _table(args: argparse.Namespace, act, cond, kw) -> int:
-    from ..output.atomic import write_text_atomic
     from ..contact.body import contact_onset
+    from ..output.atomic import write_text_atomic
     from ..solvers.pressure_table import pressure_table, table_csv
 
     p_max = act.p_max_or_default if kw["p_max"] is None else kw["p_max"]

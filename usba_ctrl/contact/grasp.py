@@ -32,8 +32,8 @@ even hold ``W``).
 from __future__ import annotations
 
 import math
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field, replace
-from typing import Callable, Sequence, Union
 
 import numpy as np
 
@@ -41,7 +41,7 @@ from ..errors import ConvergenceError, NoSolutionError, UsageError
 from ..model.actuator import DEFAULT_ACTUATOR, Actuator
 from ..model.equilibrium import Condition
 from .body import ContactEquilibrium, PathPoint, _runs, advance, check_mu, equilibrium, start_point
-from .objects import Disc, HalfPlane, Object
+from .objects import Disc, HalfPlane
 
 LAYOUTS = ("radial", "opposed")
 PULL_STEP = 2e-3  # m: the largest step of the object in the pull test
@@ -78,7 +78,7 @@ class Cylinder:
         _check_round(self)
 
 
-GraspObject = Union[Sphere, Cylinder]
+GraspObject = Sphere | Cylinder
 
 
 def _check_round(obj) -> None:
@@ -233,7 +233,7 @@ def finger_disc(gripper: Gripper, obj: GraspObject, delta: float = 0.0) -> Disc:
 WITH = ("object", "finger", "palm")  # what each of finger_objects' objects is
 
 
-def finger_objects(gripper: Gripper, obj: GraspObject) -> tuple[Object, ...]:
+def finger_objects(gripper: Gripper, obj: GraspObject) -> tuple[Disc, HalfPlane, HalfPlane]:
     """A finger's contact objects: the object's disc (:func:`finger_disc`), the wall where it
     meets its neighbours (a plane far beyond the axis without finger contact, so that the
     unknowns keep their layout) and the palm."""
@@ -286,7 +286,8 @@ def _axial_force(gripper: Gripper, p: PathPoint) -> tuple[float, int, float, boo
     lam = p.u[3:].reshape(p.xy.shape[1], len(WITH), m)[:, 0, :]  # the object's forces alone
     ln = np.where(lam[:, 0] > 0, lam[:, 0], 0.0)
     lt = np.where(ln > 0, lam[:, 1], 0.0) if m == 2 else np.zeros_like(ln)
-    d = p.xy - p.op[:2, None]
+    at = p.where[:, 0, 1:].T if p.where is not None else p.xy  # where the object's forces act
+    d = at - p.op[:2, None]
     nx, ny = d / np.hypot(d[0], d[1])
     worst = max((math.hypot(float(ln[r].sum()), float(lt[r].sum())) for r in _runs(np.nonzero(ln)[0])), default=0.0)
     return float(gripper.fingers * np.sum(ln * nx - lt * ny)), int(np.count_nonzero(ln)), worst, bool(ln[-1] > 0)

@@ -105,7 +105,7 @@ class DynamicModel:
         return self.nx - 1
 
 
-def _pade_ss(delay: float, order: int) -> tuple[np.ndarray, np.ndarray, np.ndarray, float]:
+def pade_state_space(delay: float, order: int) -> tuple[np.ndarray, np.ndarray, np.ndarray, float]:
     """State space (A, B, C, D) of the Padé approximation of ``e^{−s·delay}`` (empty for no delay)."""
     if delay <= 0:
         return np.zeros((0, 0)), np.zeros((0, 1)), np.zeros((1, 0)), 1.0
@@ -120,10 +120,10 @@ def _cross(a, b):
     return a[0] * b[1] - a[1] * b[0]
 
 
-@functools.lru_cache(maxsize=None)
+@functools.cache
 def build_model(n: int = DEFAULT_N, delay: float = 0.0, pade_order: int = 3) -> DynamicModel:
     """Build ``f(x, u, p)`` for ``n`` segments and a transport delay ``delay`` [s] (Padé, ``pade_order``)."""
-    A, B, C, D = _pade_ss(delay, pade_order)
+    A, B, C, D = pade_state_space(delay, pade_order)
     k = A.shape[0]
     r = ca.SX.sym("r", 2 * n)
     v = ca.SX.sym("v", 2 * n)
@@ -136,8 +136,8 @@ def build_model(n: int = DEFAULT_N, delay: float = 0.0, pade_order: int = 3) -> 
     dp = {name: p[N_ROD_PARAMS + i] for i, name in enumerate(DYN_NAMES)}
     l0, e0, a_in, ea = named["l0"], named["e0"], named["a_in"], named["ea"]
     ei0 = terms.ei
-    taper = getattr(terms, "taper", 0)
-    ftx, fty = getattr(terms, "tip_force", (named["fx"], named["fy"]))
+    taper = terms.taper
+    ftx, fty = terms.tip_force
     fp = terms.pressure * a_in
     mp = fp * e0
     h = l0 / n

@@ -26,8 +26,9 @@ The intervals are χ² intervals on ``n_eff = 2·σ⁴/Var(σ̂²)`` degrees of 
 from __future__ import annotations
 
 import math
+from collections.abc import Sequence
 from dataclasses import dataclass, replace
-from typing import TYPE_CHECKING, Sequence
+from typing import TYPE_CHECKING
 
 import numpy as np
 from scipy import optimize, stats
