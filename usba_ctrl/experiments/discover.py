@@ -7,7 +7,8 @@ whether what remains is noise (docs/identification.md#the-discrepancy-workflow).
 2. Outliers: under the final model of a selection, cells whose normalized residual is beyond
    :data:`usba_ctrl.experiments.misfit.OUTLIER_Z` robust σ of the median (σ from the MAD, never
    below 1) are flagged (:func:`usba_ctrl.experiments.misfit.find_outliers`); their rows are left
-   out and the selection rerun while the flagged set changes.
+   out and the selection rerun while the flagged set changes. Rows left out that the model
+   selected without them explains are put back, and that selection refitted with them.
 3. Forward selection. At each step every remaining effect of the registry is screened by the χ²
    it would remove to first order (:func:`usba_ctrl.experiments.identify.linearised_gains`); the best
    few are refitted with everything already named (EI, EA and every named effect free). The best
@@ -522,10 +523,25 @@ class _Selector:
         """The forward selection, then the undoing of unconverged additions, then the backward check."""
         current, steps = self._forward()
         current, undone = self._undo_unconverged(current, steps)
+        return self._checked(current, steps + undone)
+
+    def refit_selection(self, effects: tuple[str, ...], start_from: FitResult) -> _Selection | None:
+        """A selection made on another log refitted on this one (same effects, from ``start_from``),
+        then the backward check; ``None`` if the refit raises or does not converge."""
+        try:
+            fitted = self.refit(effects, start_from)
+        except Exception:
+            return None
+        if not fitted.converged:
+            return None
+        return self._checked(_Current(fitted, effects, _cv(fitted, self.cv)), [])
+
+    def _checked(self, current: _Current, steps: list[Step]) -> _Selection:
+        """The backward check of ``current`` and the evidence for each effect it keeps."""
         current, removed = self._backward(current)
         named = tuple(_evidence(e, current.fit, self.fits[key], self.cv, dispersion=self.dispersion) for e in current.effects
                       if (key := frozenset(x for x in current.effects if x != e)) in self.fits)
-        return _Selection(current.fit, current.effects, steps + undone + removed, named)
+        return _Selection(current.fit, current.effects, steps + removed, named)
 
     def _forward(self) -> tuple[_Current, list[Step]]:
         """Add the best clearly significant effect while one passes; the last step adds none."""
@@ -771,6 +787,29 @@ def discover(act: Actuator, log: ExperimentLog, *, sigmas: Sigmas = Sigmas(),
         if tuple(o.row for o in again) == key:
             outliers = again
             break
+        kept = {o.row for o in again}
+        if kept < set(key):
+            # rows left out that the model selected without them explains are no outliers (judged as
+            # deletion residuals): they rejoin the log, and that selection is refitted with them
+            back = [o.line for o in outliers if o.row not in kept]
+            work_back = without_rows(log, tuple(o.row for o in again))
+            base_back = fit(act, work_back, (), sigmas=sigmas, start=_start(base, ())) if kept else base_all
+            selector_back = _Selector(act, work_back, base_back, pool, sigmas, cross_validation, say, jobs, dispersion)
+            say(f"discover: lines {', '.join(map(str, back))} are explained by the model selected without them; "
+                "refitting it with them")
+            refitted = selector_back.refit_selection(effects, final)
+            if refitted is not None:
+                scored_back = evaluate(refitted.final.actuator, log, sigmas, refitted.final.calibration)
+                unreachable_back = _unreachable(refitted.final, log, sigmas, scored_back.residuals, declared)
+                now = find_outliers(scored_back.residuals, log, unreachable_back) if scored_back.residuals else again
+                if {o.row for o in now} == kept:  # the refitted model flags what the selection did: settled
+                    notes.append(f"lines {', '.join(map(str, back))}, outliers under an earlier selection, are explained "
+                                 "by the model selected without them: they were put back and that model refitted with them")
+                    selector, work, base, outliers = selector_back, work_back, base_back, now
+                    final, effects, named = refitted.final, refitted.effects, refitted.named
+                    steps = steps + refitted.steps
+                    scored, unreachable = scored_back, unreachable_back
+                    break
         if tuple(o.row for o in again) in seen:
             notes.append("the outlier set alternates between selections; the last selection is kept")
             break
