@@ -671,3 +671,27 @@ def test_calibration_study_quick_mode_reports_its_rates(capsys):
         assert key in out
     assert sum(c["logs"] for c in out["classes"].values()) == 3
     assert all(r["right"] in (True, False) and r["verdict"] in ("none", "named", "unexplained") for r in out["results"])
+
+
+@pytest.mark.slow  # a discovery on a synthetic log
+def test_the_augmented_file_with_its_calibration_is_read_back_by_every_command(tmp_path, capsys):
+    truth, syn = _noisy_case(63, 1.0, plan=paper_plan(step_kpa=2.0, weights_n=(0.981,), contacts_mm=(40.0,)))
+    rows = [dict(r) for r in syn.rows]
+    for r in rows:
+        if r.get("tip_x_mm") is not None:
+            r["tip_x_mm"] += 5.0
+    path = tmp_path / "log.csv"
+    path.write_text(SyntheticLog(tuple(rows), syn.truth, truth).csv_text())
+    assert main(["discover", str(path), "--json", "--report", str(tmp_path / "rep"),
+                 "--candidates", "camera_offset,self_weight"]) == 0
+    out = json.loads(capsys.readouterr().out)
+    assert [e["effect"] for e in out["effects"]] == ["camera_offset"], out["verdict"]
+    aug = tmp_path / "rep" / "actuator_augmented.toml"
+    text = aug.read_text()
+    assert "[calibration]" in text and "[effects]" not in text
+    act = load_actuator(aug)
+    assert act.calibration["camera_offset"]["cam_dx"] == pytest.approx(out["calibration"]["camera_offset"]["dx_mm"] * 1e-3)
+    assert main(["solve", "--pressure-kpa", "8", "--actuator", str(aug), "--json"]) == 0
+    assert main(["predict", str(path), "--actuator", str(aug), "--json"]) == 0
+    assert main(["identify", str(path), "--actuator", str(aug), "--json"]) == 0
+    capsys.readouterr()

@@ -135,3 +135,29 @@ def test_sensitivities_of_the_new_parameters_match_finite_differences():
         fd = (tips[0] - tips[1]) / (2 * h)
         col = jac[:2, param_index(sym)]
         assert np.allclose(col, fd, rtol=1e-4, atol=1e-7)
+
+
+def test_calibration_table_reads_back_and_is_kept_apart_from_the_effects(tmp_path):
+    """A ``[calibration]`` table (what discover writes) round-trips; each kind stays in its table."""
+    from usba_ctrl.model.actuator import actuator_from_dict, actuator_to_toml, load_actuator, save_actuator
+
+    act = replace(ACT.with_effect("tip_weight", {"w_tip": 0.2}),
+                  calibration={"camera_offset": {"cam_dx": 0.005, "cam_dy": -0.001}, "gauge_offset": {"gauge_dp": 300.0}})
+    path = tmp_path / "a.toml"
+    save_actuator(act, path)
+    text = path.read_text()
+    assert "[calibration]" in text and "camera_offset = { dx_mm = 5.0, dy_mm = -1.0 }" in text
+    back = load_actuator(path)
+    assert back.calibration == {"camera_offset": {"cam_dx": 0.005, "cam_dy": -0.001}, "gauge_offset": {"gauge_dp": 300.0}}
+    assert back.effects == act.effects and actuator_to_toml(back) == actuator_to_toml(act)
+    geometry = {"l0_mm": 394, "e0_mm": 14.3, "a_in_mm2": 2668, "density_kg_m3": 1150}
+    with pytest.raises(UsageError, match="belongs to \\[calibration\\]"):
+        actuator_from_dict({**geometry, "effects": {"camera_offset": {"dx_mm": 1.0, "dy_mm": 0.0}}})
+    with pytest.raises(UsageError, match="measurement effects, not 'tip_weight'"):
+        actuator_from_dict({**geometry, "calibration": {"tip_weight": {"w_tip_n": 0.1}}})
+    with pytest.raises(UsageError, match="outside"):
+        actuator_from_dict({**geometry, "calibration": {"camera_scale": {"scale": 2.0}}})
+    # the rod ignores it: the same state with and without
+    a = solve(8e3, actuator=ACT)
+    b = solve(8e3, actuator=replace(ACT, calibration={"camera_scale": {"cam_scale": 1.1}}))
+    assert (a.tip_x, a.tip_y, a.tip_angle) == (b.tip_x, b.tip_y, b.tip_angle)

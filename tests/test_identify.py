@@ -412,3 +412,20 @@ def test_a_row_without_a_solution_is_counted_as_left_out(tmp_path, monkeypatch, 
     text = paper_report(paper, log)
     assert "1 left out" in text
     assert sum(s["tip_error_left_out"] for s in sweep_errors(log, paper.predictions)) == 1
+
+
+def test_an_actuators_calibration_is_held_fixed_by_identification():
+    """A ``[calibration]`` in the actuator (what discover writes) is applied to the model's outputs
+    as if given: the same score, and a fit carries it to its actuator."""
+    from dataclasses import replace as _replace
+
+    from usba_ctrl.experiments.identify import evaluate
+
+    cal = {"camera_offset": {"cam_dx": 0.004, "cam_dy": -0.002}}
+    act = Actuator(ei=0.09, ea=330.0)
+    log = make_log(act, REDUCED, seed=22).experiment_log()
+    given = evaluate(act, log, calibration=cal)
+    held = evaluate(_replace(act, calibration=cal), log)
+    assert held.chi2 == given.chi2 and held.chi2 != evaluate(act, log).chi2
+    r = fit(_replace(act, calibration=cal), log, max_nfev=5, max_outer=1)
+    assert r.actuator.calibration == cal and r.calibration == {}

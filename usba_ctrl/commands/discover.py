@@ -76,14 +76,6 @@ def summary(d: Discovery) -> dict[str, object]:
     return discovery_json(d)
 
 
-def calibration_toml(d: Discovery, log: str) -> str:
-    """The ``[calibration]`` table of the measurement effects a discovery named (docs/effects.md)."""
-    lines = [f"# measurement errors identified by usba-ctrl discover from {log}", "", "[calibration]"]
-    for e in d.measurement:
-        lines.append(f"{e} = {{ " + ", ".join(f"{k} = {v!r}" for k, v in d.params_public(e).items()) + " }")
-    return "\n".join(lines) + "\n"
-
-
 def run(args: argparse.Namespace) -> int:
     from ..experiments.discover import discover
     from ..experiments.discover_report import discovery_reason, discovery_report
@@ -127,10 +119,8 @@ def run(args: argparse.Namespace) -> int:
             effects = ", ".join(d.physics) or "none"
             mark = ("; verdict: unexplained: this model does NOT explain the log within the noise (see discover.md)"
                     if d.verdict == "unexplained" else f"; verdict: {d.verdict}")
+            # the measurement chain's errors go to its [calibration] table, never to [effects]
             save_actuator(d.augmented, out, comment=f"identified by usba-ctrl discover from {args.log}; effects: {effects}{mark}")
-            if d.measurement:
-                # the measurement chain's errors are not the actuator's: a [calibration] table of their own
-                write_text_atomic(tmp / "calibration.toml", calibration_toml(d, args.log))
             write_text_atomic(tmp / "discover.md", discovery_report(d, log, written, step_figures))
     path = log_path(args, "discover")
     out = summary(d)

@@ -739,7 +739,7 @@ def discover(act: Actuator, log: ExperimentLog, *, sigmas: Sigmas = Sigmas(),
 
     Parameters
     ----------
-    act : geometry (and the starting EI, EA); effects already in ``act`` are kept fixed
+    act : geometry (and the starting EI, EA); effects and a ``[calibration]`` already in ``act`` are kept fixed
     log : the experiment log
     sigmas : sensor noise and gauge half-width
     candidates : effect names to try (default: the whole registry)
@@ -754,7 +754,7 @@ def discover(act: Actuator, log: ExperimentLog, *, sigmas: Sigmas = Sigmas(),
     say = progress or (lambda m: None)
     for name in candidates:
         get_any(name)
-    pool = [c for c in dict.fromkeys(candidates) if c not in act.effects]
+    pool = [c for c in dict.fromkeys(candidates) if c not in act.effects and c not in act.calibration]
     say("discover: fitting the base model (EI, EA)")
     base_all = fit(act, log, (), sigmas=sigmas)
     noise = estimate_noise(base_all, log, sigmas)

@@ -323,6 +323,9 @@ class _Model:
                         for r in sw.rows] for sw in log.sweeps() if any(r.index in measured for r in sw.rows)]
         self.logged = {r.index: r.pressure for r in log.rows}
         self.gauge = gauge
+        # the actuator's own [calibration] is held fixed, as its effects are (a free one is fitted instead)
+        self.fixed_calibration = {k: v for e, vals in act.calibration.items() if e not in free_effects
+                                  for k, v in vals.items()}
         self.nfev = 0
         self._key: bytes | None = None
         self._cache: list | None = None
@@ -330,15 +333,19 @@ class _Model:
     def actuator(self, t: np.ndarray) -> Actuator:
         v = {p.name: p.value(float(x)) for p, x in zip(self.params, t)}
         act = replace(self.act, ei=v["ei"], ea=v["ea"])
+        calibration = dict(act.calibration)
         for name in _effect_names(self.free_effects):
-            if not is_measurement(name):
+            if is_measurement(name):
+                calibration[name] = {p.symbol: v[p.symbol] for p in get_any(name).params}
+            else:
                 act = act.with_effect(name, {p.symbol: v[p.symbol] for p in get_effect(name).params})
-        return act
+        return replace(act, calibration=calibration) if calibration != act.calibration else act
 
     def calibration(self, t: np.ndarray) -> dict[str, float]:
-        """The measurement effects' parameters at ``t`` (SI, by symbol), neutral where not free."""
+        """The measurement effects' parameters at ``t`` (SI, by symbol): the free ones at ``t``, the
+        actuator's ``[calibration]`` where not free, neutral elsewhere."""
         v = {p.name: p.value(float(x)) for p, x in zip(self.params, t)}
-        return {**_NO_CALIBRATION, **{k: v[k] for k in _NO_CALIBRATION if k in v}}
+        return {**_NO_CALIBRATION, **self.fixed_calibration, **{k: v[k] for k in _NO_CALIBRATION if k in v}}
 
     def pressure_shift(self, t: np.ndarray) -> float:
         """The gauge offset at ``t`` [Pa]: the true pressure is ``max(logged + dp, 0)``."""

@@ -3,7 +3,8 @@
 The TOML file uses the units in its key names (docs/log-format.md): ``l0_mm``, ``e0_mm``,
 ``a_in_mm2``, ``density_kg_m3``, optional ``ei_nm2``, ``ea_n``, ``p_max_kpa``,
 ``pressure_tau_s``, the section's ``grip_face_mm`` and ``half_thickness_mm`` (docs/grasping.md)
-and an ``[effects]`` table (docs/effects.md). Conversion to SI happens here and nowhere else.
+an ``[effects]`` table and a ``[calibration]`` table of measurement effects (docs/effects.md).
+Conversion to SI happens here and nowhere else.
 """
 from __future__ import annotations
 
@@ -17,7 +18,7 @@ from typing import Any
 from ..errors import UsageError
 from ..io_text import read_user_text
 from ..output.atomic import write_text_atomic
-from .effects import EFFECT_NAMES, from_public, get_effect, to_public
+from .effects import EFFECT_NAMES, MEASUREMENT_NAMES, from_public, get_effect, is_measurement, to_public
 
 DEFAULT_P_MAX = 30e3
 DEFAULT_PRESSURE_TAU = 0.5
@@ -48,6 +49,9 @@ class Actuator:
         fingers of a radial gripper meet)
     effects : active effects, name → {symbol: SI value} (docs/effects.md)
     dynamics : the optional ``[dynamics]`` table, {symbol: SI value} (docs/dynamics.md); missing → defaults
+    calibration : errors of the measurement chain, name → {symbol: SI value}
+        (docs/effects.md#measurement-effects): what ``discover`` found in the log, never applied to
+        the rod
     """
 
     l0: float = 0.394
@@ -62,6 +66,7 @@ class Actuator:
     half_thickness: float = DEFAULT_HALF_THICKNESS
     effects: dict[str, dict[str, float]] = field(default_factory=dict)
     dynamics: dict[str, float] = field(default_factory=dict)
+    calibration: dict[str, dict[str, float]] = field(default_factory=dict)
 
     def __post_init__(self) -> None:
         for name in ("l0", "e0", "a_in", "density", "ei", "ea"):
@@ -75,6 +80,9 @@ class Actuator:
                 raise UsageError(f"actuator {name} must be a finite number ≥ 0, got {v!r}")
         for name in self.effects:
             get_effect(name)
+        for name in self.calibration:
+            if not is_measurement(name):
+                raise UsageError(f"{name!r} is not a measurement effect (known: {', '.join(MEASUREMENT_NAMES)})")
 
     @property
     def p_max_or_default(self) -> float:
@@ -127,16 +135,28 @@ def actuator_from_dict(data: dict[str, Any], where: str = "actuator") -> Actuato
     """
     values: dict[str, Any] = {}
     effects: dict[str, dict[str, float]] = {}
+    calibration: dict[str, dict[str, float]] = {}
     for key, raw in data.items():
         if key == "effects":
             if not isinstance(raw, dict):
                 raise UsageError(f"{where}: [effects] must be a table")
             for name, params in raw.items():
+                if is_measurement(name):
+                    raise UsageError(f"{where}: {name!r} is an error of the measurement chain: it belongs to [calibration]")
                 try:
                     get_effect(name)
                 except ValueError as exc:
                     raise UsageError(f"{where}: {exc}") from None
                 effects[name] = from_public(name, params, where)
+            continue
+        if key == "calibration":
+            if not isinstance(raw, dict):
+                raise UsageError(f"{where}: [calibration] must be a table")
+            for name, params in raw.items():
+                if not is_measurement(name):
+                    raise UsageError(f"{where}: [calibration] holds measurement effects, not {name!r} "
+                                     f"(known: {', '.join(MEASUREMENT_NAMES)})")
+                calibration[name] = from_public(name, params, where)
             continue
         if key == "dynamics":
             from ..dynamics.params import dynamics_from_public
@@ -144,7 +164,7 @@ def actuator_from_dict(data: dict[str, Any], where: str = "actuator") -> Actuato
             values["dynamics"] = dynamics_from_public(raw, where)
             continue
         if key not in _KEYS:
-            raise UsageError(f"{where}: unknown key {key!r} (known: {', '.join(list(_KEYS) + ['effects', 'dynamics'])})")
+            raise UsageError(f"{where}: unknown key {key!r} (known: {', '.join(list(_KEYS) + ['effects', 'dynamics', 'calibration'])})")
         attr, factor, _ = _KEYS[key]
         if isinstance(raw, bool) or not isinstance(raw, (int, float)) or not math.isfinite(raw) or raw < 0 or (
                 raw == 0 and key not in _MAY_BE_ZERO):
@@ -154,7 +174,7 @@ def actuator_from_dict(data: dict[str, Any], where: str = "actuator") -> Actuato
     missing = [k for k, (_, _, req) in _KEYS.items() if req and _KEYS[k][0] not in values]
     if missing:
         raise UsageError(f"{where}: missing {', '.join(missing)}")
-    return Actuator(**values, effects=effects)
+    return Actuator(**values, effects=effects, calibration=calibration)
 
 
 def load_actuator(path: str | os.PathLike[str]) -> Actuator:
@@ -186,6 +206,12 @@ def actuator_to_toml(act: Actuator, comment: str | None = None) -> str:
         from ..dynamics.params import dynamics_to_public
 
         lines += ["", "[dynamics]"] + [f"{k} = {v!r}" for k, v in dynamics_to_public(act.dynamics).items()]
+    if act.calibration:
+        lines += ["", "[calibration]"]
+        for name in MEASUREMENT_NAMES:
+            if name in act.calibration:
+                inner = ", ".join(f"{k} = {v!r}" for k, v in to_public(name, act.calibration[name]).items())
+                lines.append(f"{name} = {{ {inner} }}")
     return "\n".join(lines) + "\n"
 
 

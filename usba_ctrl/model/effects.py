@@ -310,8 +310,8 @@ def to_public(name: str, values: dict[str, float]) -> dict[str, float]:
 
 
 def from_public(name: str, values: dict[str, Any], where: str = "") -> dict[str, float]:
-    """Public values (TOML/JSON keys and units) → SI keyed by symbol, validated."""
-    eff = get_effect(name)
+    """Public values (TOML/JSON keys and units) → SI keyed by symbol, validated (either kind of effect)."""
+    eff = get_any(name)
     known = {p.key: p for p in eff.params}
     prefix = f"{where}: " if where else ""
     if not isinstance(values, dict):
