@@ -47,7 +47,9 @@ ratios of times measured in this same run, so a noisy machine affects both sides
   ``usba_ctrl.solvers.batch.solve_free_grid``, timed whole (see :func:`bench_batch`).
 * ``discover_s``: the discrepancy workflow on a 70-row synthetic paper-like log.
 * ``discover_two_effects_s``: the same on a paper-like log with two hidden effects (self-weight
-  and a compliant clamp, typical sizes), forward selection and backward check included.
+  and a compliant clamp, typical sizes), forward selection and backward check included;
+  ``discover_three_effects_s`` on a 150-row log (0.43 kPa steps) with self-weight, a compliant clamp
+  and a pressure threshold hidden at their typical sizes, default options (issue 24: ≤ 20 s).
 * ``cli_help_s``, ``cli_solve_s``: whole processes, ``usba-ctrl --help`` and ``usba-ctrl solve
   --pressure-kpa 10`` (interpreter start-up, imports, building the CasADi functions, the solve),
   medians of ``CLI_RUNS`` runs.
@@ -427,6 +429,24 @@ def bench_discover_two_effects() -> tuple[float, int, list[str]]:
     return time.perf_counter() - t, len(log.rows), list(d.effects)
 
 
+THREE_EFFECTS = ("self_weight", "base_compliance", "pressure_threshold")
+
+
+def bench_discover_three_effects() -> tuple[float, int, list[str]]:
+    """``discover_three_effects_s``: the discrepancy workflow, default options, on a 150-row paper-like
+    log (0.43 kPa steps, seed 5) with :data:`THREE_EFFECTS` hidden at their typical sizes."""
+    from usba_ctrl.experiments.discover import discover
+    from usba_ctrl.experiments.synthetic import effect_values, make_log, paper_plan
+
+    truth = ACT
+    for name in THREE_EFFECTS:
+        truth = truth.with_effect(name, effect_values(name))
+    log = make_log(truth, plan=paper_plan(step_kpa=0.43), seed=5).experiment_log()
+    t = time.perf_counter()
+    d = discover(ACT.without_effects(), log)
+    return time.perf_counter() - t, len(log.rows), list(d.effects)
+
+
 def bench_grasp() -> tuple[float, float, float, float]:
     """``grasp_inverse_ms``: the demo's grasp inverse (3 fingers on 100 mm, ``sphere:75``, 2 N × 1.5,
     60 nodes), from a cold start of the fingers' path; one frictionless forward grasp at 10 kPa
@@ -476,6 +496,8 @@ WHAT = {  # the README table's third column, one line per key
     "identify_s": "full fit (EI, EA) of a 70-row paper-like log",
     "discover_s": "discrepancy workflow on the same log (one hidden effect)",
     "discover_two_effects_s": "discrepancy workflow on a 70-row log with two hidden effects",
+    "discover_three_effects_s": ("discrepancy workflow, default options, on a 150-row log with three hidden effects "
+                                 "(self-weight, clamp compliance, threshold)"),
     "dynamics_realtime_factor": "10 s of motion of the dynamic model / wall time",
     "compile_s": ("building every compiled function (rod, sensitivities, branch, elliptic warm solves, swarm fitness, "
                   "contact with a disc, grid solves) into an empty cache"),
@@ -533,6 +555,9 @@ def main(argv: list[str] | None = None) -> int:
     say("discover, two effects ...")
     res["discover_two_effects_s"], res["_discover_two_effects_rows"], res["_discover_two_effects_named"] = \
         bench_discover_two_effects()
+    say("discover, three effects ...")
+    res["discover_three_effects_s"], res["_discover_three_effects_rows"], res["_discover_three_effects_named"] = \
+        bench_discover_three_effects()
     res["cli_help_s"], res["cli_solve_s"] = cli_help, cli_solve
     if not args.no_demo:
         say("demo ...")
@@ -543,7 +568,7 @@ def main(argv: list[str] | None = None) -> int:
             "shooting_ms", "shooting_wrong_root", "speedup_vs_shooting", "api_solve_free_ms", "api_solve_contact_ms",
             "api_first_solve_s", "api_sweep_100_ms", "inverse_force_ms", "inverse_new_plane_ms", "batch_solves_per_s",
             "jit_vs_vm_rel", "grasp_inverse_ms", "grasp_forward_ms", "grasp_friction_ms", "identify_s", "discover_s",
-            "discover_two_effects_s", "dynamics_realtime_factor", "compile_s", "cli_help_s", "cli_solve_s", "demo_s",
+            "discover_two_effects_s", "discover_three_effects_s", "dynamics_realtime_factor", "compile_s", "cli_help_s", "cli_solve_s", "demo_s",
             "problems", "forward_cold_per_problem_ms", "pso_only_per_problem_ms", "shooting_per_problem_ms"]
     keys = [k for k in keys if k in res]
     if args.json:

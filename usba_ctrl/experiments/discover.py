@@ -425,11 +425,14 @@ class _Selector:
         self.fits: dict[frozenset, FitResult] = {frozenset(): base}
         self.quick: dict[frozenset, FitResult] = {}
         self.errors: dict[tuple[frozenset, bool], Exception] = {}
-    def _fit_args(self, effects: tuple[str, ...], start_from: FitResult, quick: bool) -> tuple:
+    def _fit_args(self, effects: tuple[str, ...], start_from: FitResult, quick: bool,
+                  start: dict[str, float] | None = None) -> tuple:
         extra = dict(max_nfev=QUICK_NFEV, max_outer=1) if quick else dict(max_nfev=CANDIDATE_NFEV)
-        return self.act, self.log, effects, self.sigmas, _start(start_from, effects), extra
+        return self.act, self.log, effects, self.sigmas, {**_start(start_from, effects), **(start or {})}, extra
 
-    def refit(self, effects: tuple[str, ...], start_from: FitResult, quick: bool = False) -> FitResult:
+    def refit(self, effects: tuple[str, ...], start_from: FitResult, quick: bool = False,
+              start: dict[str, float] | None = None) -> FitResult:
+        """The fit of ``effects`` (cached by effect set), from ``start_from``'s values overridden by ``start``."""
         key = (frozenset(effects), quick)
         cache = self.fits if not quick else self.quick
         if frozenset(effects) in self.fits:
@@ -437,7 +440,7 @@ class _Selector:
         if key in self.errors:
             raise self.errors.pop(key)
         if key[0] not in cache:
-            cache[key[0]] = _fit_job(self._fit_args(effects, start_from, quick), raise_errors=True)
+            cache[key[0]] = _fit_job(self._fit_args(effects, start_from, quick, start), raise_errors=True)
         return cache[key[0]]
 
     def prefetch(self, sets: Sequence[tuple[str, ...]], start_from: FitResult, quick: bool) -> None:
@@ -688,6 +691,17 @@ def _dispersion(base: FitResult, log: ExperimentLog) -> float:
     return max(1.0, sum(v[0] * v[1] for v in scale.values() if math.isfinite(v[0])) / n)
 
 
+def _twin_start(other: str, final: FitResult) -> dict[str, float]:
+    """The start of ``other`` where it stands for its :data:`INDISTINGUISHABLE` twin in ``final``: the
+    same function of the logged pressure (``P0 = −dp``), so that the swapped fit starts at the fit."""
+    v = final.values
+    if other == "pressure_threshold" and "gauge_dp" in v:
+        return {"p0": max(-v["gauge_dp"], 0.0)}
+    if other == "gauge_offset" and "p0" in v:
+        return {"gauge_dp": -v["p0"]}
+    return {}
+
+
 def _indistinguishable(selector: _Selector, final: FitResult, effects: tuple[str, ...], pool: Sequence[str],
                        say: Callable[[str], None]) -> tuple[dict[str, object], ...]:
     """The named effects of :data:`INDISTINGUISHABLE` pairs whose partner, swapped in, fits as well
@@ -700,7 +714,7 @@ def _indistinguishable(selector: _Selector, final: FitResult, effects: tuple[str
             swapped = tuple(other if e == named else e for e in effects)
             say(f"discover: can {other} stand for {named}?")
             try:
-                alt = selector.refit(swapped, final)
+                alt = selector.refit(swapped, final, start=_twin_start(other, final))
             except Exception:
                 continue
             dm = alt.neg2_log_likelihood - final.neg2_log_likelihood
