@@ -22,7 +22,9 @@ whole registry), so nothing of the truth feeds it.
 Rates, per class and over all: ``right`` (the verdict and the names are right: ``none`` for no
 effect, the exact physical set for effects, no physical effect and the right measurement effect
 or the indistinguishable pair for a measurement error, not ``none`` for a block), ``exact`` (exactly
-the true set named), ``false_names`` (an effect named that is not in the truth), ``false_unexplained``
+the true set named; either way round, a gauge offset with the pair ``gauge_offset`` /
+``pressure_threshold`` reported indistinguishable stands for a true threshold as a threshold so
+reported stands for a true gauge offset), ``false_names`` (an effect named that is not in the truth), ``false_unexplained``
 (``unexplained`` where the truth is in the registry). ``detectable`` logs are those whose effects
 each move the logged outputs by at least 5 σ of the noise drawn (RMS over the measured cells
 against the truth without that effect).
@@ -161,13 +163,19 @@ def judge(case: dict, d) -> dict:
         false_names = bool([e for e in phys if not (gauge_pair and e == "pressure_threshold")]) or \
             any(e != truth_meas for e in meas)
     else:
+        if "pressure_threshold" in truth_phys and frozenset(("gauge_offset", "pressure_threshold")) in twins \
+                and "gauge_offset" in meas and "pressure_threshold" not in phys:
+            # the gauge offset named for the threshold, the pair reported indistinguishable: the log cannot
+            # tell them apart, and saying so is the answer the measurement class is held to as well
+            phys, meas = sorted(phys + ["pressure_threshold"]), [e for e in meas if e != "gauge_offset"]
         exact = d.verdict in ("named", "none") and phys == truth_phys and not meas
         right = exact and d.verdict == ("none" if not truth_phys else "named")
         false_names = bool(set(phys) - set(truth_phys)) or bool(meas)
     excused = {"pressure_threshold"} if truth_meas == "gauge_offset" and \
         frozenset(("gauge_offset", "pressure_threshold")) in twins else set()
     physical_for_measurement = cls == "measurement" and bool(set(phys) - excused)
-    return {"class": cls, "verdict": d.verdict, "named": list(d.effects), "right": right, "exact": exact,
+    return {"class": cls, "verdict": d.verdict, "named": list(d.effects),
+            "indistinguishable": sorted(sorted(t) for t in twins), "right": right, "exact": exact,
             "false_names": false_names, "false_unexplained": cls != "block" and d.verdict == "unexplained",
             "physical_for_measurement": physical_for_measurement, "detectable": case["detectable"],
             "truth": truth_phys + ([truth_meas] if truth_meas else []), "elapsed_s": d.elapsed}

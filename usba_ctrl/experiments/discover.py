@@ -7,8 +7,10 @@ whether what remains is noise (docs/identification.md#the-discrepancy-workflow).
 2. Outliers: under the final model of a selection, cells whose normalized residual is beyond
    :data:`usba_ctrl.experiments.misfit.OUTLIER_Z` robust σ of the median (σ from the MAD, never
    below 1) are flagged (:func:`usba_ctrl.experiments.misfit.find_outliers`); their rows are left
-   out and the selection rerun while the flagged set changes. Rows left out that the model
-   selected without them explains are put back, and that selection refitted with them.
+   out and the selection rerun while the flagged set changes. Where the selection undid effects
+   whose fits did not settle, the rows are judged under its last model before the undoing. Rows
+   left out that the model selected without them explains are put back, and that selection
+   refitted with them.
 3. Forward selection. At each step every remaining effect of the registry is screened by the χ²
    it would remove to first order (:func:`usba_ctrl.experiments.identify.linearised_gains`); the best
    few are refitted with everything already named (EI, EA and every named effect free). The best
@@ -413,6 +415,7 @@ class _Selection(NamedTuple):
     effects: tuple[str, ...]
     steps: list[Step]
     named: tuple[Candidate, ...]
+    provisional: FitResult | None = None  # the forward selection's last model where it was undone unconverged
 
 
 class _Selector:
@@ -525,8 +528,9 @@ class _Selector:
     def run(self) -> _Selection:
         """The forward selection, then the undoing of unconverged additions, then the backward check."""
         current, steps = self._forward()
+        last = current.fit
         current, undone = self._undo_unconverged(current, steps)
-        return self._checked(current, steps + undone)
+        return self._checked(current, steps + undone)._replace(provisional=last if undone else None)
 
     def refit_selection(self, effects: tuple[str, ...], start_from: FitResult) -> _Selection | None:
         """A selection made on another log refitted on this one (same effects, from ``start_from``),
@@ -794,10 +798,17 @@ def discover(act: Actuator, log: ExperimentLog, *, sigmas: Sigmas = Sigmas(),
         else:
             base = base_all
         selector = _Selector(act, work, base, pool, sigmas, cross_validation, say, jobs, dispersion)
-        final, effects, steps, named = selector.run()
+        final, effects, steps, named, provisional = selector.run()
         scored = evaluate(final.actuator, log, sigmas, final.calibration)
         unreachable = _unreachable(final, log, sigmas, scored.residuals, declared)
-        again = find_outliers(scored.residuals, log, unreachable) if scored.residuals else outliers
+        if provisional is None:
+            again = find_outliers(scored.residuals, log, unreachable) if scored.residuals else outliers
+        else:
+            # effects undone because their fits did not settle (gross errors keep effective-variance weights
+            # from settling) still describe the log better than the model without them: judge the rows there
+            judged = evaluate(provisional.actuator, log, sigmas, provisional.calibration)
+            far = _unreachable(provisional, log, sigmas, judged.residuals, declared)
+            again = find_outliers(judged.residuals, log, far) if judged.residuals else outliers
         if tuple(o.row for o in again) == key:
             outliers = again
             break
