@@ -695,3 +695,29 @@ def test_the_augmented_file_with_its_calibration_is_read_back_by_every_command(t
     assert main(["predict", str(path), "--actuator", str(aug), "--json"]) == 0
     assert main(["identify", str(path), "--actuator", str(aug), "--json"]) == 0
     capsys.readouterr()
+
+
+@pytest.mark.slow  # discoveries on a synthetic log, the fit patched
+def test_gross_errors_that_keep_an_effects_weights_from_settling_are_judged_under_that_effect(monkeypatch):
+    """Where the effect's fit cannot settle while gross errors are in the log (made so here), the
+    rows are judged under that provisional model, not under the base one: the errors are flagged,
+    and without them the effect is named."""
+    truth = random_actuator(32, "self_weight", 1.0)
+    syn = with_outliers(make_log(truth, plan=PLAN, seed=1032), 2, seed=3, size_mm=60.0)
+    log = syn.experiment_log()
+    lines = sorted(o["line"] for o in syn.truth["outliers"])
+    fits: dict = {}
+
+    def fake(act, work, free_effects=(), **kw):
+        key = (free_effects, len(work.rows), tuple(r.has_tip for r in work.rows))
+        if key not in fits:
+            fits[key] = real_fit(act, work, free_effects, **kw)
+        r = fits[key]
+        # the self_weight fit settles only once the gross errors are out of the fit
+        polluted = any(r_.line in lines and r_.has_tip for r_ in work.rows)
+        return replace(r, settled=False) if free_effects == ("self_weight",) and polluted else r
+
+    monkeypatch.setattr(discover_module, "fit", fake)
+    d = discover(START, log, candidates=("self_weight",))
+    assert d.effects == ("self_weight",) and d.verdict == "named", discovery_reason(d)
+    assert sorted(o.line for o in d.outliers) == lines
