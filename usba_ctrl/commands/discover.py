@@ -26,6 +26,10 @@ from .common import (
 if TYPE_CHECKING:
     from ..experiments.discover import Discovery
 
+# usba_ctrl.model.effects.ALL_NAMES without importing the numerical libraries (a test holds them equal)
+MEASUREMENT_NAMES: tuple[str, ...] = ("camera_offset", "camera_scale", "gauge_offset", "force_offset")
+ALL_NAMES: tuple[str, ...] = EFFECT_NAMES + MEASUREMENT_NAMES
+
 FIGURES = ("verdict", "effect", "params", "ei_nm2", "ea_n", "error_before_mm", "error_after_mm",
            "force_error_before_n", "force_error_after_n")
 """The figures of ``discover --json`` that its recording's summary shows (those it prints)."""
@@ -42,7 +46,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                    help="augmented actuator file (default <report>/actuator_augmented.toml)")
     p.add_argument("--no-report", action="store_true", help="write no report, plots or actuator file")
     p.add_argument("--candidates", metavar="NAMES",
-                   help=f"comma-separated effects to try (default all: {','.join(EFFECT_NAMES)})")
+                   help=f"comma-separated effects to try, physical and of the measurement chain (default all: {','.join(ALL_NAMES)})")
     p.add_argument("--sigma-pos-mm", type=positive_float, default=1.0, metavar="S", help="σ of positions [mm] (default 1)")
     p.add_argument("--sigma-angle-deg", type=positive_float, default=0.5, metavar="S", help="σ of angles [deg] (default 0.5)")
     p.add_argument("--sigma-force-n", type=positive_float, default=0.01, metavar="S", help="σ of forces [N] (default 0.01)")
@@ -57,11 +61,11 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 
 def _candidates(text: str | None) -> tuple[str, ...]:
     if not text:
-        return EFFECT_NAMES
+        return ALL_NAMES
     names = tuple(n.strip() for n in text.split(",") if n.strip())
-    unknown = [n for n in names if n not in EFFECT_NAMES]
+    unknown = [n for n in names if n not in ALL_NAMES]
     if unknown or not names:
-        raise UsageError(f"unknown effect {', '.join(unknown) or repr(text)} (known: {', '.join(EFFECT_NAMES)})")
+        raise UsageError(f"unknown effect {', '.join(unknown) or repr(text)} (known: {', '.join(ALL_NAMES)})")
     return names
 
 
@@ -112,9 +116,10 @@ def run(args: argparse.Namespace) -> int:
                     plots.save_figure(fig, tmp / name)
                     written.append(name)
             out = relocate(args.out, report_dir, tmp) if args.out else tmp / "actuator_augmented.toml"
-            effects = ", ".join(d.effects) or "none"
+            effects = ", ".join(d.physics) or "none"
             mark = ("; verdict: unexplained: this model does NOT explain the log within the noise (see discover.md)"
                     if d.verdict == "unexplained" else f"; verdict: {d.verdict}")
+            # the measurement chain's errors go to its [calibration] table, never to [effects]
             save_actuator(d.augmented, out, comment=f"identified by usba-ctrl discover from {args.log}; effects: {effects}{mark}")
             write_text_atomic(tmp / "discover.md", discovery_report(d, log, written, step_figures))
     path = log_path(args, "discover")
@@ -134,8 +139,12 @@ def run(args: argparse.Namespace) -> int:
     print(discovery_reason(d))
     print()
     print(f"verdict: {d.verdict}")
-    for e in d.effects or ("none",):
+    for e in d.physics or (() if d.measurement else ("none",)):
         print(f"effect: {e}  " + ("  ".join(f"{k} = {v:.4g}" for k, v in d.params_public(e).items()) if d.effects else ""))
+    for e in d.measurement:
+        print(f"measurement: {e}  " + "  ".join(f"{k} = {v:.4g}" for k, v in d.params_public(e).items()))
+    for t in d.indistinguishable:
+        print(f"indistinguishable: {' / '.join(t['effects'])}")
     for o in d.outliers:
         print(f"outlier: line {o.line} ({', '.join(o.columns)})")
     print(f"EI {d.augmented.ei:.5g} N·m², EA {d.augmented.ea:.5g} N")

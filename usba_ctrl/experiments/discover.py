@@ -7,7 +7,10 @@ whether what remains is noise (docs/identification.md#the-discrepancy-workflow).
 2. Outliers: under the final model of a selection, cells whose normalized residual is beyond
    :data:`usba_ctrl.experiments.misfit.OUTLIER_Z` robust σ of the median (σ from the MAD, never
    below 1) are flagged (:func:`usba_ctrl.experiments.misfit.find_outliers`); their rows are left
-   out and the selection rerun while the flagged set changes.
+   out and the selection rerun while the flagged set changes. Where the selection undid effects
+   whose fits did not settle, the rows are judged under its last model before the undoing. Rows
+   left out that the model selected without them explains are put back, and that selection
+   refitted with them.
 3. Forward selection. At each step every remaining effect of the registry is screened by the χ²
    it would remove to first order (:func:`usba_ctrl.experiments.identify.linearised_gains`); the best
    few are refitted with everything already named (EI, EA and every named effect free). The best
@@ -38,8 +41,8 @@ from scipy import stats
 
 from ..errors import UsageError
 from ..model.actuator import Actuator
-from ..model.effects import EFFECT_NAMES, get_effect, to_public
-from .identify import FitResult, evaluate, fit, linearised_gains
+from ..model.effects import ALL_NAMES, get_any, is_measurement, to_public
+from .identify import FitResult, evaluate, fit, gauge_reach, linearised_gains
 from .logs import ExperimentLog
 from .misfit import (
     COLUMN,
@@ -49,11 +52,14 @@ from .misfit import (
     breakdown,
     chi2_part,
     find_outliers,
+    misfit_blocks,
     misfit_summary,
     pressure_direction,
+    structure_tests,
     where_text,
 )
 from .noise import Sigmas
+from .noise_estimate import NoiseEstimate, difference_scale, estimate_noise
 from .predict import (
     ErrorFigure,
     RowPrediction,
@@ -70,6 +76,9 @@ SCREEN_MIN = 5.0  # a candidate whose first-order χ² gain is below this is not
 SCREEN_SHARE = 0.25  # ... nor one below this share of the best candidate's gain
 SCREEN_FITS = 3  # at most this many candidates refitted per step, best screened first
 MAX_OUTLIER_PASSES = 3
+INDISTINGUISHABLE: tuple[tuple[str, str], ...] = (("gauge_offset", "pressure_threshold"),)
+"""Pairs of a measurement and a physical effect that can be the same function on a log (a gauge
+reading high by ``dp`` and a threshold ``P0 = −dp``)."""
 
 
 @dataclass(frozen=True)
@@ -79,7 +88,8 @@ class Candidate:
     ``fit`` has EI, EA, every effect already named and this one free; ``delta_*`` are against the
     reference (the model before the step; for the backward check, the model without this effect);
     ``tip``/``force`` the refit's errors with their rows; ``screen`` the first-order χ² gain that
-    selected it for a refit.
+    selected it for a refit; ``same_rows`` whether both fits kept the same rows (else the evidence
+    is on the rows both kept) and ``reference_converged`` whether the reference fit converged.
     """
 
     effect: str
@@ -96,6 +106,8 @@ class Candidate:
     sweeps_chi2: dict[str, float]
     screen: float | None = None
     short_fit: bool = False
+    same_rows: bool = True
+    reference_converged: bool = True
 
     @property
     def tip_error(self) -> float:
@@ -183,7 +195,12 @@ class Discovery:
     model per sweep; ``misfit`` where the final model's misfit sits
     (:func:`usba_ctrl.experiments.misfit.misfit_summary`). ``tip_before`` … ``force_after`` are the
     errors of the base and the final model with their rows, outliers left out; ``notes`` say how
-    the outlier passes ended.
+    the outlier passes ended; ``indistinguishable`` the named effects that an effect of the other
+    kind explains as well (:data:`INDISTINGUISHABLE`: ``effects``, ``delta_neg2_log_likelihood``);
+    ``dispersion`` what the evidence's χ² differences were divided by (:func:`_dispersion`).
+    ``noise`` is the noise estimated from the log and ``sigmas`` the noise
+    model every fit used (:meth:`usba_ctrl.experiments.noise_estimate.NoiseEstimate.sigmas`: the
+    estimates, the declared values where the log is too small).
     """
 
     verdict: str
@@ -208,6 +225,20 @@ class Discovery:
     force_after: ErrorFigure
     notes: tuple[str, ...]
     elapsed: float
+    noise: NoiseEstimate
+    sigmas: Sigmas
+    indistinguishable: tuple[dict[str, object], ...] = ()
+    dispersion: float = 1.0
+
+    @property
+    def physics(self) -> tuple[str, ...]:
+        """The named physical effects (written to ``[effects]``)."""
+        return tuple(e for e in self.effects if not is_measurement(e))
+
+    @property
+    def measurement(self) -> tuple[str, ...]:
+        """The named effects of the measurement chain (written to ``[calibration]``)."""
+        return tuple(e for e in self.effects if is_measurement(e))
 
     @property
     def effect(self) -> str:
@@ -275,7 +306,10 @@ def _sweep_chi2(result: FitResult) -> dict[str, float]:
 
 
 def _tip_shift(aug: Actuator, effect: str, log: ExperimentLog, preds: Sequence[RowPrediction]) -> float:
-    """RMS tip shift [m] the fitted effect causes on the free rows with a measured tip."""
+    """RMS tip shift [m] the fitted effect causes on the free rows with a measured tip (a measurement
+    effect moves no tip: ``nan``)."""
+    if is_measurement(effect):
+        return math.nan
     off = replace(aug, effects={k: v for k, v in aug.effects.items() if k != effect})
     without = predict_log(off, log)
     shifts = [math.hypot(a.result.tip_x - b.result.tip_x, a.result.tip_y - b.result.tip_y)
@@ -291,17 +325,47 @@ def _cv(result: FitResult, enabled: bool) -> float | None:
     return v if math.isfinite(v) else None  # a single sweep: nothing to hold out
 
 
+def _on_rows(result: FitResult, rows: set[int]) -> tuple[float, int]:
+    """−2 log L and the number of residuals of ``result`` on its fitted rows in ``rows``."""
+    r = result.whitened
+    m2ll, n, at = 0.0, 0, 0
+    for row, (_, k, ld) in zip(result.row_ids, result.blocks):
+        if row in rows:
+            seg = r[at:at + k]
+            m2ll += float(seg @ seg) + ld
+            n += k
+        at += k
+    return m2ll, n
+
+
 def _evidence(effect: str, with_it: FitResult, without: FitResult, cv_enabled: bool,
-              screen: float | None = None) -> Candidate:
-    """The evidence for ``effect``: the model ``with_it`` against the same model ``without`` it."""
-    aic, bic = aic_bic(with_it)
-    dm = without.neg2_log_likelihood - with_it.neg2_log_likelihood
+              screen: float | None = None, dispersion: float = 1.0) -> Candidate:
+    """The evidence for ``effect``: the model ``with_it`` against the same model ``without`` it, on the
+    rows both fitted (a row one of them could not solve is left out of both). With ``dispersion``
+    ``ĉ > 1`` (the noise larger than the fits' noise model says) the likelihood ratio and ΔBIC are
+    quasi-likelihood ones, Δ(−2 log L)/ĉ."""
     k = len(with_it.names) - len(without.names)
+    same = set(with_it.row_ids) == set(without.row_ids)
+    if same:
+        aic, bic = aic_bic(with_it)
+        dm = without.neg2_log_likelihood - with_it.neg2_log_likelihood
+        dbic = aic_bic(without)[1] - bic
+    else:
+        common = set(with_it.row_ids) & set(without.row_ids)
+        (m_with, n), (m_without, _) = _on_rows(with_it, common), _on_rows(without, common)
+        dm = m_without - m_with
+        aic = m_with + 2 * len(with_it.names)
+        bic = m_with + len(with_it.names) * math.log(max(n, 1))
+        dbic = dm - k * math.log(max(n, 1))
+    if dispersion > 1.0:
+        dbic -= dm - dm / dispersion
+        dm /= dispersion
     return Candidate(
         effect=effect, fit=with_it, delta_m2ll=dm, lrt_p=float(stats.chi2.sf(max(dm, 0.0), k)),
-        aic=aic, bic=bic, delta_bic=aic_bic(without)[1] - bic, cv_m2ll=_cv(with_it, cv_enabled),
+        aic=aic, bic=bic, delta_bic=dbic, cv_m2ll=_cv(with_it, cv_enabled),
         tip=tip_error_figure(with_it.predictions), force=force_error_figure(with_it.predictions),
-        tip_shift=math.nan, sweeps_chi2=_sweep_chi2(with_it), screen=screen)
+        tip_shift=math.nan, sweeps_chi2=_sweep_chi2(with_it), screen=screen, same_rows=same,
+        reference_converged=without.converged)
 
 
 # ---------------------------------------------------------------- rows left out
@@ -320,7 +384,7 @@ def without_rows(log: ExperimentLog, rows: Sequence[int]) -> ExperimentLog:
 
 
 def _start(result: FitResult, effects: Sequence[str]) -> dict[str, float]:
-    keep = {"ei", "ea"} | {p.symbol for e in effects for p in get_effect(e).params}
+    keep = {"ei", "ea"} | {p.symbol for e in effects for p in get_any(e).params}
     return {k: v for k, v in result.values.items() if k in keep}
 
 
@@ -351,23 +415,27 @@ class _Selection(NamedTuple):
     effects: tuple[str, ...]
     steps: list[Step]
     named: tuple[Candidate, ...]
+    provisional: FitResult | None = None  # the forward selection's last model where it was undone unconverged
 
 
 class _Selector:
     """Forward selection and the backward check on one (outlier-free) log; refits are cached by effect set."""
 
     def __init__(self, act: Actuator, log: ExperimentLog, base: FitResult, pool: Sequence[str], sigmas: Sigmas,
-                 cv: bool, say: Callable[[str], None], jobs: int = 1):
+                 cv: bool, say: Callable[[str], None], jobs: int = 1, dispersion: float = 1.0):
         self.act, self.log, self.base, self.pool, self.sigmas, self.cv, self.say = act, log, base, pool, sigmas, cv, say
-        self.jobs = jobs
+        self.jobs, self.dispersion = jobs, dispersion
         self.fits: dict[frozenset, FitResult] = {frozenset(): base}
         self.quick: dict[frozenset, FitResult] = {}
         self.errors: dict[tuple[frozenset, bool], Exception] = {}
-    def _fit_args(self, effects: tuple[str, ...], start_from: FitResult, quick: bool) -> tuple:
+    def _fit_args(self, effects: tuple[str, ...], start_from: FitResult, quick: bool,
+                  start: dict[str, float] | None = None) -> tuple:
         extra = dict(max_nfev=QUICK_NFEV, max_outer=1) if quick else dict(max_nfev=CANDIDATE_NFEV)
-        return self.act, self.log, effects, self.sigmas, _start(start_from, effects), extra
+        return self.act, self.log, effects, self.sigmas, {**_start(start_from, effects), **(start or {})}, extra
 
-    def refit(self, effects: tuple[str, ...], start_from: FitResult, quick: bool = False) -> FitResult:
+    def refit(self, effects: tuple[str, ...], start_from: FitResult, quick: bool = False,
+              start: dict[str, float] | None = None) -> FitResult:
+        """The fit of ``effects`` (cached by effect set), from ``start_from``'s values overridden by ``start``."""
         key = (frozenset(effects), quick)
         cache = self.fits if not quick else self.quick
         if frozenset(effects) in self.fits:
@@ -375,7 +443,7 @@ class _Selector:
         if key in self.errors:
             raise self.errors.pop(key)
         if key[0] not in cache:
-            cache[key[0]] = _fit_job(self._fit_args(effects, start_from, quick), raise_errors=True)
+            cache[key[0]] = _fit_job(self._fit_args(effects, start_from, quick, start), raise_errors=True)
         return cache[key[0]]
 
     def prefetch(self, sets: Sequence[tuple[str, ...]], start_from: FitResult, quick: bool) -> None:
@@ -414,7 +482,7 @@ class _Selector:
         except Exception:
             return c
         self.fits[key] = more
-        return _evidence(c.effect, more, current, self.cv, c.screen)
+        return _evidence(c.effect, more, current, self.cv, c.screen, self.dispersion)
 
     def _fit_batch(self, batch: list[str], effects: tuple[str, ...], current: FitResult, cur_cv: float | None,
                    screened: dict[str, float], failed: dict[str, str]) -> list[Candidate]:
@@ -432,7 +500,7 @@ class _Selector:
                 failed[name] = " ".join(str(exc).split()) or type(exc).__name__
                 self.say(f"discover: {name} could not be fitted ({failed[name]})")
                 continue
-            scored.append(replace(_evidence(name, res, current, self.cv, screened[name]), short_fit=quick))
+            scored.append(replace(_evidence(name, res, current, self.cv, screened[name], self.dispersion), short_fit=quick))
         scored.sort(key=lambda c: -c.delta_bic)
         if not quick:
             return [self._finish(c, effects, current, cur_cv) for c in scored]
@@ -452,18 +520,35 @@ class _Selector:
                 failed[lead.effect] = " ".join(str(exc).split()) or type(exc).__name__
                 scored = [c for c in scored if c.effect != lead.effect]
                 continue
-            done = self._finish(_evidence(lead.effect, full, current, self.cv, lead.screen), effects, current, cur_cv)
+            done = self._finish(_evidence(lead.effect, full, current, self.cv, lead.screen, self.dispersion), effects, current,
+                               cur_cv)
             scored = sorted((done if c.effect == lead.effect else c for c in scored), key=lambda c: -c.delta_bic)
         return scored
 
     def run(self) -> _Selection:
         """The forward selection, then the undoing of unconverged additions, then the backward check."""
         current, steps = self._forward()
+        last = current.fit
         current, undone = self._undo_unconverged(current, steps)
+        return self._checked(current, steps + undone)._replace(provisional=last if undone else None)
+
+    def refit_selection(self, effects: tuple[str, ...], start_from: FitResult) -> _Selection | None:
+        """A selection made on another log refitted on this one (same effects, from ``start_from``),
+        then the backward check; ``None`` if the refit raises or does not converge."""
+        try:
+            fitted = self.refit(effects, start_from)
+        except Exception:
+            return None
+        if not fitted.converged:
+            return None
+        return self._checked(_Current(fitted, effects, _cv(fitted, self.cv)), [])
+
+    def _checked(self, current: _Current, steps: list[Step]) -> _Selection:
+        """The backward check of ``current`` and the evidence for each effect it keeps."""
         current, removed = self._backward(current)
-        named = tuple(_evidence(e, current.fit, self.fits[key], self.cv) for e in current.effects
+        named = tuple(_evidence(e, current.fit, self.fits[key], self.cv, dispersion=self.dispersion) for e in current.effects
                       if (key := frozenset(x for x in current.effects if x != e)) in self.fits)
-        return _Selection(current.fit, current.effects, steps + undone + removed, named)
+        return _Selection(current.fit, current.effects, steps + removed, named)
 
     def _forward(self) -> tuple[_Current, list[Step]]:
         """Add the best clearly significant effect while one passes; the last step adds none."""
@@ -553,7 +638,10 @@ class _Selector:
                     without = self.refit(others, current.fit)
                 except Exception:
                     continue
-                ev = _evidence(name, current.fit, without, self.cv)
+                ev = _evidence(name, current.fit, without, self.cv, dispersion=self.dispersion)
+                if not without.converged:
+                    self.say(f"discover: the fit without {name} did not converge; it cannot decide its removal")
+                    continue
                 if not ev.significant(_cv(without, self.cv)) and (weakest is None or ev.delta_bic < weakest.delta_bic):
                     weakest = ev
             if weakest is None:
@@ -583,7 +671,7 @@ def _against_the_way_up(act: Actuator, log: ExperimentLog, final: FitResult, eff
     try:
         up = fit(act, without_rows(log, falling), effects, sigmas=sigmas, start=_start(final, effects),
                  max_nfev=CANDIDATE_NFEV)
-        scored = evaluate(up.actuator, log, sigmas)
+        scored = evaluate(up.actuator, log, sigmas, up.calibration)
     except Exception as exc:  # the placement is extra evidence; without it the summary stands
         return {**misfit, "way_up_reference": {"error": " ".join(str(exc).split())}}
     if not scored.residuals:
@@ -596,18 +684,80 @@ def _against_the_way_up(act: Actuator, log: ExperimentLog, final: FitResult, eff
     return out
 
 
+def _dispersion(base: FitResult, log: ExperimentLog) -> float:
+    """The base model's second differences' scale ``λ²`` (pooled over the sensor classes by their
+    terms), at least 1: where the noise is larger than the noise model says, what the fits' χ²
+    differences are divided by (quasi-likelihood)."""
+    scale = difference_scale(base, log)
+    n = sum(v[1] for v in scale.values() if math.isfinite(v[0]))
+    if n < 1:
+        return 1.0
+    return max(1.0, sum(v[0] * v[1] for v in scale.values() if math.isfinite(v[0])) / n)
+
+
+def _twin_start(other: str, final: FitResult) -> dict[str, float]:
+    """The start of ``other`` where it stands for its :data:`INDISTINGUISHABLE` twin in ``final``: the
+    same function of the logged pressure (``P0 = −dp``), so that the swapped fit starts at the fit."""
+    v = final.values
+    if other == "pressure_threshold" and "gauge_dp" in v:
+        return {"p0": max(-v["gauge_dp"], 0.0)}
+    if other == "gauge_offset" and "p0" in v:
+        return {"gauge_dp": -v["p0"]}
+    return {}
+
+
+def _indistinguishable(selector: _Selector, final: FitResult, effects: tuple[str, ...], pool: Sequence[str],
+                       say: Callable[[str], None]) -> tuple[dict[str, object], ...]:
+    """The named effects of :data:`INDISTINGUISHABLE` pairs whose partner, swapped in, fits as well
+    (−2 log L within :data:`MIN_DELTA_BIC`)."""
+    out = []
+    for a, b in INDISTINGUISHABLE:
+        for named, other in ((a, b), (b, a)):
+            if named not in effects or other in effects or other not in pool:
+                continue
+            swapped = tuple(other if e == named else e for e in effects)
+            say(f"discover: can {other} stand for {named}?")
+            try:
+                alt = selector.refit(swapped, final, start=_twin_start(other, final))
+            except Exception:
+                continue
+            dm = alt.neg2_log_likelihood - final.neg2_log_likelihood
+            if alt.converged and set(alt.row_ids) == set(final.row_ids) and dm < MIN_DELTA_BIC:
+                out.append({"effects": [named, other], "delta_neg2_log_likelihood": dm,
+                            "params": {other: to_public(other, alt.params_of(other))}})
+    return tuple(out)
+
+
+def _unreachable(final: FitResult, log: ExperimentLog, sigmas: Sigmas, residuals,
+                 declared: Sigmas) -> dict[tuple[int, str], float]:
+    """Per cell, how many sensor σ its measurement lies beyond every output the gauge's bound admits
+    (the larger of the declared and the estimated σ: a flag by construction must not rest on a
+    small estimate)."""
+    try:
+        reach = gauge_reach(final.actuator, log, sigmas, final.calibration)
+    except Exception:  # the bound is extra evidence; without it the robust-z rule stands
+        return {}
+    out = {}
+    for r in residuals:
+        lo_hi = reach.get((r.row, r.kind))
+        if lo_hi is not None:
+            sigma = max(sigmas.of(r.kind), declared.of(r.kind))
+            out[(r.row, r.kind)] = max(lo_hi[0] - r.measured, r.measured - lo_hi[1], 0.0) / sigma
+    return out
+
+
 # ---------------------------------------------------------------- the workflow
 
 
 def discover(act: Actuator, log: ExperimentLog, *, sigmas: Sigmas = Sigmas(),
-             candidates: Sequence[str] = EFFECT_NAMES, progress: Callable[[str], None] | None = None,
+             candidates: Sequence[str] = ALL_NAMES, progress: Callable[[str], None] | None = None,
              cross_validation: bool = True, jobs: int = 1) -> Discovery:
     """Find which effects of the registry the base model is missing on ``log`` (or ``none``), and
     whether the augmented model then explains the log.
 
     Parameters
     ----------
-    act : geometry (and the starting EI, EA); effects already in ``act`` are kept fixed
+    act : geometry (and the starting EI, EA); effects and a ``[calibration]`` already in ``act`` are kept fixed
     log : the experiment log
     sigmas : sensor noise and gauge half-width
     candidates : effect names to try (default: the whole registry)
@@ -621,10 +771,18 @@ def discover(act: Actuator, log: ExperimentLog, *, sigmas: Sigmas = Sigmas(),
     t0 = time.perf_counter()
     say = progress or (lambda m: None)
     for name in candidates:
-        get_effect(name)
-    pool = [c for c in dict.fromkeys(candidates) if c not in act.effects]
+        get_any(name)
+    pool = [c for c in dict.fromkeys(candidates) if c not in act.effects and c not in act.calibration]
     say("discover: fitting the base model (EI, EA)")
     base_all = fit(act, log, (), sigmas=sigmas)
+    noise = estimate_noise(base_all, log, sigmas)
+    declared, sigmas = sigmas, noise.sigmas(sigmas)
+    if sigmas != declared:
+        say("discover: refitting the base model under the noise estimated from the log")
+        base_all = fit(act, log, (), sigmas=sigmas, start=_start(base_all, ()))
+    dispersion = _dispersion(base_all, log)
+    if dispersion > 1.0:
+        say(f"discover: the noise is {dispersion:.3g} times the noise model's variance; evidence is scaled by it")
     # outliers are judged under the selected model, never the base one: a missing effect can leave a few
     # rows far off (a weight sweep near its swing-over) that the effect then explains
     outliers: tuple[Outlier, ...] = ()
@@ -639,21 +797,60 @@ def discover(act: Actuator, log: ExperimentLog, *, sigmas: Sigmas = Sigmas(),
             base = fit(act, work, (), sigmas=sigmas, start=_start(base_all, ()))
         else:
             base = base_all
-        final, effects, steps, named = _Selector(act, work, base, pool, sigmas, cross_validation, say, jobs).run()
-        scored = evaluate(final.actuator, log, sigmas)
-        again = find_outliers(scored.residuals, log) if scored.residuals else outliers
+        selector = _Selector(act, work, base, pool, sigmas, cross_validation, say, jobs, dispersion)
+        final, effects, steps, named, provisional = selector.run()
+        scored = evaluate(final.actuator, log, sigmas, final.calibration)
+        unreachable = _unreachable(final, log, sigmas, scored.residuals, declared)
+        if provisional is None:
+            again = find_outliers(scored.residuals, log, unreachable) if scored.residuals else outliers
+        else:
+            # effects undone because their fits did not settle (gross errors keep effective-variance weights
+            # from settling) still describe the log better than the model without them: judge the rows there
+            judged = evaluate(provisional.actuator, log, sigmas, provisional.calibration)
+            far = _unreachable(provisional, log, sigmas, judged.residuals, declared)
+            again = find_outliers(judged.residuals, log, far) if judged.residuals else outliers
         if tuple(o.row for o in again) == key:
             outliers = again
             break
+        kept = {o.row for o in again}
+        if kept < set(key):
+            # rows left out that the model selected without them explains are no outliers (judged as
+            # deletion residuals): they rejoin the log, and that selection is refitted with them
+            back = [o.line for o in outliers if o.row not in kept]
+            work_back = without_rows(log, tuple(o.row for o in again))
+            base_back = fit(act, work_back, (), sigmas=sigmas, start=_start(base, ())) if kept else base_all
+            selector_back = _Selector(act, work_back, base_back, pool, sigmas, cross_validation, say, jobs, dispersion)
+            say(f"discover: lines {', '.join(map(str, back))} are explained by the model selected without them; "
+                "refitting it with them")
+            refitted = selector_back.refit_selection(effects, final)
+            if refitted is not None:
+                scored_back = evaluate(refitted.final.actuator, log, sigmas, refitted.final.calibration)
+                unreachable_back = _unreachable(refitted.final, log, sigmas, scored_back.residuals, declared)
+                now = find_outliers(scored_back.residuals, log, unreachable_back) if scored_back.residuals else again
+                if {o.row for o in now} == kept:  # the refitted model flags what the selection did: settled
+                    notes.append(f"lines {', '.join(map(str, back))}, outliers under an earlier selection, are explained "
+                                 "by the model selected without them: they were put back and that model refitted with them")
+                    selector, work, base, outliers = selector_back, work_back, base_back, now
+                    final, effects, named = refitted.final, refitted.effects, refitted.named
+                    steps = steps + refitted.steps
+                    scored, unreachable = scored_back, unreachable_back
+                    break
         if tuple(o.row for o in again) in seen:
             notes.append("the outlier set alternates between selections; the last selection is kept")
             break
         outliers = again
     else:
         notes.append(f"the outlier set still changed after {MAX_OUTLIER_PASSES} selections; the last is kept")
+    twins = _indistinguishable(selector, final, effects, pool, say)
     parts = breakdown(base, work)
     final_parts = breakdown(final, work)
-    misfit = misfit_summary(final, work)
+    misfit = misfit_summary(final, work, difference_scale(final, work))
+    structure = structure_tests(final, work)
+    blocks = misfit_blocks(scored.residuals, log, unreachable) if scored.residuals else []
+    size = bool(misfit["beyond_noise"])
+    misfit = {**misfit, "size_beyond_noise": size, "structure": structure, "blocks": blocks,
+              "beyond_noise": size or structure["beyond_noise"] or bool(blocks)}
+    misfit["where"] = where_text(misfit)
     verdict = "unexplained" if misfit["beyond_noise"] else "named" if effects else "none"
     if verdict == "unexplained":
         misfit = _against_the_way_up(act, work, final, effects, sigmas, misfit, say)
@@ -666,5 +863,6 @@ def discover(act: Actuator, log: ExperimentLog, *, sigmas: Sigmas = Sigmas(),
         predictions_before=tuple(before), predictions_after=tuple(after),
         tip_before=tip_error_figure(before), tip_after=tip_error_figure(after),
         force_before=force_error_figure(before), force_after=force_error_figure(after),
-        notes=tuple(notes), elapsed=time.perf_counter() - t0,
+        notes=tuple(notes), elapsed=time.perf_counter() - t0, noise=noise, sigmas=sigmas, indistinguishable=twins,
+        dispersion=dispersion,
     )

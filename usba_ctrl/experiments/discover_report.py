@@ -12,10 +12,11 @@ from __future__ import annotations
 import math
 from collections.abc import Sequence
 
-from ..model.effects import get_effect, to_public
+from ..model.effects import get_any, to_public
 from .discover import MAX_P, MIN_DELTA_BIC, Candidate, Discovery, Step, aic_bic
 from .logs import ExperimentLog
 from .misfit import PUBLIC_UNIT, SweepBreakdown
+from .noise_estimate import noise_json, noise_text
 from .predict import ErrorFigure, tip_error_figure
 
 
@@ -50,6 +51,10 @@ def discovery_reason(d: Discovery) -> str:
     lines = [f"The base model (EI = {base.ei:.4g} N·m², EA = {base.ea:.4g} N) leaves χ² = {base.chi2:.4g} on "
              f"{base.dof} degrees of freedom (p = {base.p_value:.2g}), where the sensor noise and the ±"
              f"{base.sigmas.gauge / 1e3:g} kPa gauge together would give about {base.dof}."]
+    lines.append(noise_text(d.noise) + (f" The second differences are {d.dispersion:.3g} times what that noise gives: "
+                                         "the evidence for each effect is divided by it." if d.dispersion > 1 else ""))
+    if not base.converged:
+        lines.append("The base model's fit did not converge (" + "; ".join(base.notes or (base.message,)) + ").")
     bad = [b for b in d.breakdown if b.p_value < 1e-3]
     lines.append(("Disagreeing sweeps: " + "; ".join(_describe(b) for b in bad) + ".") if bad else
                  "No sweep disagrees beyond the noise.")
@@ -96,7 +101,15 @@ def discovery_reason(d: Discovery) -> str:
             e = s.evidence
             lines.append(f"Step {k} (backward check): removed {s.effect}: given {', '.join(s.effects) or 'the base model'} "
                          f"it is no longer clearly significant (ΔBIC = {e.delta_bic:.4g}, p = {e.lrt_p:.2g}).")
-    named = ", ".join(d.effects) or "none"
+    named = ", ".join(d.physics) or "none"
+    if d.measurement:
+        named += "; measurement: " + ", ".join(
+            f"{e} (" + ", ".join(f"{k} = {v:.4g}" for k, v in d.params_public(e).items()) + ")" for e in d.measurement)
+    for t in d.indistinguishable:
+        a, b = t["effects"]
+        lines.append(f"{a} and {b} cannot be told apart on this log: with {b} instead of {a} the fit's −2 log L "
+                     f"changes by {t['delta_neg2_log_likelihood']:+.3g} (a gauge offset and a pressure threshold are "
+                     "the same function here); neither is certain.")
     if d.verdict == "unexplained":
         last = next((s for s in reversed(d.steps) if s.action == "add" and s.effect is None), None)
         best = last.candidates[0] if last is not None and last.candidates else None
@@ -113,7 +126,8 @@ def discovery_reason(d: Discovery) -> str:
 def _candidate_json(c: Candidate, ref_cv: float | None) -> dict[str, object]:
     return {
         "params": c.params_public,
-        "ci95": {p.key: [lo / p.to_si, hi / p.to_si] for p in get_effect(c.effect).params
+        "kind": get_any(c.effect).kind,
+        "ci95": {p.key: [lo / p.to_si, hi / p.to_si] for p in get_any(c.effect).params
                  for lo, hi in [c.fit.ci95[p.symbol]]},
         "ei_nm2": c.fit.ei, "ea_n": c.fit.ea,
         **c.tip.public("error_mm", 1e3), **c.force.public("force_error_n"),
@@ -122,6 +136,7 @@ def _candidate_json(c: Candidate, ref_cv: float | None) -> dict[str, object]:
         "lrt_p": c.lrt_p, "aic": c.aic, "bic": c.bic, "delta_bic": c.delta_bic,
         "cv_neg2_log_likelihood": c.cv_m2ll, "significant": c.significant(ref_cv),
         "converged": c.converged, "optimizer_message": c.fit.message, "fit_notes": list(c.fit.notes),
+        "same_rows": c.same_rows, "reference_converged": c.reference_converged,
         "screened_chi2_gain": c.screen, "fitted": True,
     }
 
@@ -143,7 +158,11 @@ def discovery_json(d: Discovery) -> dict[str, object]:
         "verdict": d.verdict,
         "explains_log": d.explains,
         "effect": d.effect,
-        "effects": [{"effect": e, "params": to_public(e, final.effect_params)} for e in d.effects],
+        "effects": [{"effect": e, "params": to_public(e, final.effect_params), "kind": get_any(e).kind,
+                     "ci95": {p.key: [lo / p.to_si, hi / p.to_si] for p in get_any(e).params
+                              for lo, hi in [final.ci95[p.symbol]]}} for e in d.effects],
+        "calibration": {e: to_public(e, final.effect_params) for e in d.measurement},
+        "indistinguishable": [dict(t) for t in d.indistinguishable],
         "params": to_public(d.effect, final.effect_params) if d.effects else {},
         "ei_nm2": d.augmented.ei,
         "ea_n": d.augmented.ea,
@@ -156,7 +175,9 @@ def discovery_json(d: Discovery) -> dict[str, object]:
         "steps": [_step_json(s) for s in d.steps],
         "base": {"ei_nm2": d.base.ei, "ea_n": d.base.ea, "chi2": d.base.chi2, "dof": d.base.dof,
                  "p_value": d.base.p_value, "neg2_log_likelihood": d.base.neg2_log_likelihood,
-                 "aic": d.base_aic, "bic": d.base_bic, "cv_neg2_log_likelihood": d.base_cv_m2ll},
+                 "aic": d.base_aic, "bic": d.base_bic, "cv_neg2_log_likelihood": d.base_cv_m2ll,
+                 "converged": d.base.converged},
+        "noise": {**noise_json(d.noise), "dispersion": d.dispersion},
         "final": {"effects": list(d.effects), "ei_nm2": final.ei, "ea_n": final.ea, "chi2": final.chi2,
                   "dof": final.dof, "p_value": final.p_value, "neg2_log_likelihood": final.neg2_log_likelihood,
                   "bic": aic_bic(final)[1], "converged": final.converged},
@@ -217,7 +238,8 @@ def discovery_report(d: Discovery, log: ExperimentLog, figures: Sequence[str] = 
             f"| EI | {d.base.ei:.5g} N·m² | {d.augmented.ei:.5g} N·m² |",
             f"| EA | {d.base.ea:.5g} N | {d.augmented.ea:.5g} N |",
             f"| χ² / dof | {d.base.chi2:.4g} / {d.base.dof} | {final.chi2:.4g} / {final.dof} |",
-            "", "## Why", ""]
+            "", "## Noise", "", noise_text(d.noise), "",
+            "## Why", ""]
     out += [f"- {line}" for line in discovery_reason(d).splitlines()]
     if d.outliers:
         out += ["", "## Outliers (left out)", "", "| line | columns | normalized residual |", "|---|---|---|"]
