@@ -1,6 +1,12 @@
 """Calibration study of ``discover``: how often it is right on synthetic logs whose noise is not the declared one.
 
-Usage: ``python examples/discovery_calibration.py [--logs N] [--seed S] [--quick] [--json]``.
+Usage: ``python examples/discovery_calibration.py [--logs N] [--seed S] [--quick] [--json] [--held-out]``.
+
+``--held-out`` draws the logs with the independent reference solver of ``tests/reference.py``
+(DOP853 shooting along its own loading path, sharing no code with the package; every physical
+effect of the registry) instead of the package's simulator: logs the repository does not contain,
+from a solver discovery's model is not. Which logs count as detectable is still judged with the
+package's simulator.
 
 Each log comes from the package's simulator (:func:`usba_ctrl.experiments.synthetic.make_log`, the
 paper's plan at 2 kPa steps) with a random stiffness and one class of truth:
@@ -40,10 +46,12 @@ import json
 import math
 import sys
 import time
-from dataclasses import replace
+from dataclasses import dataclass, replace
+from pathlib import Path
 
 import numpy as np
 
+from usba_ctrl.errors import ConvergenceError, NoSolutionError
 from usba_ctrl.experiments.discover import discover
 from usba_ctrl.experiments.synthetic import Noise, SyntheticLog, effect_values, make_log, paper_plan, random_actuator
 from usba_ctrl.model.actuator import DEFAULT_ACTUATOR
@@ -81,8 +89,45 @@ def _shift_sigma(truth, without, noise: Noise, seed: int) -> float:
     return float(np.sqrt(np.mean(np.square(z)))) if z else 0.0
 
 
-def make_case(k: int, rng: np.random.Generator) -> dict:
-    """One random log of the study and its truth."""
+@dataclass(frozen=True)
+class _Held:
+    """A state of the independent reference solver, as :func:`make_log` reads it."""
+
+    tip_x: float
+    tip_y: float
+    length: float
+    tip_angle: float
+    force: float | None
+    contact_angle: float | None
+    shape_type: str = "reference"
+    notes: tuple[str, ...] = ()
+
+
+def reference_sweep(act, conditions) -> list:
+    """One sweep solved by tests/reference.py (DOP853 shooting along its own loading path, sharing
+    no code with the package), each row continued from the one before: held-out logs."""
+    sys.path.insert(0, str(Path(__file__).resolve().parent.parent / "tests"))
+    from reference import reference_loading_path
+
+    out: list = []
+    state = None
+    for cond in conditions:
+        try:
+            state = reference_loading_path(act, cond, start=state)
+        except Exception as exc:  # a row the reference cannot follow is skipped, as make_log skips its own
+            out.append(ConvergenceError(f"reference: {exc}"))
+            state = None
+            continue
+        if cond.contact_dy is not None and state.force is None:  # a contact row the tip does not reach
+            out.append(NoSolutionError(f"the tip does not reach the plane y = {cond.contact_dy * 1e3:g} mm"))
+            continue
+        out.append(_Held(state.x, state.y, state.length, state.theta, state.force,
+                         state.theta if state.force is not None else None))
+    return out
+
+
+def make_case(k: int, rng: np.random.Generator, solver=None) -> dict:
+    """One random log of the study and its truth (drawn by ``solver``, by default the package's)."""
     cls = str(rng.choice(CLASSES, p=WEIGHTS))
     seed = int(rng.integers(1 << 30))
     truth = random_actuator(seed)
@@ -96,7 +141,7 @@ def make_case(k: int, rng: np.random.Generator) -> dict:
     f = rng.uniform(0.5, 3.0, 3)
     noise = Noise(1e-3 * f[0], 1e-3 * f[0], math.radians(0.5) * f[1], 0.01 * f[2], 250.0)
     try:
-        syn = make_log(truth, PLAN, noise, seed + 1)
+        syn = make_log(truth, PLAN, noise, seed + 1, **({"solver": solver} if solver else {}))
     except Exception as exc:  # a truth the simulator cannot follow: drawn again by the caller
         return {"class": cls, "error": str(exc)}
     rows = [dict(r) for r in syn.rows]
@@ -229,13 +274,15 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--quick", action="store_true", help="a small study (3 logs, no three-effect logs), for the tests")
     p.add_argument("--json", action="store_true", help="print one JSON object")
     p.add_argument("--progress", action="store_true", help="with --json: a line per log on stderr all the same")
+    p.add_argument("--held-out", action="store_true",
+                   help="logs drawn by the independent reference solver (tests/reference.py) instead of the package's")
     args = p.parse_args(argv)
     rng = np.random.default_rng(args.seed)
     n = 3 if args.quick else args.logs
     results = []
     t0 = time.perf_counter()
     while len(results) < n:
-        case = make_case(len(results), rng)
+        case = make_case(len(results), rng, reference_sweep if args.held_out else None)
         if "error" in case or (args.quick and case["class"] == "three"):
             continue
         d = discover(START, case["log"].experiment_log(f"<calibration {case['k']}>"), jobs=1)

@@ -649,18 +649,23 @@ def test_the_command_knows_every_effect_of_the_registries():
     assert all(effects.get_any(n).kind == "measurement" for n in command.MEASUREMENT_NAMES)
 
 
-@pytest.mark.slow  # three discoveries: the calibration study's quick mode
-def test_calibration_study_quick_mode_reports_its_rates(capsys):
+def _study():
     import runpy
-    import sys
     from pathlib import Path
 
-    path = Path(__file__).resolve().parent.parent / "examples" / "discovery_calibration.py"
-    study = runpy.run_path(str(path))
+    return runpy.run_path(str(Path(__file__).resolve().parent.parent / "examples" / "discovery_calibration.py"))
+
+
+@pytest.mark.slow  # three discoveries: the calibration study's quick mode
+@pytest.mark.parametrize("held_out", [False, True])
+def test_calibration_study_quick_mode_reports_its_rates(capsys, held_out):
+    import sys
+
+    study = _study()
     argv = sys.argv
     try:
-        sys.argv = [str(path)]
-        assert study["main"](["--quick", "--json", "--seed", "3"]) == 0
+        sys.argv = ["discovery_calibration.py"]
+        assert study["main"](["--quick", "--json", "--seed", "3", *(["--held-out"] if held_out else [])]) == 0
     finally:
         sys.argv = argv
     out = json.loads(capsys.readouterr().out)
@@ -670,6 +675,25 @@ def test_calibration_study_quick_mode_reports_its_rates(capsys):
         assert key in out
     assert sum(c["logs"] for c in out["classes"].values()) == 3
     assert all(r["right"] in (True, False) and r["verdict"] in ("none", "named", "unexplained") for r in out["results"])
+
+
+@pytest.mark.slow  # two sweeps by the reference solver
+def test_held_out_logs_come_from_the_reference_solver_and_agree_with_the_package():
+    """The study's held-out logs are drawn by tests/reference.py, not by the package: without noise
+    the two independent solvers give the same rows (to 1e-6 mm, deg, N), and a log made with the
+    reference's sweep says so in its states."""
+    act = DEFAULT_ACTUATOR.with_effect("self_weight", {"w": 1.0})
+    plan = paper_plan(step_kpa=4.0, weights_n=(0.4905,), contacts_mm=(40.0,))
+    quiet = Noise(0.0, 0.0, 0.0, 0.0, 0.0)
+    ours = make_log(act, plan, quiet, seed=1)
+    held = make_log(act, plan, quiet, seed=1, solver=_study()["reference_sweep"])
+    assert {t["shape_type"] for t in held.truth["rows"]} == {"reference"}
+    assert len(ours.rows) == len(held.rows) > 10
+    for a, b in zip(ours.rows, held.rows):
+        for c in ("tip_x_mm", "tip_y_mm", "length_mm", "bend_angle_deg", "force_n", "contact_angle_deg"):
+            assert (a.get(c) is None) == (b.get(c) is None)
+            if a.get(c) is not None:
+                assert a[c] == pytest.approx(b[c], abs=1e-6)
 
 
 @pytest.mark.slow  # a discovery on a synthetic log

@@ -20,7 +20,7 @@ from __future__ import annotations
 import json
 import math
 import os
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import asdict, dataclass, replace
 from pathlib import Path
 from typing import Any
@@ -35,7 +35,7 @@ from ..model.actuator import (
     write_text_atomic,
 )
 from ..model.effects import get_effect, to_public
-from ..model.equilibrium import Condition, Equilibrium
+from ..model.equilibrium import Condition
 from ..solvers.solve import solve_sweep
 from .logs import ExperimentLog, format_log, parse_log, write_log
 
@@ -219,7 +219,7 @@ class SyntheticLog:
         return d / "experiments.csv"
 
 
-def _model_values(eq: Equilibrium) -> dict[str, float | None]:
+def _model_values(eq: Any) -> dict[str, float | None]:
     return {
         "tip_x_mm": eq.tip_x * 1e3,
         "tip_y_mm": eq.tip_y * 1e3,
@@ -245,12 +245,17 @@ def make_log(
     plan: Sequence[SweepPlan] = PAPER_PLAN,
     noise: Noise = PAPER_NOISE,
     seed: int = 0,
+    solver: Callable[[Actuator, list[Condition]], list[Any]] = solve_sweep,
 ) -> SyntheticLog:
     """Simulate ``plan`` on ``actuator_truth`` and add ``noise`` (seeded numpy Generator).
 
     Every sweep follows the loading path row by row at the true pressures. A contact row whose
     tip does not touch the plane, or a row without a solution, is skipped (listed in
-    ``truth["skipped"]``).
+    ``truth["skipped"]``). ``solver(actuator, conditions)`` solves one sweep (default the package's
+    :func:`~usba_ctrl.solvers.solve.solve_sweep`; another solver gives held-out logs): a state per
+    condition with ``tip_x``, ``tip_y``, ``length``, ``tip_angle``, ``force``, ``contact_angle``,
+    ``shape_type`` and ``notes``, or the :class:`NoSolutionError` / :class:`ConvergenceError` of
+    a row it cannot solve.
     """
     rng = np.random.default_rng(seed)
     h_kpa = noise.gauge / 1e3
@@ -261,7 +266,7 @@ def make_log(
         logged = np.asarray(sweep.pressures_kpa, dtype=float)
         true = np.maximum(logged + rng.uniform(-h_kpa, h_kpa, logged.size), 0.0) if h_kpa > 0 else logged.copy()
         truth_here = actuator_truth if sweep.ei_factor == 1.0 else replace(actuator_truth, ei=actuator_truth.ei * sweep.ei_factor)
-        results = solve_sweep(truth_here, [sweep.condition(p * 1e3) for p in true])
+        results = solver(truth_here, [sweep.condition(p * 1e3) for p in true])
         for p_log, p_true, res in zip(logged, true, results):
             if isinstance(res, (NoSolutionError, ConvergenceError)):
                 skipped.append({"sweep": sweep.name, "pressure_kpa_logged": float(p_log),
