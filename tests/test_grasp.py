@@ -588,3 +588,15 @@ def test_no_finger_crosses_the_axis_with_finger_contact_on():
     for p in (2e3, 6e3, 10e3, 16e3, 22e3):
         g = grasp(p)
         assert not g.crosses_axis and np.all(g.finger.y <= g.gripper.wall + 1e-12)
+
+
+@pytest.mark.slow
+def test_grasp_inverse_past_the_fingers_fold_says_how_far_it_got():
+    """The default fingers' closing path folds on their wall at about 24.4 kPa with nothing found
+    beyond: a hold no pressure below that reaches is 'no solution' up to there, with the most it
+    holds, not the fold's convergence error."""
+    from usba_ctrl.errors import NoSolutionError
+    from usba_ctrl.grasp import Gripper, Sphere, grasp_pressure
+
+    with pytest.raises(NoSolutionError, match=r"no pressure up to 24\.\d+ kPa holds 150 N.*closing path is lost"):
+        grasp_pressure(100.0, Gripper(3, 0.1), Sphere(0.075), safety=1.5)

@@ -517,7 +517,8 @@ def grasp_pressure(target_hold: float, gripper: Gripper = Gripper(), obj: GraspO
     each next pressure is where the line through the last two grasps (or the law ``H ∝ p²`` from
     one) reaches the target, at most a quarter above the last, up to ``p_max`` (the actuator's, by
     default); a grasp that holds less than one below it ends the climb there (a window of
-    pressures passed), and the search looks below it. The
+    pressures passed), and the search looks below it, as it does below a pressure whose closing
+    path is lost (a fold with no state beyond; then to :data:`PRESSURE_STEP`/4). The
     first pressure that holds closes a bracket, narrowed by regula falsi (Illinois) on ``√H`` until
     it holds at most :data:`HOLD_TOL` above the target or the bracket is ``tol`` Pa wide. Every
     grasp continues the fingers' closing path from the highest pressure below it. The search
@@ -580,21 +581,29 @@ def grasp_pressure(target_hold: float, gripper: Gripper = Gripper(), obj: GraspO
     # finger holds (docs/grasping.md), reaches the target and the weight
     bound = math.sqrt(2 * act.ei * (target + max(weight, 0.0)) / gripper.fingers) / (act.a_in * act.e0)
     p = min(max(bound, PRESSURE_STEP), p_top)
-    ceiling = math.inf  # a pressure that holds less than one below it: past a window, look below
+    ceiling = math.inf  # a pressure that holds less than one below it (a window passed), or one whose
+    lost = None          # closing path is lost (a fold with nothing beyond): look below it
     while True:
-        g = at(p)
-        holds, over = g.holding_force >= target, too_hard(g) > 0
-        if holds or over:
-            break
-        lows = sorted([*lows, (p, g)], key=lambda t: t[0])
-        if any(q < p and e.holding_force > g.holding_force for q, e in lows):
-            ceiling = min(ceiling, p)
+        try:
+            g: Grasp | None = at(p)
+        except ConvergenceError as exc:
+            g, lost, ceiling = None, exc, min(ceiling, p)
+        if g is not None:
+            holds, over = g.holding_force >= target, too_hard(g) > 0
+            if holds or over:
+                break
+            lows = sorted([*lows, (p, g)], key=lambda t: t[0])
+            if any(q < p and e.holding_force > g.holding_force for q, e in lows):
+                ceiling = min(ceiling, p)
         under = [(q, e) for q, e in lows if q < ceiling]
         top = under[-1][0] if under else 0.0
-        if p >= p_top or ceiling - top <= tol:
+        if (g is not None and p >= p_top) or ceiling - top <= (tol if lost is None else PRESSURE_STEP / 4):
+            if not evaluated and lost is not None:
+                raise lost
             best = max(evaluated, key=lambda e: e.holding_force)
-            raise NoSolutionError(f"no pressure up to {p_top / 1e3:.4g} kPa holds {target:.4g} N; at most "
-                                  f"{best.holding_force:.4g} N, at {best.pressure / 1e3:.4g} kPa")
+            beyond = f" (the fingers' closing path is lost above {top / 1e3:.4g} kPa: {lost})" if lost else ""
+            raise NoSolutionError(f"no pressure up to {min(p_top, ceiling) / 1e3:.4g} kPa holds {target:.4g} N; at most "
+                                  f"{best.holding_force:.4g} N, at {best.pressure / 1e3:.4g} kPa{beyond}")
         rising = [(q, math.sqrt(e.holding_force)) for q, e in under if e.holding_force > 0]
         if len(rising) >= 2 and rising[-1][1] > rising[-2][1]:
             guess = root((rising[-2][0], rising[-2][1] - aim), (rising[-1][0], rising[-1][1] - aim))
