@@ -53,7 +53,16 @@ import numpy as np
 
 from usba_ctrl.errors import ConvergenceError, NoSolutionError
 from usba_ctrl.experiments.discover import discover
-from usba_ctrl.experiments.synthetic import Noise, SyntheticLog, effect_values, make_log, paper_plan, random_actuator
+from usba_ctrl.experiments.synthetic import (
+    MEASURED_COLUMNS,
+    Noise,
+    SyntheticLog,
+    effect_values,
+    make_log,
+    noise_sigma,
+    paper_plan,
+    random_actuator,
+)
 from usba_ctrl.model.actuator import DEFAULT_ACTUATOR
 from usba_ctrl.model.effects import EFFECT_NAMES, is_measurement
 
@@ -62,17 +71,6 @@ START = DEFAULT_ACTUATOR.without_effects()
 CLASSES = ("none", "one", "two", "three", "measurement", "block")
 WEIGHTS = (0.3, 0.2, 0.12, 0.08, 0.2, 0.1)
 DETECTABLE_SIGMA = 5.0
-MEASURED = ("tip_x_mm", "tip_y_mm", "length_mm", "bend_angle_deg", "force_n", "contact_angle_deg")
-
-
-def _noise_of(column: str, noise: Noise) -> float:
-    if column in ("tip_x_mm", "tip_y_mm"):
-        return noise.position * 1e3
-    if column == "length_mm":
-        return noise.length * 1e3
-    if column in ("bend_angle_deg", "contact_angle_deg"):
-        return math.degrees(noise.angle)
-    return noise.force
 
 
 def _shift_sigma(truth, without, noise: Noise, seed: int) -> float:
@@ -83,9 +81,9 @@ def _shift_sigma(truth, without, noise: Noise, seed: int) -> float:
     z = []
     for r in a:
         other = b.get((r["test"], r["pressure_kpa"], r["load_n"], r["contact_dy_mm"]))
-        for c in MEASURED:
+        for c in MEASURED_COLUMNS:
             if other is not None and r.get(c) is not None and other.get(c) is not None:
-                z.append((r[c] - other[c]) / _noise_of(c, noise))
+                z.append((r[c] - other[c]) / noise_sigma(noise, c))
     return float(np.sqrt(np.mean(np.square(z)))) if z else 0.0
 
 

@@ -230,7 +230,8 @@ def _model_values(eq: Any) -> dict[str, float | None]:
     }
 
 
-def _noise_sigma(noise: Noise, column: str) -> float:
+def noise_sigma(noise: Noise, column: str) -> float:
+    """The Gaussian σ of ``noise`` for a measured log column, in its units (mm, deg, N)."""
     if column in ("tip_x_mm", "tip_y_mm"):
         return noise.position * 1e3
     if column == "length_mm":
@@ -285,7 +286,7 @@ def make_log(
                 value = model[column]
                 if value is None:
                     continue
-                sigma = _noise_sigma(noise, column)
+                sigma = noise_sigma(noise, column)
                 row[column] = float(value + (rng.normal(0.0, sigma) if sigma > 0 else 0.0))
             rows.append(row)
             truth_rows.append({"row": len(rows) - 1, "sweep": sweep.name, "pressure_kpa_logged": float(p_log),
