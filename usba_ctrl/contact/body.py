@@ -37,7 +37,7 @@ from ..model.actuator import DEFAULT_ACTUATOR, Actuator
 from ..model.equilibrium import Condition, state_summary
 from ..model.rod import param_vector
 from ..solvers.branch import branch, check_p_max
-from ..solvers.path import LIMITS, PREDICTED_TOL, TOL_F, TOL_MU, march
+from ..solvers.path import LIMITS, PREDICTED_TOL, TOL_F, TOL_MU, At, at_x, march
 from ..solvers.path import extrapolate as extrapolate_path
 from . import functions as cf
 from .functions import N_NODES
@@ -417,51 +417,40 @@ def advance(act: Actuator, cond: Condition, objects: tuple[Object, ...], point: 
     def at(tt: float) -> tuple[float, np.ndarray]:
         return point.pressure + tt * (pressure - point.pressure), op0 + tt * (op1 - op0)
 
-    def correct(cur: _At, trail: list[_At], t_next: float, small: bool) -> tuple[_At | None, str]:
+    def correct(cur: At, trail: list[At], t_next: float, small: bool) -> tuple[At | None, str]:
         p_next, op_next = at(t_next)
         prev = trail[-2] if len(trail) > 1 else None
-        extrapolate = prev is not None and _active(st, prev.point.u) == _active(st, cur.point.u)
-        guess = cur.point.u
+        extrapolate = prev is not None and _active(st, prev.state.u) == _active(st, cur.state.u)
+        guess = cur.state.u
         if prev is not None and extrapolate:  # through the states since the contact set last changed
-            same = [a for a in trail[-3:] if _active(st, a.point.u) == _active(st, cur.point.u)]
-            guess = np.array(extrapolate_path([(a.t, tuple(a.point.u)) for a in same], t_next))
+            same = [a for a in trail[-3:] if _active(st, a.state.u) == _active(st, cur.state.u)]
+            guess = np.array(extrapolate_path([(a.x, tuple(a.state.u)) for a in same], t_next))
         c = param_vector(act, cond, p_next)
         # a shorter step is cheaper than a line search: that is kept for the smallest steps
-        sol = newton(st, guess, c, op_next, cur.point.xy, cur.point.op, line_search=small and line_search)
+        sol = newton(st, guess, c, op_next, cur.state.xy, cur.state.op, line_search=small and line_search)
         if sol is None and extrapolate:
-            sol = newton(st, cur.point.u, c, op_next, cur.point.xy, cur.point.op, line_search=small and line_search)
+            sol = newton(st, cur.state.u, c, op_next, cur.state.xy, cur.state.op, line_search=small and line_search)
         if sol is not None and not small:
-            if not _one_change(_active(st, sol[0]), _active(st, cur.point.u), len(st.kinds)):
+            if not _one_change(_active(st, sol[0]), _active(st, cur.state.u), len(st.kinds)):
                 sol = None
             elif not _near(guess, sol):
                 sol = None  # Newton went far from the prediction: perhaps another branch; refine
-        return (None, "newton") if sol is None else (_At(t_next, _point(sol, p_next, op_next, cur.point.snaps)), "")
+        return (None, "newton") if sol is None else (At(t_next, _point(sol, p_next, op_next, cur.state.snaps)), "")
 
-    def failed(cur: _At, trail, previous, t_next: float, why: str, small: bool) -> _At | None:
+    def failed(cur: At, trail, previous, t_next: float, why: str, small: bool) -> At | None:
         if not small:
             return None
         p_next, op_next = at(t_next)
-        sol = _snap(act, cond, objects, st, cur.point, param_vector(act, cond, p_next), p_next, op_next) if snap else None
+        sol = _snap(act, cond, objects, st, cur.state, param_vector(act, cond, p_next), p_next, op_next) if snap else None
         if sol is None:
-            raise ConvergenceError(f"the contact state is lost near {cur.point.pressure / 1e3:.5g} kPa "
+            raise ConvergenceError(f"the contact state is lost near {cur.state.pressure / 1e3:.5g} kPa "
                                    f"(no converged state a step further, and none to snap to)")
-        return _At(t_next, _point(sol, p_next, op_next, cur.point.snaps + (p_next,)))
+        return At(t_next, _point(sol, p_next, op_next, cur.state.snaps + (p_next,)))
 
-    end, _ = march(_At(0.0, point), 1.0, limits, correct, failed, position=lambda a: a.t,
-                   accept=None if on_step is None else (lambda a: on_step(a.point)))
-    return end.point
+    end, _ = march(At(0.0, point), 1.0, limits, correct, failed, position=at_x,
+                   accept=None if on_step is None else (lambda a: on_step(a.state)))
+    return end.state
 
-
-@dataclass(frozen=True)
-class _At:
-    """A path point at the path parameter ``t`` (what the engine steps along)."""
-
-    t: float
-    point: PathPoint
-
-    @property
-    def iterations(self) -> int:
-        return self.point.iterations
 
 
 def _point(sol, pressure: float, op: np.ndarray, snaps: tuple[float, ...]) -> PathPoint:

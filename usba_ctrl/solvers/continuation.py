@@ -29,8 +29,10 @@ from .path import (
     MAX_TURN,
     TOL_MU,
     TOL_Y,
+    At,
     _event,
     _switch,
+    at_x,
     extrapolate,
     locate,
     march,
@@ -345,22 +347,6 @@ def check_plane(cond: Condition, free: PathState) -> None:
             f"(y = {free.out[2] * 1e3:.4g} mm at zero pressure) cannot rest on it")
 
 
-@dataclass(frozen=True)
-class _RampState:
-    """A state of the zero-pressure load ramp on the plane, at ``scale`` of the dead loads."""
-
-    scale: float
-    state: PathState
-
-    @property
-    def iterations(self) -> int:
-        return self.state.iterations
-
-
-def _scale(r: _RampState) -> float:
-    return r.scale
-
-
 def zero_pressure_state(act: Actuator, cond: Condition, free: PathState | None = None) -> PathState:
     """The state at zero pressure with the dead loads ramped on and the contact plane in place.
 
@@ -381,58 +367,58 @@ def zero_pressure_state(act: Actuator, cond: Condition, free: PathState | None =
     after, before = _load_ramp(act, cond, plane=dy)
     if before is None:
         return after
-    start = _RampState(*before)
+    start = At(*before)
 
-    def correct(r: _RampState, trail: list[_RampState], x: float, smallest: bool) -> tuple[_RampState | None, str]:
+    def correct(r: At, trail: list[At], x: float, smallest: bool) -> tuple[At | None, str]:
         s = r.state
-        guess = extrapolate([(t.scale, t.state.u) for t in trail if t.state.mode == s.mode], x)
+        guess = extrapolate([(t.x, t.state.u) for t in trail if t.state.mode == s.mode], x)
         nxt = newton(s.mode, guess, _c(act, cond, 0.0, x))
         if nxt is not None and s.mode == "free" and nxt.jac <= 0 < s.jac:
             return None, "fold"
         if nxt is not None and abs(nxt.out[3] - s.out[3]) > MAX_TURN:
             return None, "turn"
-        return (None, "newton") if nxt is None else (_RampState(x, nxt), "")
+        return (None, "newton") if nxt is None else (At(x, nxt), "")
 
-    def failed(r: _RampState, trail, prev, x: float, why: str, smallest: bool) -> _RampState | None:
+    def failed(r: At, trail, prev, x: float, why: str, smallest: bool) -> At | None:
         if not smallest:
             return None
         raise ConvergenceError(
-            f"the {r.state.mode} state is lost at {r.scale:.4g} of the dead loads on the plane "
+            f"the {r.state.mode} state is lost at {r.x:.4g} of the dead loads on the plane "
             f"y = {dy * 1e3:.4g} mm at zero pressure ({why})")
 
-    def begin(at: _RampState, mode: str) -> _RampState:
+    def begin(at: At, mode: str) -> At:
         u = (at.state.u[0], 0.0) if mode == "contact" else (at.state.u[0],)
-        new = newton(mode, u, _c(act, cond, 0.0, at.scale))
+        new = newton(mode, u, _c(act, cond, 0.0, at.x))
         if new is None:
-            raise ConvergenceError(f"could not switch to the {mode} state at {at.scale:.4g} of the dead loads")
-        return _RampState(at.scale, new)
+            raise ConvergenceError(f"could not switch to the {mode} state at {at.x:.4g} of the dead loads")
+        return At(at.x, new)
 
-    def cross(a: _RampState, b: _RampState, event: str) -> _RampState:
+    def cross(a: At, b: At, event: str) -> At:
         return _switch(a, b, event, lambda lo, hi, ev: _ramp_onset(act, cond, lo, hi, ev), begin)
 
-    end, _ = march(start, 1.0, LIMITS["ramp"], correct, failed, position=_scale,
-                   step=min(LIMITS["ramp"].max_step, 1.0 - start.scale),
+    end, _ = march(start, 1.0, LIMITS["ramp"], correct, failed, position=at_x,
+                   step=min(LIMITS["ramp"].max_step, 1.0 - start.x),
                    event=lambda a, b: _event(dy, a.state, b.state), cross=cross)
     return replace(end.state, snapped=True) if start.state.snapped else end.state
 
 
-def _ramp_onset(act: Actuator, cond: Condition, a: _RampState, b: _RampState, event: str) -> _RampState:
+def _ramp_onset(act: Actuator, cond: Condition, a: At, b: At, event: str) -> At:
     """The touch or lift-off between ``a`` and ``b`` on the load ramp, in ``a``'s mode
     (:func:`usba_ctrl.solvers.path.locate` on the load scale)."""
     dy = cond.contact_dy or 0.0
 
-    def g(r: _RampState) -> float:
+    def g(r: At) -> float:
         return r.state.out[2] - dy if event == "touch" else r.state.u[1]
 
-    def solve_at(lo: _RampState, hi: _RampState, x: float) -> _RampState | None:
-        t = (x - lo.scale) / (hi.scale - lo.scale)
+    def solve_at(lo: At, hi: At, x: float) -> At | None:
+        t = (x - lo.x) / (hi.x - lo.x)
         for guess in (lo.state.u, tuple(p + t * (q - p) for p, q in zip(lo.state.u, hi.state.u))):
             s = newton(lo.state.mode, guess, _c(act, cond, 0.0, x))
             if s is not None and not (lo.state.mode == "free" and s.jac <= 0 < lo.state.jac):
-                return _RampState(x, s)
+                return At(x, s)
         return None
 
-    return locate(g, a, b, _scale, solve_at, "contact onset" if event == "touch" else "lift-off",
+    return locate(g, a, b, at_x, solve_at, "contact onset" if event == "touch" else "lift-off",
                   unit=(1.0, "of the dead loads at zero pressure"))
 
 

@@ -24,7 +24,7 @@ from __future__ import annotations
 import math
 from collections.abc import Callable
 from dataclasses import dataclass
-from typing import Any, Protocol, TypeVar
+from typing import Any, Generic, Protocol, TypeVar
 
 TOL_MU = 1e-13  # N·m, the rod's tip moment
 TOL_Y = 1e-13  # m, the tip's height on the contact plane
@@ -88,6 +88,25 @@ class State(Protocol):
 
 
 S = TypeVar("S", bound=State)
+T = TypeVar("T", bound=State)
+
+
+@dataclass(frozen=True)
+class At(Generic[T]):
+    """A state at the engine's parameter ``x`` where that is not the state's own pressure (a load
+    scale, a fraction of a path): what :func:`march` steps along, with :func:`at_x` as position."""
+
+    x: float
+    state: T
+
+    @property
+    def iterations(self) -> int:
+        return self.state.iterations
+
+
+def at_x(a: At) -> float:
+    """The parameter of an :class:`At`."""
+    return a.x
 
 
 def predicted_residual(norms: list[float]) -> float | None:
