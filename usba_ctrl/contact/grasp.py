@@ -358,8 +358,13 @@ def pull_test(gripper: Gripper, obj: GraspObject, pressure: float, point: PathPo
             pts.append(PullPoint(float(point.op[0] - d0), 0.0, 0))
             states.append(point)
 
-    free = pushed = False  # pushed: the fingers no longer carry the weight, past the largest resistance
-    switch = False
+    free = pushed = switch = False  # pushed: the last state lets go (below), which sets the smallest step
+
+    def lets_go() -> bool:
+        """Whether the fingers no longer carry the object's weight at the last state, past the
+        largest resistance."""
+        last = pts[-1].resistance
+        return last < weight and last < max(q.resistance for q in pts)
 
     def record(p: PathPoint) -> bool:
         nonlocal free, switch
@@ -367,7 +372,7 @@ def pull_test(gripper: Gripper, obj: GraspObject, pressure: float, point: PathPo
         states.append(p)
         if pts[-1].contacts == 0 and any(q.contacts for q in pts):
             free = _travel_to_touch(p.xy, p.op[0], gripper.base_radius, objs[0].r) is None
-        switch = (pts[-1].resistance < weight and pts[-1].resistance < max(q.resistance for q in pts)) != pushed
+        switch = lets_go() != pushed
         return free or switch
 
     target = point.op.copy()
@@ -381,15 +386,14 @@ def pull_test(gripper: Gripper, obj: GraspObject, pressure: float, point: PathPo
                           max_move=step, min_move=RELEASE_STEP if pushed else PEAK_TOL, on_step=record, snap=snap,
                           line_search=not pushed)
         except ConvergenceError:
-            last = pts[-1].resistance
-            if last < weight and last < max(q.resistance for q in pts):
+            if lets_go():
                 free = True  # the fingers snap off an object they no longer hold: released
             elif not snap:
                 snap = True  # a fold while they carry it: followed by a snap
                 continue
             else:
                 note = (f"the grasp snaps {pts[-1].delta * 1e3:.3g} mm into the pull while the fingers carry "
-                        f"{last:.3g} N (not followed beyond)")
+                        f"{pts[-1].resistance:.3g} N (not followed beyond)")
             break
         if free:
             break
