@@ -266,9 +266,6 @@ def _newton_step(derivatives, r: np.ndarray, hold: np.ndarray | None = None) -> 
     the rows of nodes on their ``λ`` branch give ``Δλ_j = −r_j`` directly; only the free end and
     the contact rows are assembled and solved); the rows ``hold`` keep their forces."""
     P, U, B, H, C0 = derivatives
-    if hold is not None:
-        r = r.copy()
-        r[3:][hold] = 0.0
     return cf.newton_step(r, P, U, B, H, C0, hold=hold)
 
 

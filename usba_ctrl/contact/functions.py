@@ -239,7 +239,7 @@ def newton_step(r: np.ndarray, P: np.ndarray, U: np.ndarray, B: np.ndarray, H: n
     the free end and of the nodes in contact, usually a handful of the ``3 + N·m``, are assembled
     and solved, by least squares where two segments claim one point (a contact at their shared
     node splits its force between them in any proportion). The contact rows ``hold`` (a mask over
-    the ``N·m`` of them) keep their forces: their step is ``−r``. ``None`` where ``J`` is not finite.
+    the ``N·m`` of them) keep their forces: their step is zero. ``None`` where ``J`` is not finite.
     """
     n_nodes = U.shape[1] // 7
     mk = B.shape[1] // n_nodes
@@ -276,6 +276,8 @@ def newton_step(r: np.ndarray, P: np.ndarray, U: np.ndarray, B: np.ndarray, H: n
         du = np.zeros(n)
         eye = 3 + np.nonzero(unit)[0]
         du[eye] = -r[eye]
+        if hold is not None:
+            du[3:][hold] = 0.0
         A, rhs = Jk[:, rows], -r[rows] - Jk[:, eye] @ du[eye]
         if np.linalg.cond(A) < 1e12:
             du[rows] = np.linalg.solve(A, rhs)
