@@ -71,6 +71,7 @@ START = DEFAULT_ACTUATOR.without_effects()
 CLASSES = ("none", "one", "two", "three", "measurement", "block")
 WEIGHTS = (0.3, 0.2, 0.12, 0.08, 0.2, 0.1)
 DETECTABLE_SIGMA = 5.0
+TESTS = str(Path(__file__).resolve().parent.parent / "tests")  # tests/reference.py, the held-out logs' solver
 
 
 def _shift_sigma(truth, without, noise: Noise, seed: int) -> float:
@@ -104,7 +105,8 @@ class _Held:
 def reference_sweep(act, conditions) -> list:
     """One sweep solved by tests/reference.py (DOP853 shooting along its own loading path, sharing
     no code with the package), each row continued from the one before: held-out logs."""
-    sys.path.insert(0, str(Path(__file__).resolve().parent.parent / "tests"))
+    if TESTS not in sys.path:
+        sys.path.insert(0, TESTS)
     from reference import reference_loading_path
 
     out: list = []
